@@ -1,0 +1,493 @@
+"""The ``monitor`` command line: a thin front over the Python API.
+
+Each subcommand has one ``add_<name>(subparsers)`` function that registers its parser
+and sets ``run`` to the function carrying it out; :data:`SUBCOMMANDS` lists them and
+:func:`main` dispatches. The metric core is imported inside the subcommands, so
+``monitor --help`` stays fast.
+
+Expected failures (unreadable images, bad parameters, no usable Dr.Jit backend, files
+that cannot be written) print ``monitor: error: <one line>`` on stderr and return 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import math
+import os
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from monitor.backend import BackendError
+
+__all__ = ["main", "build_parser", "SUBCOMMANDS", "add_compare", "run_compare"]
+
+# Same as monitor.colour.SPACES (a test checks); repeated so that --help needs no core import.
+COLOUR_SPACES = ("srgb-linear", "cie-rgb", "xyz")
+#: Percentiles reported, as monitor.distance.PERCENTILES.
+PERCENTILES = (50, 90, 95, 99)
+
+#: Columns of the --csv file, in order; ``params`` holds the resolved parameters as JSON.
+CSV_COLUMNS = (
+    "reference", "test", "mean", "stderr", "n", "seed", "full_mean",
+    "p50", "p90", "p95", "p99", "adaptive_mean", "adaptive_leaves", "invalid",
+    "seconds_global", "seconds_full", "seconds_adaptive", "seconds_total", "params",
+)
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with the CLI's one-line error format."""
+
+    def error(self, message):
+        self.exit(2, f"monitor: error: {message} (see '{self.prog} --help')\n")
+
+
+class CommandError(ValueError):
+    """A bad combination of command-line inputs, found after parsing."""
+
+
+def _version() -> str:
+    from importlib import metadata
+
+    try:
+        return metadata.version("monitor")
+    except metadata.PackageNotFoundError:  # running from a source tree without install
+        import monitor
+
+        return getattr(monitor, "__version__", "unknown (not installed)")
+
+
+def _number_type(kind, *, zero: bool = False):
+    """An argparse type: a finite ``kind`` above 0 (or at least 0 with ``zero``)."""
+
+    def parse(text):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {kind.__name__}, got {text!r}") from None
+        if not math.isfinite(value) or value < 0 or (value == 0 and not zero):
+            raise argparse.ArgumentTypeError(f"must be {'>= 0' if zero else 'positive'}, got {text}")
+        return value
+
+    parse.__name__ = kind.__name__  # argparse names the type in its messages
+    return parse
+
+
+_positive_float, _positive_int = _number_type(float), _number_type(int)
+_non_negative_float, _non_negative_int = _number_type(float, zero=True), _number_type(int, zero=True)
+
+
+# --------------------------------------------------------------------------- compare
+
+
+def add_compare(subparsers) -> None:
+    """Register ``monitor compare REFERENCE TEST``."""
+    p = subparsers.add_parser(
+        "compare",
+        help="perceptual distance between a reference and a test EXR",
+        description=(
+            "LLAB distance of TEST from REFERENCE (Albin et al. 2002): the Monte Carlo "
+            "global distance always, the full map with --full (or --out), the adaptive "
+            "quadtree map with --adaptive. Viewing, colour space and white default to the "
+            "reference's monitor.* header attributes (else the test's)."
+        ),
+    )
+    p.add_argument("reference", help="reference EXR (linear RGB, optional shape_id channel)")
+    p.add_argument("test", help="test EXR of the same size")
+    p.add_argument("--ids", metavar="FILE",
+                   help="ID buffer (.exr with a shape_id or single channel, or .npy); "
+                        "default: the reference's shape_id channel, else the test's, else none")
+    view = p.add_mutually_exclusive_group()
+    view.add_argument("--fov-x", type=_positive_float, metavar="DEG",
+                      help="horizontal field of view in degrees (default: monitor.fov_x)")
+    view.add_argument("--ppd", type=_positive_float, metavar="N",
+                      help="pixels per degree of visual angle, for images without a camera")
+    p.add_argument("--colour-space", choices=COLOUR_SPACES,
+                   help="RGB space of the inputs (default: monitor.colour_space, else srgb-linear)")
+    p.add_argument("--white-luminance", type=_positive_float, metavar="Y",
+                   help="input luminance mapped to Y = 100 (default: monitor.white_luminance)")
+    p.add_argument("--luminance", type=_positive_float, default=6.83e5, metavar="CD_M2",
+                   help="adapting luminance L in cd/m^2 (default: 6.83e5)")
+    p.add_argument("--pool", choices=("mean", "median"), default="mean",
+                   help="pooling of Delta E_L over the target (default: mean)")
+    p.add_argument("--surround", choices=("smooth", "table"), default="smooth",
+                   help="surround factors from Yb (default: smooth)")
+    p.add_argument("--chroma", choices=("luo1996", "fairchild2013"), default="luo1996",
+                   help="LLAB chroma form (default: luo1996)")
+    p.add_argument("--samples", type=_positive_int, default=2000, metavar="N",
+                   help="centre pixels of the Monte Carlo global distance (default: 2000)")
+    p.add_argument("--seed", type=_non_negative_int, default=0, metavar="S",
+                   help="seed of every random draw (default: 0)")
+    p.add_argument("--full", action="store_true", help="compute the full distance map")
+    p.add_argument("--adaptive", action="store_true", help="compute the adaptive quadtree map")
+    p.add_argument("--alpha", type=_non_negative_float,
+                   help="quadtree: percent of samples within +-k for a leaf (core default)")
+    p.add_argument("--k", type=_non_negative_float, help="quadtree: tolerance in Delta E_L (core default)")
+    p.add_argument("--min-size", type=_positive_int, metavar="PX",
+                   help="quadtree: smallest region side in pixels (core default)")
+    p.add_argument("--region-samples", type=_positive_int, metavar="N",
+                   help="quadtree: pixels drawn per region (core default)")
+    p.add_argument("--out", metavar="DIR",
+                   help="write distance.exr/.png/.dist, distance-colour.png (implies --full) "
+                        "and, with --adaptive, adaptive.exr/.png and adaptive-leaves.json")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("--csv", metavar="FILE", help="append one row of results to FILE")
+    p.add_argument("--progress", action="store_true",
+                   help="draw the full-map progress bar even when stderr is not a terminal")
+    p.set_defaults(run=run_compare)
+
+
+class _ProgressBar:
+    """``progress(done, total)`` drawn as a one-line text bar on a stream."""
+
+    def __init__(self, stream, label="full map", width=30):
+        self.stream, self.label, self.width = stream, label, width
+        self._last = -1
+
+    def __call__(self, done, total):
+        frac = 1.0 if total <= 0 else min(max(done / total, 0.0), 1.0)
+        percent = int(frac * 100)
+        if percent == self._last and done < total:
+            return  # redraw only when the shown percentage changes
+        self._last = percent
+        filled = int(frac * self.width)
+        bar = "#" * filled + "." * (self.width - filled)
+        end = "\n" if done >= total else ""
+        self.stream.write(f"\rmonitor: {self.label} [{bar}] {percent:3d}% ({done}/{total}){end}")
+        self.stream.flush()
+
+
+def _from_files(name, ref, test, flag):
+    """A header value from the reference, else the test; an error when they disagree."""
+    a, b = getattr(ref, name), getattr(test, name)
+    if a is not None and b is not None:
+        same = a == b if isinstance(a, str) else math.isclose(a, b, rel_tol=1e-6)
+        if not same:
+            raise CommandError(
+                f"{ref.path} and {test.path} disagree on monitor.{name} ({a} vs {b}); "
+                f"pass {flag} to choose"
+            )
+    return a if a is not None else b
+
+
+def _resolve(args, ref, test):
+    """Keyword arguments for Comparison (besides the images) and the ids' source."""
+    from monitor.io import read_ids
+
+    if args.ids is not None:
+        ids, source = read_ids(args.ids, ref.shape), str(args.ids)
+    elif ref.shape_ids is not None:
+        ids, source = ref.shape_ids, f"{ref.path}:shape_id"
+    elif test.shape_ids is not None:
+        ids, source = test.shape_ids, f"{test.path}:shape_id"
+    else:
+        ids, source = None, None
+
+    if args.fov_x is not None:
+        view = {"fov_x": args.fov_x}
+    elif args.ppd is not None:
+        view = {"ppd": args.ppd}
+    else:
+        fov_x = _from_files("fov_x", ref, test, "--fov-x")
+        if fov_x is None:
+            raise CommandError(
+                f"no field of view: {ref.path} has no monitor.fov_x attribute; "
+                "pass --fov-x DEG or --ppd N"
+            )
+        view = {"fov_x": fov_x}
+
+    colour_space = args.colour_space or _from_files(
+        "colour_space", ref, test, "--colour-space") or "srgb-linear"
+    white = args.white_luminance
+    if white is None:
+        white = _from_files("white_luminance", ref, test, "--white-luminance")
+        if white is None:
+            raise CommandError(
+                f"no white luminance: {ref.path} has no monitor.white_luminance attribute; "
+                "pass --white-luminance Y"
+            )
+    kwargs = dict(
+        ids=ids, **view, colour_space=colour_space, white_luminance=white,
+        luminance=args.luminance, pool=args.pool, surround=args.surround, chroma=args.chroma,
+    )
+    return kwargs, source
+
+
+def _number(x):
+    """A JSON-safe Python number: non-finite floats become None."""
+    if x is None:
+        return None
+    if isinstance(x, (bool, int)) or (hasattr(x, "dtype") and x.dtype.kind in "iu"):
+        return int(x)
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def _jsonable(obj):
+    """Parameters as plain JSON types (numpy scalars and arrays included)."""
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if hasattr(obj, "tolist"):
+        return _jsonable(obj.tolist())
+    if isinstance(obj, float) or isinstance(obj, int) and not isinstance(obj, bool):
+        return _number(obj)
+    return obj
+
+
+def _percentiles(full, glob):
+    """Pooled-distance percentiles: of the full map when computed, else of the samples."""
+    import numpy as np
+
+    if full is not None:
+        return {f"p{q}": _number(full.percentiles.get(f"p{q}")) for q in PERCENTILES}, "full"
+    values = np.asarray(glob.values, dtype=np.float64)
+    values = values[np.isfinite(values)]
+    if values.size == 0:
+        return {f"p{q}": None for q in PERCENTILES}, "samples"
+    return {f"p{q}": _number(np.percentile(values, q)) for q in PERCENTILES}, "samples"
+
+
+def _write_outputs(out, full, adaptive, attributes) -> list[str]:
+    """Write every output into a staging folder, then move them into ``out`` together."""
+    import json as _json
+
+    import numpy as np
+
+    from monitor.display import colour_mapped, false_grey, quadtree_overlay, write_png
+    from monitor.io import write_dist, write_exr
+
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.staging-", dir=out.parent))
+    try:
+        dmap = np.asarray(full.map, dtype=np.float32)
+        write_exr(staging / "distance.exr", {"distance": dmap}, attributes=attributes)
+        write_png(staging / "distance.png", false_grey(dmap))
+        write_png(staging / "distance-colour.png", colour_mapped(dmap))
+        write_dist(staging / "distance.dist", dmap)
+        if adaptive is not None:
+            amap = np.asarray(adaptive.map, dtype=np.float32)
+            write_exr(staging / "adaptive.exr", {"distance": amap}, attributes=attributes)
+            write_png(staging / "adaptive.png", quadtree_overlay(false_grey(amap), adaptive.leaves))
+            leaves = [[int(v) for v in leaf[:4]] + [_number(leaf[4])] for leaf in adaptive.leaves]
+            (staging / "adaptive-leaves.json").write_text(
+                _json.dumps({"columns": ["y0", "x0", "h", "w", "value"], "leaves": leaves}) + "\n"
+            )
+        out.mkdir(parents=True, exist_ok=True)
+        written = []
+        for f in sorted(staging.iterdir()):
+            os.replace(f, out / f.name)
+            written.append(str(out / f.name))
+        return written
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+
+
+def _check_csv(path) -> None:
+    """Fail before any work when ``path`` exists with other columns than ours."""
+    path = Path(path)
+    if path.is_dir():
+        raise CommandError(f"--csv {path} is a folder; give a file name")
+    if path.exists() and path.stat().st_size > 0:
+        with open(path, newline="") as f:
+            header = next(csv.reader(f), [])
+        if tuple(header) != CSV_COLUMNS:
+            raise CommandError(
+                f"--csv {path} has columns {','.join(header)}, not monitor's "
+                f"({','.join(CSV_COLUMNS)}); give a new file"
+            )
+
+
+def _append_csv(path, row: dict) -> None:
+    """Append ``row`` (header first when the file is new), atomically: copy, add, replace."""
+    from monitor.io import atomic_path
+
+    path = Path(path)
+    old = path.read_text() if path.exists() else ""
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    if not old:
+        writer.writerow(CSV_COLUMNS)
+    elif not old.endswith("\n"):
+        buf.write("\n")
+    writer.writerow(["" if row[c] is None else row[c] for c in CSV_COLUMNS])
+    with atomic_path(path) as tmp:
+        tmp.write_text(old + buf.getvalue())
+
+
+def _csv_row(summary: dict) -> dict:
+    pct, sec = summary["percentiles"], summary["seconds"]
+    return {
+        **{k: summary[k] for k in ("reference", "test", "mean", "stderr", "n", "seed",
+                                   "full_mean", "adaptive_mean", "adaptive_leaves", "invalid")},
+        **{f"p{q}": pct.get(f"p{q}") for q in PERCENTILES},
+        **{f"seconds_{k}": sec.get(k) for k in ("global", "full", "adaptive", "total")},
+        "params": json.dumps(summary["params"], sort_keys=True),
+    }
+
+
+def _human(summary: dict) -> str:
+    def f(x, digits=4):
+        return "nan" if x is None else f"{x:.{digits}g}"
+
+    sec = summary["seconds"]
+    pct = summary["percentiles"]
+    lines = [
+        f"global distance {f(summary['mean'])} +- {f(summary['stderr'], 2)} "
+        f"(n = {summary['n']}, seed {summary['seed']}, {sec['global']:.2f} s)"
+    ]
+    if summary["full_mean"] is not None or sec.get("full") is not None:
+        lines.append(f"full-map mean   {f(summary['full_mean'])} ({sec['full']:.2f} s)")
+    lines.append(
+        f"percentiles ({summary['percentiles_from']}): "
+        + ", ".join(f"{q} {f(v)}" for q, v in pct.items())
+    )
+    if summary["adaptive_leaves"] is not None:
+        lines.append(
+            f"adaptive mean   {f(summary['adaptive_mean'])} over {summary['adaptive_leaves']} "
+            f"leaves ({sec['adaptive']:.2f} s)"
+        )
+    lines.append(f"invalid pixels  {summary['invalid']}")
+    for path in summary["outputs"]:
+        lines.append(f"wrote {path}")
+    return "\n".join(lines)
+
+
+def run_compare(args) -> int:
+    """Carry out ``monitor compare``; returns the exit status."""
+    t_start = time.perf_counter()
+    if not args.adaptive:
+        given = [flag for flag, v in (("--alpha", args.alpha), ("--k", args.k),
+                                      ("--min-size", args.min_size),
+                                      ("--region-samples", args.region_samples)) if v is not None]
+        if given:
+            raise CommandError(f"{', '.join(given)}: only used with --adaptive; add it or drop them")
+    if args.csv is not None:
+        _check_csv(args.csv)
+    full_wanted = args.full or args.out is not None
+
+    from monitor.io import read_exr
+
+    # inputs are checked before the core (and Dr.Jit) is imported: bad files fail fast
+    ref, test = read_exr(args.reference), read_exr(args.test)
+    kwargs, ids_source = _resolve(args, ref, test)
+
+    from monitor.distance import Comparison
+
+    comparison = Comparison(ref.rgb, test.rgb, **kwargs)
+    seconds = {"setup": time.perf_counter() - t_start}
+
+    glob = comparison.global_distance(n=args.samples, seed=args.seed)
+    seconds["global"] = glob.seconds
+    full = adaptive = None
+    if full_wanted:
+        show = args.progress or (not args.json and sys.stderr.isatty())
+        full = comparison.full_map(progress=_ProgressBar(sys.stderr) if show else None)
+        seconds["full"] = full.seconds
+    if args.adaptive:
+        options = {name: value for name, value in (
+            ("alpha", args.alpha), ("k", args.k), ("min_size", args.min_size),
+            ("n", args.region_samples)) if value is not None}
+        adaptive = comparison.adaptive_map(**options, seed=args.seed)
+        seconds["adaptive"] = adaptive.seconds
+
+    params = _jsonable({
+        **comparison.params,
+        "reference": str(ref.path), "test": str(test.path), "ids": ids_source,
+        "samples": args.samples, "seed": args.seed,
+        **({"adaptive": {k: v for k, v in adaptive.params.items() if k in ("alpha", "k", "min_size", "n")}}
+           if adaptive is not None else {}),
+    })
+    outputs = []
+    if args.out is not None:
+        t_write = time.perf_counter()
+        attributes = {"monitor.params": json.dumps(params, sort_keys=True)}
+        outputs = _write_outputs(args.out, full, adaptive, attributes)
+        seconds["write"] = time.perf_counter() - t_write
+    seconds["total"] = time.perf_counter() - t_start
+
+    percentiles, percentiles_from = _percentiles(full, glob)
+    summary = {
+        "reference": str(ref.path),
+        "test": str(test.path),
+        "mean": _number(glob.mean),
+        "stderr": _number(glob.stderr),
+        "n": int(glob.n),
+        "seed": int(glob.seed),
+        "full_mean": _number(full.mean) if full is not None else None,
+        "percentiles": percentiles,
+        "percentiles_from": percentiles_from,
+        "adaptive_mean": _number(adaptive.mean) if adaptive is not None else None,
+        "adaptive_leaves": len(adaptive.leaves) if adaptive is not None else None,
+        "adaptive_evaluated": int(adaptive.evaluated) if adaptive is not None else None,
+        "invalid": int(comparison.invalid),
+        "undefined": int(glob.undefined),
+        "full_undefined": int(full.undefined) if full is not None else None,
+        "seconds": {k: _number(v) for k, v in seconds.items()},
+        "params": params,
+        "outputs": outputs,
+    }
+    if args.csv is not None:
+        _append_csv(args.csv, _csv_row(summary))
+    if args.json:
+        print(json.dumps(summary, allow_nan=False))
+    else:
+        print(_human(summary))
+    return 0
+
+
+# --------------------------------------------------------------------------- dispatch
+
+#: One registering function per subcommand; add yours here.
+SUBCOMMANDS = [add_compare]
+
+#: Failures reported as one line and exit status 2 (ImageError and CommandError are ValueErrors).
+EXPECTED_ERRORS = (ValueError, OSError, BackendError)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``monitor`` parser with every subcommand of :data:`SUBCOMMANDS`."""
+    parser = _Parser(prog="monitor", description="Perceptual convergence monitor (LLAB distance maps).")
+    parser.add_argument("--version", action="version", version=f"monitor {_version()}")
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for register in SUBCOMMANDS:
+        register(subparsers)
+    return parser
+
+
+def _one_line(error: BaseException) -> str:
+    text = str(error) or type(error).__name__
+    if isinstance(error, OSError) and error.filename and str(error.filename) not in text:
+        text = f"{error.filename}: {text}"
+    return " ".join(text.split())
+
+
+def main(argv=None) -> int:
+    """Run ``monitor`` with ``argv`` (default: ``sys.argv[1:]``); returns the exit status."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:  # --help, --version and usage errors
+        return e.code if isinstance(e.code, int) else 0 if e.code is None else 2
+    if getattr(args, "run", None) is None:
+        parser.print_help(sys.stderr)
+        return 2
+    try:
+        return args.run(args)
+    except EXPECTED_ERRORS as e:
+        print(f"monitor: error: {_one_line(e)}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("monitor: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,88 @@
+"""Declared linear RGB input spaces to CIE XYZ (paper Section V-A).
+
+The input colour space is always declared, never guessed:
+
+``srgb-linear``
+    Linear Rec. 709 / sRGB primaries, D65 white (what Mitsuba's ``*_rgb``
+    variants write). Matrix from colour-science.
+``cie-rgb``
+    CIE 1931 RGB (700 / 546.1 / 435.8 nm primaries), the paper's renderer
+    output: each channel is first scaled by (0.841, 1.089, 1.033) so that the
+    light source R = G = B = 1 becomes D65, then converted with the paper's
+    matrix (3), as printed.
+``xyz``
+    CIE XYZ tristimulus values (Mitsuba spectral variants can write them).
+
+Scales: inputs are linear, in arbitrary renderer units. ``white_luminance`` is
+the luminance Y, in those same units, of the reference white (the paper
+normalises to its light source); the output XYZ is scaled so that it has
+Y = 100 (colour-science's "Scale - Reference" domain).
+
+References
+----------
+Albin et al. 2002, Section V-A, equation (3).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+SPACES = ("srgb-linear", "cie-rgb", "xyz")
+
+#: Paper equation (3), CIE 1931 RGB -> XYZ, as printed.
+MATRIX_CIE_RGB_TO_XYZ = np.array(
+    [[0.49, 0.31, 0.20], [0.17697, 0.81240, 0.01063], [0.00, 0.01, 0.99]]
+)
+#: Paper Section V-A: per-channel scale turning the R = G = B = 1 source into D65.
+CIE_RGB_D65_SCALE = np.array([0.841, 1.089, 1.033])
+
+
+def _matrix(colour_space: str) -> np.ndarray:
+    if colour_space == "srgb-linear":
+        import colour
+
+        return np.asarray(colour.RGB_COLOURSPACES["sRGB"].matrix_RGB_to_XYZ, dtype=np.float64)
+    if colour_space == "cie-rgb":
+        return MATRIX_CIE_RGB_TO_XYZ * CIE_RGB_D65_SCALE[None, :]
+    if colour_space == "xyz":
+        return np.eye(3)
+    raise ValueError(f"colour_space must be one of {', '.join(SPACES)}, got {colour_space!r}")
+
+
+def check_space(colour_space: str) -> str:
+    """Return ``colour_space`` if it is known, else raise a ValueError naming the choices."""
+    _matrix(colour_space)
+    return colour_space
+
+
+def luminance(rgb, *, colour_space: str = "srgb-linear") -> np.ndarray:
+    """Luminance Y of linear ``rgb`` (..., 3), in the input's own units."""
+    m = _matrix(colour_space)
+    return np.asarray(rgb, dtype=np.float64) @ m[1]
+
+
+def to_xyz(rgb, *, colour_space: str = "srgb-linear", white_luminance: float) -> np.ndarray:
+    """Convert linear ``rgb`` (..., 3) to XYZ with the reference white at Y = 100.
+
+    Parameters
+    ----------
+    rgb
+        Linear tristimulus values in ``colour_space``, shape (..., 3).
+    colour_space
+        One of :data:`SPACES`.
+    white_luminance
+        Luminance (input units) that maps to Y = 100; must be finite and > 0.
+
+    Returns
+    -------
+    ndarray, float64, shape (..., 3), domain 100.
+    """
+    if not (np.isfinite(white_luminance) and white_luminance > 0):
+        raise ValueError(
+            f"white_luminance must be a finite positive luminance, got {white_luminance!r}"
+        )
+    rgb = np.asarray(rgb)
+    if rgb.shape[-1:] != (3,):
+        raise ValueError(f"colour input must have 3 channels in its last axis, got shape {rgb.shape}")
+    m = _matrix(colour_space) * (100.0 / float(white_luminance))
+    return rgb.astype(np.float64, copy=False) @ m.T

@@ -1,0 +1,264 @@
+"""Pictures of distance maps and renders: false grey, colour maps, tone mapping, plots.
+
+Everything here returns or writes 8-bit pictures; nothing feeds back into the metric.
+Matplotlib is used through its object-oriented API with the Agg canvas only, so no
+pyplot state is created or changed.
+
+References
+----------
+Albin, S., Rougeron, G., Peroche, B., Tremeau, A. (2002). Quality Image Metrics for
+Synthetic Images Based on Perceptual Color Differences. IEEE TIP 11(9), Section V-B.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from monitor.io import atomic_path
+
+__all__ = [
+    "IMPERCEPTIBLE",
+    "ACCEPTABLE",
+    "NAN_COLOUR",
+    "false_grey",
+    "colour_mapped",
+    "tonemap",
+    "quadtree_overlay",
+    "write_png",
+    "plot_convergence",
+]
+
+#: The paper's imperceptibility_threshold (Section V-B, Fig. 8).
+IMPERCEPTIBLE = 2.5
+#: The paper's acceptability_threshold (Section V-B, Fig. 8).
+ACCEPTABLE = 6.0
+#: Colour of NaN (excluded) pixels in :func:`colour_mapped`: a mid grey, which magma
+#: and the other perceptually uniform maps never produce exactly.
+NAN_COLOUR = (128, 128, 128)
+
+
+def _map2d(dist, name: str = "dist") -> np.ndarray:
+    d = np.asarray(dist, dtype=np.float64)
+    if d.ndim != 2:
+        raise ValueError(f"{name} must be an (H, W) map, got shape {d.shape}")
+    return d
+
+
+def false_grey(
+    dist, *, imperceptible: float = IMPERCEPTIBLE, acceptable: float = ACCEPTABLE
+) -> np.ndarray:
+    """The paper's false-grey display of a distance map.
+
+    Grey 0 where ``dist < imperceptible``, 255 where ``dist > acceptable``, linear in
+    between (rounded to the nearest level). NaN pixels (excluded from the metric) are
+    shown as 0; use :func:`colour_mapped` to see them apart.
+
+    Parameters
+    ----------
+    dist : array_like, (H, W)
+        Distances in Delta E_L units.
+    imperceptible, acceptable : float
+        The thresholds; ``imperceptible < acceptable``.
+
+    Returns
+    -------
+    ndarray, (H, W) uint8
+
+    References
+    ----------
+    Albin et al. (2002), Section V-B.
+    """
+    if not imperceptible < acceptable:
+        raise ValueError(
+            f"imperceptible must be below acceptable, got {imperceptible} and {acceptable}"
+        )
+    d = _map2d(dist)
+    t = np.clip((d - imperceptible) / (acceptable - imperceptible), 0.0, 1.0)
+    return np.rint(np.nan_to_num(t, nan=0.0) * 255.0).astype(np.uint8)
+
+
+def colour_mapped(dist, *, vmax: float | None = None, cmap: str = "magma") -> np.ndarray:
+    """A distance map through a matplotlib colormap, from 0 to ``vmax``.
+
+    Parameters
+    ----------
+    dist : array_like, (H, W)
+        Distances; values outside ``[0, vmax]`` are clipped.
+    vmax : float, optional
+        The distance drawn with the colormap's top colour; by default the largest
+        finite distance (1 when there is none or it is not positive).
+    cmap : str
+        A registered matplotlib colormap name.
+
+    Returns
+    -------
+    ndarray, (H, W, 3) uint8
+        Non-finite pixels are drawn in :data:`NAN_COLOUR`.
+    """
+    import matplotlib
+
+    d = _map2d(dist)
+    try:
+        colormap = matplotlib.colormaps[cmap]
+    except KeyError:
+        raise ValueError(f"unknown colormap {cmap!r}; use a matplotlib name such as 'magma'") from None
+    finite = np.isfinite(d)
+    if vmax is None:
+        top = float(d[finite].max()) if finite.any() else 0.0
+        vmax = top if top > 0 else 1.0
+    if not (np.isfinite(vmax) and vmax > 0):
+        raise ValueError(f"vmax must be a positive finite distance, got {vmax}")
+    lut = np.rint(colormap(np.linspace(0.0, 1.0, 256))[:, :3] * 255.0).astype(np.uint8)
+    index = np.rint(np.clip(np.where(finite, d, 0.0) / vmax, 0.0, 1.0) * 255.0).astype(np.intp)
+    out = lut[index]
+    out[~finite] = NAN_COLOUR
+    return out
+
+
+def _srgb_oetf(x: np.ndarray) -> np.ndarray:
+    # IEC 61966-2-1 encoding, on [0, 1]
+    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055)
+
+
+def tonemap(rgb, *, exposure: float = 0.0) -> np.ndarray:
+    """Linear sRGB to 8-bit sRGB: scale by ``2**exposure``, clip to [0, 1], encode.
+
+    Non-finite values are drawn as 0.
+
+    Parameters
+    ----------
+    rgb : array_like, (H, W, 3)
+        Linear sRGB, 1 = display white.
+    exposure : float
+        Stops of exposure compensation.
+
+    Returns
+    -------
+    ndarray, (H, W, 3) uint8
+    """
+    a = np.asarray(rgb, dtype=np.float64)
+    if a.ndim != 3 or a.shape[2] != 3:
+        raise ValueError(f"rgb must have shape (H, W, 3), got {a.shape}")
+    x = np.clip(np.nan_to_num(a * 2.0**exposure, nan=0.0, posinf=0.0, neginf=0.0), 0.0, 1.0)
+    return np.rint(_srgb_oetf(x) * 255.0).astype(np.uint8)
+
+
+def quadtree_overlay(image_uint8, leaves, *, colour=(255, 64, 64)) -> np.ndarray:
+    """A copy of ``image_uint8`` with the border of every quadtree leaf drawn 1 px wide.
+
+    Parameters
+    ----------
+    image_uint8 : ndarray, (H, W) or (H, W, 3) uint8
+        A grey picture is turned into RGB first.
+    leaves : iterable of (y0, x0, h, w, value)
+        Leaf rectangles in pixels, as :class:`monitor.distance.AdaptiveMap` gives them;
+        each leaf's outermost rows and columns are drawn.
+    colour : (r, g, b)
+
+    Returns
+    -------
+    ndarray, (H, W, 3) uint8
+    """
+    img = np.asarray(image_uint8)
+    if img.dtype != np.uint8 or img.ndim not in (2, 3) or (img.ndim == 3 and img.shape[2] != 3):
+        raise ValueError(f"image must be (H, W) or (H, W, 3) uint8, got {img.shape} {img.dtype}")
+    out = np.repeat(img[..., None], 3, axis=2) if img.ndim == 2 else img.copy()
+    height, width = out.shape[:2]
+    for leaf in leaves:
+        y0, x0, h, w = (int(v) for v in leaf[:4])
+        if h < 1 or w < 1 or y0 < 0 or x0 < 0 or y0 + h > height or x0 + w > width:
+            raise ValueError(f"leaf {tuple(leaf[:4])} lies outside the {height}x{width} image")
+        out[y0, x0 : x0 + w] = colour
+        out[y0 + h - 1, x0 : x0 + w] = colour
+        out[y0 : y0 + h, x0] = colour
+        out[y0 : y0 + h, x0 + w - 1] = colour
+    return out
+
+
+def write_png(path, array) -> Path:
+    """Write a uint8 (H, W) grey or (H, W, 3) RGB picture as PNG, atomically."""
+    from PIL import Image
+
+    a = np.asarray(array)
+    if a.dtype != np.uint8 or a.ndim not in (2, 3) or (a.ndim == 3 and a.shape[2] != 3):
+        raise ValueError(f"a PNG needs (H, W) or (H, W, 3) uint8, got {a.shape} {a.dtype}")
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        Image.fromarray(np.ascontiguousarray(a)).save(tmp, format="PNG")
+    return path
+
+
+def plot_convergence(
+    spp,
+    distance,
+    path,
+    *,
+    stderr=None,
+    thresholds=(IMPERCEPTIBLE, ACCEPTABLE),
+    true_distance=None,
+    title: str | None = None,
+) -> Path:
+    """Plot distance against samples per pixel (log x) and write it as PNG, atomically.
+
+    Parameters
+    ----------
+    spp : array_like, (m,)
+        Positive samples per pixel of each measurement.
+    distance : array_like, (m,)
+        The (global) distance at each ``spp``.
+    path : str or Path
+        Destination PNG.
+    stderr : array_like, (m,), optional
+        Standard errors; drawn as a band of +- one standard error.
+    thresholds : (imperceptible, acceptable)
+        Drawn as labelled horizontal lines; ``()`` draws none.
+    true_distance : array_like, (m,), optional
+        A second curve, e.g. the full-map mean at the same ``spp``.
+    title : str, optional
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    x = np.asarray(spp, dtype=np.float64)
+    y = np.asarray(distance, dtype=np.float64)
+    if x.ndim != 1 or x.shape != y.shape or x.size == 0:
+        raise ValueError(f"spp and distance must be equal-length 1-D arrays, got {x.shape} and {y.shape}")
+    if not np.all(x > 0):
+        raise ValueError("spp must be positive for a log axis")
+    extras = {"stderr": stderr, "true_distance": true_distance}
+    for name, values in extras.items():
+        if values is not None and np.shape(values) != x.shape:
+            raise ValueError(f"{name} must have the shape of spp {x.shape}, got {np.shape(values)}")
+
+    fig = Figure(figsize=(6.4, 4.0), dpi=100)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    ax.set_xscale("log")
+    ax.plot(x, y, marker="o", color="C0", label="distance")
+    if stderr is not None:
+        s = np.asarray(stderr, dtype=np.float64)
+        ax.fill_between(x, y - s, y + s, color="C0", alpha=0.25, label="\u00b1 1 standard error")
+    if true_distance is not None:
+        ax.plot(x, np.asarray(true_distance, dtype=np.float64), marker="s", color="C1",
+                label="full-map distance")
+    for value, name, style in zip(thresholds, ("imperceptible", "acceptable"), ("--", ":")):
+        ax.axhline(value, color="0.3", linestyle=style, linewidth=1.0, label=f"{name} ({value:g})")
+    ax.set_xlabel("samples per pixel")
+    ax.set_ylabel(r"distance ($\Delta E_L$)")
+    ax.set_ylim(bottom=0.0)
+    if title:
+        ax.set_title(title)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
+    fig.tight_layout()
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png")
+    return path

@@ -1,0 +1,272 @@
+"""Perceptual distance between two rendered images (paper Sections V-B and V-D).
+
+:class:`Comparison` validates a pair once, moves it to the device, and then
+computes any of the three outputs from the same kernel:
+
+- :meth:`Comparison.full_map`: dist(p) at every pixel (Section V-B);
+- :meth:`Comparison.global_distance`: the mean of dist over ``n`` random pixels,
+  with its standard error (Section V-D);
+- :meth:`Comparison.adaptive_map`: the quadtree map (Section V-E, in
+  :mod:`monitor.quadtree`).
+
+Pixels that are NaN, infinite or negative in either image are counted
+(``invalid``) and excluded from every target and surround; dist is NaN where a
+target holds no valid pixel, and means skip those centres (``undefined``).
+
+References
+----------
+Albin et al. 2002, Sections IV-V; shared/notes/reading-the-paper.md.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from . import colour, kernels, llab
+from .field import VisualField
+
+PERCENTILES = (50, 90, 95, 99)
+#: Centres per kernel launch for full maps (progress granularity, bounded memory).
+CHUNK = 1 << 16
+
+
+def _percentiles(values: np.ndarray) -> dict[str, float]:
+    v = values[np.isfinite(values)]
+    if v.size == 0:
+        return {f"p{p}": float("nan") for p in PERCENTILES}
+    return {f"p{p}": float(x) for p, x in zip(PERCENTILES, np.percentile(v, PERCENTILES))}
+
+
+@dataclass(frozen=True)
+class _Result:
+    params: dict
+    seconds: float
+
+    def to_dict(self) -> dict:
+        """JSON-serialisable summary (no per-pixel arrays)."""
+        out = {}
+        for k, v in asdict(self).items():
+            if isinstance(v, np.ndarray):
+                continue
+            out[k] = v
+        return out
+
+
+@dataclass(frozen=True)
+class DistanceMap(_Result):
+    """dist(p) at every pixel; ``mean`` over the pixels where it is defined."""
+
+    map: np.ndarray = field(repr=False, default=None)
+    mean: float = float("nan")
+    percentiles: dict = field(default_factory=dict)
+    undefined: int = 0
+
+
+@dataclass(frozen=True)
+class GlobalDistance(_Result):
+    """Section V-D: mean of dist over ``n`` pixels drawn uniformly with replacement."""
+
+    mean: float = float("nan")
+    stderr: float = float("nan")
+    n: int = 0
+    seed: int = 0
+    undefined: int = 0
+    centres: np.ndarray = field(repr=False, default=None)
+    values: np.ndarray = field(repr=False, default=None)
+
+
+def _check_image(name: str, img) -> np.ndarray:
+    a = np.asarray(img)
+    if a.ndim != 3 or a.shape[2] != 3:
+        raise ValueError(f"{name} must be an (H, W, 3) image, got shape {a.shape}")
+    if not np.issubdtype(a.dtype, np.number) or np.iscomplexobj(a):
+        raise ValueError(f"{name} must hold real numbers, got dtype {a.dtype}")
+    if a.shape[0] < 1 or a.shape[1] < 1:
+        raise ValueError(f"{name} is empty, shape {a.shape}")
+    return a
+
+
+def _check_ids(ids, shape) -> np.ndarray | None:
+    if ids is None:
+        return None
+    a = np.asarray(ids)
+    if a.shape != shape:
+        raise ValueError(f"ids must have the image's shape {shape}, got {a.shape}")
+    if np.issubdtype(a.dtype, np.floating):
+        if not (np.isfinite(a).all() and (a == np.round(a)).all() and (a >= 0).all()):
+            raise ValueError("ids must be non-negative whole numbers (one id per shape)")
+    elif not np.issubdtype(a.dtype, np.integer):
+        raise ValueError(f"ids must be integers, got dtype {a.dtype}")
+    if a.size and (a.min() < 0 or a.max() >= 2**32):
+        raise ValueError(f"ids must lie in [0, 2**32), got range [{a.min()}, {a.max()}]")
+    return a.astype(np.uint32)
+
+
+class Comparison:
+    """A reference/test pair, prepared once for any number of distance queries.
+
+    Parameters
+    ----------
+    reference, test
+        (H, W, 3) linear images in ``colour_space``.
+    ids
+        (H, W) shape ids of each pixel's primary ray (Section IV-C), shared by
+        both images; ``None`` makes the whole focus the target.
+    fov_x, fov_y
+        Camera apertures in degrees (equation 1); ``fov_y`` defaults to the
+        pinhole value from the aspect ratio. Or give ``ppd`` (pixels per degree).
+    colour_space
+        ``srgb-linear`` (Mitsuba), ``cie-rgb`` (the paper's files) or ``xyz``.
+    white_luminance
+        Input luminance of the reference white, mapped to Y = 100 (the paper:
+        the light source). Required: it is a physical input.
+    luminance
+        Absolute luminance of the white in cd/m^2, for S_C (paper 6.83e5).
+    pool
+        ``mean`` (Section V-B step 10) or ``median`` (Section VI-B-1).
+    surround
+        ``smooth`` (F_S interpolated, Section VI-B-1) or ``table`` (Table I).
+    chroma
+        ``luo1996`` (the paper) or ``fairchild2013`` (colour-science).
+    """
+
+    def __init__(
+        self, reference, test, *, ids=None, fov_x: float | None = None, fov_y: float | None = None,
+        ppd: float | None = None, colour_space: str = "srgb-linear",
+        white_luminance: float | None = None, luminance: float = llab.L_PAPER,
+        pool: str = "mean", surround: str = "smooth", chroma: str = "luo1996",
+    ):
+        ref = _check_image("reference", reference)
+        tst = _check_image("test", test)
+        if ref.shape != tst.shape:
+            raise ValueError(f"reference and test must have the same shape, got {ref.shape} and {tst.shape}")
+        h, w = ref.shape[:2]
+        self.ids = _check_ids(ids, (h, w))
+        colour.check_space(colour_space)
+        llab.check_choice(pool, ("mean", "median"), "pool")
+        llab.check_choice(surround, llab.SURROUNDS, "surround")
+        llab.check_choice(chroma, llab.CHROMAS, "chroma")
+        if white_luminance is None:
+            raise ValueError(
+                "white_luminance is required: the input luminance of the reference white "
+                "(e.g. the light source's), which maps to Y = 100"
+            )
+        if not (np.isfinite(luminance) and luminance > 0):
+            raise ValueError(f"luminance must be a positive absolute luminance in cd/m^2, got {luminance}")
+        if (fov_x is None) == (ppd is None):
+            raise ValueError("give exactly one of fov_x (camera aperture, degrees) or ppd (pixels per degree)")
+        if fov_x is not None:
+            if not (np.isfinite(fov_x) and 0 < fov_x < 180):
+                raise ValueError(f"fov_x must lie in (0, 180) degrees, got {fov_x}")
+            self.field = VisualField.from_camera(w, h, fov_x=float(fov_x), fov_y=fov_y)
+        else:
+            self.field = VisualField.from_ppd(w, h, ppd=float(ppd))
+
+        t0 = time.perf_counter()
+        with np.errstate(invalid="ignore"):
+            valid = np.isfinite(ref).all(-1) & np.isfinite(tst).all(-1) & (ref >= 0).all(-1) & (tst >= 0).all(-1)
+        self.invalid = int(valid.size - valid.sum())
+        self.shape = (h, w)
+        self.pool, self.surround, self.chroma, self.luminance = pool, surround, chroma, float(luminance)
+        clean = lambda a: np.where(valid[..., None], a, 0.0)  # noqa: E731
+        xyz1 = colour.to_xyz(clean(ref), colour_space=colour_space, white_luminance=white_luminance)
+        xyz2 = colour.to_xyz(clean(tst), colour_space=colour_space, white_luminance=white_luminance)
+        self._F = kernels.upload_field(self.field, self.ids, valid)
+        self._I1 = kernels.upload_image(xyz1, valid)
+        self._I2 = kernels.upload_image(xyz2, valid)
+        self.prepare_seconds = time.perf_counter() - t0
+        self.params = {
+            "shape": [h, w], "colour_space": colour_space, "white_luminance": float(white_luminance),
+            "luminance": self.luminance, "pool": pool, "surround": surround, "chroma": chroma,
+            "ids": self.ids is not None, "invalid_pixels": self.invalid, **self.field.params,
+        }
+
+    def dist(self, centres, *, with_background: bool = False):
+        """dist(p) at the flat pixel indices ``centres`` (row-major), float32.
+
+        With ``with_background`` also returns both images' Y_b (percent) there.
+        """
+        c = np.asarray(centres)
+        if c.size and (c.min() < 0 or c.max() >= self.shape[0] * self.shape[1]):
+            raise ValueError(f"centres must be flat pixel indices in [0, {self.shape[0] * self.shape[1]})")
+        return kernels.dist(
+            c, self._F, self._I1, self._I2, pool=self.pool, surround=self.surround,
+            luminance=self.luminance, chroma=self.chroma, with_background=with_background,
+        )
+
+    def full_map(self, *, progress: Callable[[int, int], None] | None = None) -> DistanceMap:
+        """dist(p) at every pixel (Section V-B). ``progress(done, total)`` is called per chunk."""
+        t0 = time.perf_counter()
+        total = self.shape[0] * self.shape[1]
+        out = np.empty(total, dtype=np.float32)
+        chunk = CHUNK if self.pool == "mean" else max(1024, (1 << 24) // max(self._F.max_focus, 1))
+        for start in range(0, total, chunk):
+            stop = min(start + chunk, total)
+            out[start:stop] = self.dist(np.arange(start, stop, dtype=np.uint32))
+            if progress is not None:
+                progress(stop, total)
+        m = out.reshape(self.shape)
+        finite = np.isfinite(m)
+        return DistanceMap(
+            params=dict(self.params), seconds=time.perf_counter() - t0, map=m,
+            mean=float(m[finite].mean()) if finite.any() else float("nan"),
+            percentiles=_percentiles(m), undefined=int((~finite).sum()),
+        )
+
+    def global_distance(self, *, n: int = 2000, seed: int = 0) -> GlobalDistance:
+        """Section V-D: mean of dist over ``n`` pixels drawn with replacement (seeded)."""
+        if int(n) < 1:
+            raise ValueError(f"n must be a positive number of sampled pixels, got {n}")
+        t0 = time.perf_counter()
+        rng = np.random.default_rng(seed)
+        centres = rng.integers(0, self.shape[0] * self.shape[1], size=int(n), dtype=np.int64)
+        values = self.dist(centres)
+        ok = np.isfinite(values)
+        k = int(ok.sum())
+        mean = float(values[ok].mean()) if k else float("nan")
+        stderr = float(values[ok].std(ddof=1) / math.sqrt(k)) if k > 1 else float("nan")
+        return GlobalDistance(
+            params={**self.params, "n": int(n), "seed": seed}, seconds=time.perf_counter() - t0,
+            mean=mean, stderr=stderr, n=int(n), seed=seed, undefined=int(n) - k,
+            centres=centres, values=values,
+        )
+
+    def adaptive_map(self, **kwargs):
+        """Section V-E quadtree map; see :func:`monitor.quadtree.adaptive_map`."""
+        from .quadtree import adaptive_map
+
+        return adaptive_map(self, **kwargs)
+
+
+_COMPARISON_KEYS = (
+    "ids", "fov_x", "fov_y", "ppd", "colour_space", "white_luminance", "luminance", "pool",
+    "surround", "chroma",
+)
+
+
+def _split(kwargs):
+    cmp = {k: kwargs.pop(k) for k in list(kwargs) if k in _COMPARISON_KEYS}
+    return cmp, kwargs
+
+
+def distance_map(reference, test, **kwargs) -> DistanceMap:
+    """Full map (Section V-B); keyword options as :class:`Comparison` plus ``progress``."""
+    cmp, rest = _split(kwargs)
+    return Comparison(reference, test, **cmp).full_map(**rest)
+
+
+def global_distance(reference, test, **kwargs) -> GlobalDistance:
+    """Global distance (Section V-D); options as :class:`Comparison` plus ``n``, ``seed``."""
+    cmp, rest = _split(kwargs)
+    return Comparison(reference, test, **cmp).global_distance(**rest)
+
+
+def adaptive_map(reference, test, **kwargs):
+    """Adaptive map (Section V-E); options as :class:`Comparison` plus the quadtree's."""
+    cmp, rest = _split(kwargs)
+    return Comparison(reference, test, **cmp).adaptive_map(**rest)

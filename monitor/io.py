@@ -1,0 +1,530 @@
+"""Images in and out: OpenEXR files, ID buffers and the paper's ``.dist`` files.
+
+Every reader raises :class:`ImageError` (a ``ValueError``) with a one-line message
+naming the file and the fix; every writer is atomic (a temporary file in the same
+folder, then ``os.replace``), so a failed write never leaves a half-written file.
+
+Header attributes written by ``monitor`` (all optional):
+
+=========================  ======  ==============================================
+``monitor.fov_x``          float   horizontal field of view of the camera, degrees
+``monitor.white_luminance``float   input luminance that maps to Y = 100
+``monitor.colour_space``   str     one of ``monitor.colour.SPACES``
+``monitor.spp``            int     samples per pixel of the render
+``monitor.shape_names``    str     JSON list of shape names, indexed by ``shape_id``
+=========================  ======  ==============================================
+
+References
+----------
+Albin, S., Rougeron, G., Peroche, B., Tremeau, A. (2002). Quality Image Metrics for
+Synthetic Images Based on Perceptual Color Differences. IEEE TIP 11(9), Section V-B
+(the ``.dist`` file).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import os
+import secrets
+import sys
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__all__ = [
+    "ImageError",
+    "ExrImage",
+    "atomic_path",
+    "read_exr",
+    "read_ids",
+    "write_exr",
+    "write_dist",
+    "read_dist",
+]
+
+#: The first four bytes of every OpenEXR file.
+EXR_MAGIC = b"\x76\x2f\x31\x01"
+
+#: Header attributes OpenEXR manages itself; they are neither returned nor writable.
+_STANDARD_ATTRIBUTES = frozenset(
+    {
+        "channels",
+        "compression",
+        "dataWindow",
+        "displayWindow",
+        "lineOrder",
+        "pixelAspectRatio",
+        "screenWindowCenter",
+        "screenWindowWidth",
+        "type",
+        "tiles",
+        "name",
+        "version",
+        "chunkCount",
+    }
+)
+
+#: The types each ``monitor.*`` attribute must have when present.
+_ATTRIBUTE_TYPES = {
+    "monitor.fov_x": (int, float),
+    "monitor.white_luminance": (int, float),
+    "monitor.colour_space": (str,),
+    "monitor.spp": (int,),
+    "monitor.shape_names": (str,),
+}
+
+_INT32 = (-(2**31), 2**31 - 1)
+
+
+class ImageError(ValueError):
+    """An image, ID or ``.dist`` file that cannot be used; the message names the file and the fix."""
+
+
+@dataclass(frozen=True, eq=False)
+class ExrImage:
+    """An EXR image as ``monitor`` uses it.
+
+    Attributes
+    ----------
+    path : str
+        The file it was read from.
+    rgb : ndarray, (H, W, 3) float32
+        The linear colour channels, in the file's (declared) colour space.
+    channels : dict of str to ndarray (H, W)
+        Every other channel: ``uint32`` where stored as UINT, else ``float32``.
+    attributes : dict of str to float, int or str
+        The non-standard header attributes (``monitor.*`` and any others of those types).
+    """
+
+    path: str
+    rgb: np.ndarray
+    channels: dict = field(default_factory=dict)
+    attributes: dict = field(default_factory=dict)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(H, W)``."""
+        return self.rgb.shape[:2]
+
+    @property
+    def fov_x(self) -> float | None:
+        """``monitor.fov_x`` in degrees, or None."""
+        return _optional(self.attributes.get("monitor.fov_x"), float)
+
+    @property
+    def white_luminance(self) -> float | None:
+        """``monitor.white_luminance``, or None."""
+        return _optional(self.attributes.get("monitor.white_luminance"), float)
+
+    @property
+    def colour_space(self) -> str | None:
+        """``monitor.colour_space``, or None."""
+        return self.attributes.get("monitor.colour_space")
+
+    @property
+    def spp(self) -> int | None:
+        """``monitor.spp``, or None."""
+        return _optional(self.attributes.get("monitor.spp"), int)
+
+    @property
+    def shape_names(self) -> list[str] | None:
+        """``monitor.shape_names`` decoded from JSON, or None."""
+        raw = self.attributes.get("monitor.shape_names")
+        return None if raw is None else json.loads(raw)
+
+    @property
+    def shape_ids(self) -> np.ndarray | None:
+        """The ``shape_id`` channel as (H, W) uint32, or None when the file has none."""
+        ids = self.channels.get("shape_id")
+        return None if ids is None else ids.astype(np.uint32, copy=False)
+
+
+def _optional(value, kind):
+    return None if value is None else kind(value)
+
+
+# --------------------------------------------------------------------------- writing
+
+
+@contextlib.contextmanager
+def atomic_path(path):
+    """Yield a temporary path next to ``path``; move it onto ``path`` only if the block succeeds.
+
+    The temporary name keeps ``path``'s suffix, so writers that pick a format from the
+    extension still work. Parent folders are created. On any exception the temporary
+    file is removed and ``path`` is left as it was.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.{secrets.token_hex(4)}.tmp{path.suffix}")
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _channel_array(name: str, values) -> np.ndarray:
+    """``values`` as an array EXR can store: float32 (FLOAT), float16 (HALF) or uint32 (UINT)."""
+    a = np.asarray(values)
+    if a.dtype in (np.float32, np.float16, np.uint32):
+        return np.ascontiguousarray(a)
+    if a.dtype == np.float64:
+        # EXR has no 64-bit pixels; FLOAT is the usual home of float64 data.
+        return np.ascontiguousarray(a, dtype=np.float32)
+    if np.issubdtype(a.dtype, np.integer) and a.dtype != np.bool_:
+        if a.size and (a.min() < 0 or a.max() > np.iinfo(np.uint32).max):
+            raise ValueError(
+                f"channel {name!r} holds integers outside [0, 2**32 - 1] "
+                f"(min {a.min()}, max {a.max()}); UINT channels are unsigned 32-bit"
+            )
+        return np.ascontiguousarray(a, dtype=np.uint32)
+    raise ValueError(
+        f"channel {name!r} has dtype {a.dtype}; EXR stores float32 (FLOAT), float16 (HALF) "
+        "or uint32 (UINT): cast it to one of those"
+    )
+
+
+def _expand_channels(channels: dict) -> dict[str, np.ndarray]:
+    if not isinstance(channels, dict) or not channels:
+        raise ValueError("channels must be a non-empty dict of name -> (H, W) array")
+    out: dict[str, np.ndarray] = {}
+    for name, values in channels.items():
+        if not isinstance(name, str) or not name:
+            raise ValueError(f"channel names must be non-empty strings, got {name!r}")
+        if name == "RGB":
+            rgb = np.asarray(values)
+            if rgb.ndim != 3 or rgb.shape[2] != 3:
+                raise ValueError(f"channel 'RGB' must have shape (H, W, 3), got {rgb.shape}")
+            for i, c in enumerate("RGB"):
+                if c in channels:
+                    raise ValueError(f"give either 'RGB' or {c!r}, not both")
+                out[c] = _channel_array(c, rgb[..., i])
+        else:
+            out[name] = _channel_array(name, values)
+    shapes = {name: a.shape for name, a in out.items()}
+    first = next(iter(shapes.values()))
+    if len(first) != 2 or any(s != first for s in shapes.values()):
+        raise ValueError(f"every channel must have the same (H, W) shape, got {shapes}")
+    return out
+
+
+def _header_value(name: str, value):
+    if not isinstance(name, str) or name in _STANDARD_ATTRIBUTES:
+        raise ValueError(
+            f"attribute name {name!r} is not allowed; use a non-standard name such as 'monitor.x'"
+        )
+    if isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"attribute {name!r} is a bool; store it as int 0 or 1")
+    if isinstance(value, (int, np.integer)):
+        if not _INT32[0] <= int(value) <= _INT32[1]:
+            raise ValueError(f"attribute {name!r} = {value} does not fit EXR's 32-bit int")
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        return float(value)
+    if isinstance(value, str):
+        return value
+    raise ValueError(
+        f"attribute {name!r} has type {type(value).__name__}; header attributes must be "
+        "float, int or str (JSON-encode lists)"
+    )
+
+
+def write_exr(path, channels: dict, *, attributes: dict | None = None) -> Path:
+    """Write a single-part, ZIP-compressed scanline EXR, atomically.
+
+    Parameters
+    ----------
+    path : str or Path
+        Destination; parent folders are created.
+    channels : dict of str to ndarray
+        ``(H, W)`` arrays by channel name; the key ``'RGB'`` with an ``(H, W, 3)`` array
+        expands to channels R, G, B. float32 is stored as FLOAT, float16 as HALF,
+        uint32 (and non-negative integers that fit) as UINT, float64 as FLOAT.
+    attributes : dict of str to float, int or str, optional
+        Header attributes. EXR floats are 32-bit: a float comes back from
+        :func:`read_exr` as the shortest decimal that round-trips through float32
+        (39.3077 reads back as 39.3077).
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
+    import OpenEXR
+
+    arrays = _expand_channels(channels)
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    for name, value in (attributes or {}).items():
+        header[name] = _header_value(name, value)
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        with OpenEXR.File(header, arrays) as f:
+            f.write(str(tmp))
+    return path
+
+
+def write_dist(path, dist) -> Path:
+    """Write the paper's ``.dist`` file, atomically.
+
+    Format: one float32 per pixel, little-endian, row-major (row 0 first, then along
+    the row), no header; the reader must know ``(H, W)``. NaN values are written as NaN.
+
+    References
+    ----------
+    Albin et al. (2002), Section V-B.
+    """
+    d = np.asarray(dist)
+    if d.ndim != 2:
+        raise ValueError(f"dist must be an (H, W) map, got shape {d.shape}")
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(np.ascontiguousarray(d, dtype="<f4").tobytes())
+    return path
+
+
+# --------------------------------------------------------------------------- reading
+
+
+def _check_file(path: Path, what: str) -> None:
+    if not path.exists():
+        raise ImageError(f"{path}: no such {what} file; check the path")
+    if path.is_dir():
+        raise ImageError(f"{path} is a folder; give the {what} file itself")
+
+
+def read_dist(path, shape) -> np.ndarray:
+    """Read a ``.dist`` file (see :func:`write_dist`) as an ``(H, W)`` float32 map.
+
+    ``shape`` is ``(H, W)`` (a longer shape such as the image's ``(H, W, 3)`` is cut to
+    its first two entries); the file must hold exactly ``H * W * 4`` bytes.
+    """
+    path = Path(path)
+    _check_file(path, ".dist")
+    h, w = (int(s) for s in tuple(shape)[:2])
+    size = path.stat().st_size
+    if size != h * w * 4:
+        raise ImageError(
+            f"{path} holds {size} bytes, but a .dist for shape ({h}, {w}) holds "
+            f"{h * w * 4} (one float32 per pixel, no header); give the image's shape"
+        )
+    return np.fromfile(path, dtype="<f4").astype(np.float32).reshape(h, w)
+
+
+@contextlib.contextmanager
+def _captured_output(messages: list[str]):
+    """Collect what OpenEXR prints while reading, instead of letting it reach the terminal.
+
+    OpenEXR's C core writes errors straight to file descriptor 2 and its Python bindings
+    print warnings to ``sys.stdout``; either would break a one-line error or a JSON
+    stdout. Both are captured and appended to ``messages`` on exit. The descriptor swap is
+    process-wide for the duration of the read.
+    """
+    out = io.StringIO()
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError):  # no usable fd 2 (embedded interpreters): capture stdout only
+        saved = None
+    with tempfile.TemporaryFile() as sink:
+        if saved is not None:
+            os.dup2(sink.fileno(), 2)
+        try:
+            with contextlib.redirect_stdout(out):
+                yield
+        finally:
+            if saved is not None:
+                os.dup2(saved, 2)
+                os.close(saved)
+            sink.seek(0)
+            text = sink.read().decode("utf-8", "replace") + out.getvalue()
+            messages.extend(line.strip() for line in text.splitlines() if line.strip())
+
+
+def _load(path: Path) -> tuple[dict, dict]:
+    """``(attributes, channels)`` of the first part of an EXR file, or ImageError."""
+    import OpenEXR
+
+    _check_file(path, "EXR")
+    with open(path, "rb") as f:
+        magic = f.read(4)
+    if magic != EXR_MAGIC:
+        raise ImageError(f"{path} is not an OpenEXR file (no EXR magic number); give an .exr image")
+
+    messages: list[str] = []
+    failure = None
+    with _captured_output(messages):
+        try:
+            with OpenEXR.File(str(path), separate_channels=True) as f:
+                header = dict(f.header())
+                # copy: the arrays belong to the file object and die with it
+                channels = {n: c.pixels.copy() for n, c in f.channels().items()}
+        except (RuntimeError, ValueError, TypeError, OSError, MemoryError) as e:
+            failure = e
+    if failure is not None or messages:
+        # the C core's own line is the informative one; it starts with the path
+        detail = messages[0].split(": ", 1)[-1] if messages else str(failure)
+        raise ImageError(
+            f"{path} is truncated or corrupt (OpenEXR: {detail}); re-render or re-export it"
+        )
+    return _attributes(path, header), channels
+
+
+def _f32_float(value: float) -> float:
+    # EXR float attributes are 32-bit; the shortest float32 decimal is the value written.
+    return float(str(np.float32(value)))
+
+
+def _attributes(path: Path, header: dict) -> dict:
+    attrs = {}
+    for name, value in header.items():
+        if name in _STANDARD_ATTRIBUTES:
+            continue
+        if isinstance(value, float):
+            attrs[name] = _f32_float(value)
+        elif isinstance(value, (int, str)):
+            attrs[name] = value
+    for name, kinds in _ATTRIBUTE_TYPES.items():
+        if name in attrs and not isinstance(attrs[name], kinds):
+            raise ImageError(
+                f"{path}: header attribute {name} is {attrs[name]!r} "
+                f"({type(attrs[name]).__name__}); it must be {kinds[-1].__name__}"
+            )
+    if "monitor.shape_names" in attrs:
+        try:
+            names = json.loads(attrs["monitor.shape_names"])
+        except json.JSONDecodeError:
+            names = None
+        if not (isinstance(names, list) and all(isinstance(n, str) for n in names)):
+            raise ImageError(
+                f"{path}: monitor.shape_names must be a JSON list of strings, "
+                f"got {attrs['monitor.shape_names']!r}"
+            )
+    return attrs
+
+
+def _as_ids(values: np.ndarray, where: str) -> np.ndarray:
+    """Integer-valued (H, W) values as uint32, or ImageError naming the first bad pixel."""
+    a = np.asarray(values)
+    if a.dtype == np.uint32:
+        return a
+    if a.dtype == np.bool_ or not (
+        np.issubdtype(a.dtype, np.integer) or np.issubdtype(a.dtype, np.floating)
+    ):
+        raise ImageError(f"{where} has dtype {a.dtype}; shape ids must be integers")
+    with np.errstate(invalid="ignore"):
+        bad = ~np.isfinite(a) | (a < 0) | (a > np.iinfo(np.uint32).max) | (a != np.round(a))
+    if bad.any():
+        y, x = (int(i) for i in np.argwhere(bad)[0])
+        raise ImageError(
+            f"{where} holds non-integer or negative shape ids (e.g. {a[y, x].item()!r} at row {y}, "
+            f"column {x}); store ids as UINT or non-negative integer-valued floats"
+        )
+    return a.astype(np.uint32)
+
+
+def _rgb_names(path: Path, names, layer: str | None) -> tuple[str, str, str]:
+    if layer is not None:
+        wanted = tuple(f"{layer}.{c}" for c in "RGB")
+        if not set(wanted) <= set(names):
+            raise ImageError(
+                f"{path} has no layer {layer!r} with R, G, B (found channels: "
+                f"{', '.join(sorted(names))}); pick another layer"
+            )
+        return wanted
+    if {"R", "G", "B"} <= set(names):
+        return ("R", "G", "B")
+    layers = sorted(
+        {n[:-2] for n in names if n.endswith(".R") and {n[:-2] + ".G", n[:-2] + ".B"} <= set(names)}
+    )
+    if len(layers) == 1:
+        return tuple(f"{layers[0]}.{c}" for c in "RGB")
+    if layers:
+        raise ImageError(
+            f"{path} has several RGB layers ({', '.join(layers)}) and no plain R, G, B; "
+            "pass layer= to choose one"
+        )
+    raise ImageError(
+        f"{path} has no R, G, B channels (found: {', '.join(sorted(names)) or 'none'}); "
+        "write linear RGB as channels R, G, B"
+    )
+
+
+def read_exr(path, *, layer: str | None = None) -> ExrImage:
+    """Read an EXR image: linear RGB, its other channels and ``monitor``'s header attributes.
+
+    Parameters
+    ----------
+    path : str or Path
+        An OpenEXR file; the first part is read.
+    layer : str, optional
+        Read ``<layer>.R``, ``<layer>.G``, ``<layer>.B`` as the colour. By default the
+        plain R, G, B channels, else the only layer that has all three.
+
+    Returns
+    -------
+    ExrImage
+        ``rgb`` as float32; HALF channels are widened to float32, UINT ones stay uint32.
+
+    Raises
+    ------
+    ImageError
+        Missing file, not an EXR, truncated or corrupt, no R/G/B channels, a ``shape_id``
+        channel that is not integer-valued, or a ``monitor.*`` attribute of the wrong type.
+    """
+    path = Path(path)
+    attributes, raw = _load(path)
+    names = _rgb_names(path, list(raw), layer)
+    rgb = np.stack([raw[n].astype(np.float32, copy=False) for n in names], axis=-1)
+    channels = {}
+    for name, values in raw.items():
+        if name in names:
+            continue
+        channels[name] = values if values.dtype == np.uint32 else values.astype(np.float32)
+    if "shape_id" in channels:
+        _as_ids(channels["shape_id"], f"{path}: the shape_id channel")
+    return ExrImage(path=str(path), rgb=rgb, channels=channels, attributes=attributes)
+
+
+def read_ids(path, shape) -> np.ndarray:
+    """Read an ID buffer as (H, W) uint32.
+
+    Parameters
+    ----------
+    path : str or Path
+        ``.npy`` (a 2-D integer or integer-valued float array) or ``.exr`` (the
+        ``shape_id`` channel, or the file's only channel).
+    shape : tuple
+        The image's ``(H, W)``; a longer shape such as ``(H, W, 3)`` is cut to ``(H, W)``.
+    """
+    path = Path(path)
+    want = tuple(int(s) for s in tuple(shape)[:2])
+    suffix = path.suffix.lower()
+    if suffix == ".npy":
+        _check_file(path, "ID")
+        try:
+            values = np.load(path, allow_pickle=False)
+        except (ValueError, OSError, EOFError) as e:
+            raise ImageError(f"{path} is not a readable .npy array ({e}); save ids with numpy.save")
+        where = str(path)
+    elif suffix == ".exr":
+        _, raw = _load(path)
+        if "shape_id" in raw:
+            name = "shape_id"
+        elif len(raw) == 1:
+            name = next(iter(raw))
+        else:
+            raise ImageError(
+                f"{path} has no shape_id channel and several channels ({', '.join(sorted(raw))}); "
+                "store the ids as a channel named shape_id"
+            )
+        values, where = raw[name], f"{path}: channel {name}"
+    else:
+        raise ImageError(f"{path}: ids must be an .exr or .npy file, got {suffix or 'no suffix'!r}")
+    if values.shape != want:
+        raise ImageError(f"ids must have the image's shape {want}, got {values.shape} ({path})")
+    return _as_ids(values, where)

@@ -1,0 +1,284 @@
+"""The distance kernel (paper Section V-B, steps 1-10), written once in Dr.Jit.
+
+For any set of centre pixels it computes, per centre and per image, the
+background luminance ``Y_b`` over the surround, the LLAB viewing conditions it
+sets, and Delta E_L over the target, pooled by mean or median. The full map, the
+Monte Carlo global distance and the quadtree all call :func:`dist`.
+
+Cost per centre: the 20-degree background costs O(rows), not O(rows x columns):
+for a fixed row offset the pyramid weight is ``min(a, 1 - |dx|/hx)``, flat in the
+middle and linear on both sides, so per-row prefix sums of ``Y`` and ``x Y``
+(float64) give each row in O(1). The focus (at most a few hundred pixels) is
+walked directly, twice: once to move its pixels from pyramid weight to weight 1
+and to take the target out of the surround, once for Delta E_L over the target
+with the centre's viewing conditions.
+
+References
+----------
+Albin et al. 2002, Sections IV-A, IV-C and V-B; shared/notes/reading-the-paper.md
+sections 1-7; shared/notes/architecture-sketch.md (notes for speed).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import drjit as dr
+import numpy as np
+
+from . import llab
+from .backend import jit
+from .field import VisualField
+
+#: Largest focus (pixels) the median scratch buffer accepts per centre.
+MEDIAN_MAX_FOCUS = 1 << 16
+
+
+@dataclass
+class DeviceImage:
+    """One image on the device: scaled luminance, row prefix sums, LLAB inputs."""
+
+    Y: object  # Float (H*W), percent of the white
+    P0: object  # Float64 (H*(W+1)): per-row prefix sums of Y
+    P1: object  # Float64 (H*(W+1)): per-row prefix sums of x*Y
+    rel: tuple  # Float x3: X/X_N, Y/Y_N, Z/Z_N
+    log_rel: tuple  # Float x3: their logarithms
+
+
+def _row_prefix(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    h, w = v.shape
+    p0 = np.zeros((h, w + 1))
+    p1 = np.zeros((h, w + 1))
+    np.cumsum(v, axis=1, out=p0[:, 1:])
+    np.cumsum(v * np.arange(w), axis=1, out=p1[:, 1:])
+    return p0.ravel(), p1.ravel()
+
+
+def upload_image(xyz: np.ndarray, valid: np.ndarray) -> DeviceImage:
+    """Move one XYZ image (H, W, 3, domain 100) to the device; invalid pixels become 0."""
+    m = jit()
+    xyz = np.where(valid[..., None], xyz, 0.0)
+    rel = xyz / np.asarray(llab.XYZ_N)
+    p0, p1 = _row_prefix(xyz[..., 1])
+    rel_d = tuple(m.Float(np.ascontiguousarray(rel[..., k], dtype=np.float32).ravel()) for k in range(3))
+    log_d = tuple(dr.log(r) for r in rel_d)
+    dr.eval(*log_d)
+    return DeviceImage(
+        Y=m.Float(np.ascontiguousarray(xyz[..., 1], dtype=np.float32).ravel()),
+        P0=m.Float64(p0), P1=m.Float64(p1), rel=rel_d, log_rel=log_d,
+    )
+
+
+@dataclass
+class DeviceField:
+    """Window extents and validity on the device."""
+
+    width: int
+    height: int
+    fl: object
+    fr: object
+    ft: object
+    fb: object
+    bl: object
+    br: object
+    bt: object
+    bb: object
+    ids: object  # UInt32 (H*W)
+    valid: object  # Float (H*W), 1 or 0
+    V0: object | None  # prefix sums of valid (None when every pixel is valid)
+    V1: object | None
+    max_focus: int
+
+
+def upload_field(field: VisualField, ids: np.ndarray | None, valid: np.ndarray) -> DeviceField:
+    m = jit()
+    h, w = field.height, field.width
+    i32 = lambda a: m.Int32(np.ascontiguousarray(a, dtype=np.int32))  # noqa: E731
+    if ids is None:
+        ids = np.zeros((h, w), dtype=np.uint32)
+    V0 = V1 = None
+    if not valid.all():
+        p0, p1 = _row_prefix(valid.astype(np.float64))
+        V0, V1 = m.Float64(p0), m.Float64(p1)
+    fx = np.minimum(field.focus_x[0] + field.focus_x[1] + 1, w)
+    fy = np.minimum(field.focus_y[0] + field.focus_y[1] + 1, h)
+    return DeviceField(
+        w, h, *(i32(a) for a in (*field.focus_x, *field.focus_y, *field.background_x, *field.background_y)),
+        ids=m.UInt32(np.ascontiguousarray(ids, dtype=np.uint32).ravel()),
+        valid=m.Float(valid.astype(np.float32).ravel()), V0=V0, V1=V1,
+        max_focus=int(fx.max()) * int(fy.max()),
+    )
+
+
+def _params(Y_b, surround, luminance, chroma):
+    F_S, F_L, F_C = llab.surround_factors(Y_b, surround=surround)
+    s, slope = llab.f_coefficients(F_S)
+    return s, slope, llab.lightness_exponent(Y_b, F_L), F_C * llab.S_C(luminance)
+
+
+def _llab_at(img: DeviceImage, q, s, slope, z, fcsc, chroma):
+    m = jit()
+    fs = [
+        llab.f_from(dr.gather(m.Float, img.rel[k], q), dr.gather(m.Float, img.log_rel[k], q), s, slope)
+        for k in range(3)
+    ]
+    L_L, A, B = llab.opponent(fs[0], fs[1], fs[2], z)
+    C = dr.sqrt(A * A + B * B)
+    return L_L, A, B, C, llab.colourfulness(C, fcsc, L_L=L_L, chroma=chroma)
+
+
+@dr.syntax
+def _kernel(centres, F: DeviceField, I1: DeviceImage, I2: DeviceImage, surround, luminance, chroma,
+            scratch=None, max_focus=0):
+    m = jit()
+    Int, Float, F64 = m.Int32, m.Float, m.Float64
+    W = dr.opaque(Int, F.width)
+    H = dr.opaque(Int, F.height)
+    c = Int(centres)
+    cy = c // W
+    cx = c - cy * W
+    cid = dr.gather(m.UInt32, F.ids, m.UInt32(c))
+
+    bl = dr.gather(Int, F.bl, cx)
+    br = dr.gather(Int, F.br, cx)
+    bt = dr.gather(Int, F.bt, cy)
+    bb = dr.gather(Int, F.bb, cy)
+    hl, hr = F64(bl + 1), F64(br + 1)
+    ht, hb = F64(bt + 1), F64(bb + 1)
+    x0 = dr.maximum(cx - bl, 0)
+    x1 = dr.minimum(cx + br, W - 1)
+    y1 = dr.minimum(cy + bb, H - 1)
+
+    # Background window, pyramid weights, one row at a time (O(1) per row).
+    S1 = F64(0)
+    S2 = F64(0)
+    Wsum = F64(0)
+    y = dr.maximum(cy - bt, 0)
+    while y <= y1:
+        dy = dr.abs(F64(y - cy))
+        hy = dr.select(y < cy, ht, hb)
+        a = 1.0 - dy / hy
+        xm_l = dr.maximum(cx - Int(dr.floor(hl * dy / hy)), x0)
+        xm_r = dr.minimum(cx + Int(dr.floor(hr * dy / hy)), x1)
+        base = y * (W + 1)
+        pts = (x0, xm_l, cx + 1, xm_r + 1, x1 + 1)
+        cl0, cl1 = 1.0 - F64(cx) / hl, 1.0 / hl
+        cr0, cr1 = 1.0 + F64(cx) / hr, -1.0 / hr
+
+        def row_sum(P0, P1):
+            g0 = [dr.gather(F64, P0, base + p) for p in pts]
+            g1 = [dr.gather(F64, P1, base + p) for p in pts]
+            return (a * (g0[3] - g0[1]) + cl0 * (g0[1] - g0[0]) + cl1 * (g1[1] - g1[0])
+                    + cr0 * (g0[4] - g0[3]) + cr1 * (g1[4] - g1[3]))
+
+        S1 += row_sum(I1.P0, I1.P1)
+        S2 += row_sum(I2.P0, I2.P1)
+        if F.V0 is None:
+            # Every pixel valid: the weights' sum in closed form.
+            xs = [F64(p) for p in pts]
+            nL, nR = xs[1] - xs[0], xs[4] - xs[3]
+            Wsum += (a * (xs[3] - xs[1]) + cl0 * nL + cl1 * nL * (xs[0] + xs[1] - 1.0) * 0.5
+                     + cr0 * nR + cr1 * nR * (xs[3] + xs[4] - 1.0) * 0.5)
+        else:
+            Wsum += row_sum(F.V0, F.V1)
+        y += 1
+
+    # Focus: weight 1 instead of the pyramid; the target leaves the surround.
+    fx0 = dr.maximum(cx - dr.gather(Int, F.fl, cx), 0)
+    fx1 = dr.minimum(cx + dr.gather(Int, F.fr, cx), W - 1)
+    fy0 = dr.maximum(cy - dr.gather(Int, F.ft, cy), 0)
+    fy1 = dr.minimum(cy + dr.gather(Int, F.fb, cy), H - 1)
+    T1 = F64(0)
+    T2 = F64(0)
+    Wt = F64(0)
+    A1 = F64(0)
+    A2 = F64(0)
+    Wa = F64(0)
+    y = Int(fy0)
+    while y <= fy1:
+        dyf = dr.abs(Float(y - cy)) / Float(dr.select(y < cy, ht, hb))
+        x = Int(fx0)
+        while x <= fx1:
+            q = m.UInt32(y * W + x)
+            v = dr.gather(Float, F.valid, q)
+            y1v = dr.gather(Float, I1.Y, q)
+            y2v = dr.gather(Float, I2.Y, q)
+            dxf = dr.abs(Float(x - cx)) / Float(dr.select(x < cx, hl, hr))
+            extra = v * (1.0 - dr.maximum(0.0, 1.0 - dr.maximum(dxf, dyf)))
+            A1 += F64(extra * y1v)
+            A2 += F64(extra * y2v)
+            Wa += F64(extra)
+            tgt = (dr.gather(m.UInt32, F.ids, q) == cid) & (v > 0)
+            T1 += F64(dr.select(tgt, y1v, 0.0))
+            T2 += F64(dr.select(tgt, y2v, 0.0))
+            Wt += dr.select(tgt, 1.0, 0.0)
+            x += 1
+        y += 1
+
+    window = Wsum + Wa
+    surr = window - Wt
+    has_surr = surr > 1e-9
+    Yb1 = Float(dr.select(has_surr, (S1 + A1 - T1) / surr, (S1 + A1) / dr.maximum(window, 1e-30)))
+    Yb2 = Float(dr.select(has_surr, (S2 + A2 - T2) / surr, (S2 + A2) / dr.maximum(window, 1e-30)))
+    Yb1 = dr.maximum(Yb1, 0.0)
+    Yb2 = dr.maximum(Yb2, 0.0)
+    s1, k1, z1, g1 = _params(Yb1, surround, luminance, chroma)
+    s2, k2, z2, g2 = _params(Yb2, surround, luminance, chroma)
+
+    # Delta E_L over the target, with the centre's viewing conditions.
+    acc = Float(0)
+    n = Int(0)
+    lane = dr.arange(m.UInt32, dr.width(c))
+    y = Int(fy0)
+    while y <= fy1:
+        x = Int(fx0)
+        while x <= fx1:
+            q = m.UInt32(y * W + x)
+            tgt = (dr.gather(m.UInt32, F.ids, q) == cid) & (dr.gather(Float, F.valid, q) > 0)
+            L1, Aa1, Bb1, C1, CL1 = _llab_at(I1, q, s1, k1, z1, g1, chroma)
+            L2, Aa2, Bb2, C2, CL2 = _llab_at(I2, q, s2, k2, z2, g2, chroma)
+            dE = llab.delta_E_L_opponent(L1, Aa1, Bb1, C1, CL1, L2, Aa2, Bb2, C2, CL2)
+            acc += dr.select(tgt, dE, 0.0)
+            if scratch is not None:
+                dr.scatter(scratch, dE, lane * max_focus + m.UInt32(n), tgt)
+            n += dr.select(tgt, 1, 0)
+            x += 1
+        y += 1
+
+    dist = dr.select(n > 0, acc / Float(n), dr.nan)
+    return dist, n, Yb1, Yb2
+
+
+def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, *,
+         pool: str = "mean", surround: str = "smooth", luminance: float = llab.L_PAPER,
+         chroma: str = "luo1996", with_background: bool = False):
+    """dist(p) for the flat pixel indices ``centres`` (Section V-B step 10).
+
+    Returns a float32 array (NaN where the target holds no valid pixel), and with
+    ``with_background`` also the two images' ``Y_b`` (percent) at each centre.
+    """
+    m = jit()
+    c = m.UInt32(np.ascontiguousarray(centres, dtype=np.uint32))
+    scratch = None
+    if pool == "median":
+        if F.max_focus > MEDIAN_MAX_FOCUS:
+            raise ValueError(
+                f"median pooling holds the whole focus per centre; focus of {F.max_focus} pixels "
+                f"exceeds {MEDIAN_MAX_FOCUS}: use pool='mean' or a smaller image"
+            )
+        scratch = dr.full(m.Float, np.inf, dr.width(c) * F.max_focus)
+    d, n, yb1, yb2 = _kernel(c, F, I1, I2, surround, luminance, chroma, scratch, F.max_focus)
+    if scratch is not None:
+        dr.eval(n, scratch, yb1, yb2)
+        vals = np.sort(scratch.numpy().reshape(-1, F.max_focus), axis=1)
+        cnt = n.numpy()
+        rows = np.arange(len(cnt))
+        lo = vals[rows, np.maximum((cnt - 1) // 2, 0)]
+        hi = vals[rows, np.maximum(cnt // 2, 0)]
+        out = np.where(cnt > 0, 0.5 * (lo + hi), np.nan).astype(np.float32)
+    else:
+        dr.eval(d, yb1, yb2)
+        out = d.numpy()
+    if with_background:
+        return out, yb1.numpy(), yb2.numpy()
+    return out

@@ -1,0 +1,1 @@
+"""Progressive Mitsuba rendering for the convergence monitor."""

@@ -1,0 +1,290 @@
+"""Loading Mitsuba scenes for the progressive renderer, and what the metric needs from them.
+
+:func:`load_scene` takes the bundled Cornell box, a scene file or a scene dict and
+returns a Mitsuba scene loaded *without mesh merging* (Mitsuba 3.7+ merges meshes that
+share a BSDF, which would fuse the walls and boxes into one shape and blind the shape-ID
+buffer). :func:`camera_fov` and :func:`white_luminance` read the viewing parameters the
+perceptual distance needs (paper Section IV-A: the apertures alpha_h, alpha_v; Section
+V-A: the reference white).
+
+References
+----------
+Albin, S., Rougeron, G., Peroche, B., Tremeau, A. (2002). Quality Image Metrics for
+Synthetic Images Based on Perceptual Color Differences. IEEE TIP 11(9), Sections IV-A
+and V-A.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+
+from .. import backend
+
+__all__ = [
+    "BUNDLED_SCENE",
+    "SceneError",
+    "ensure_variant",
+    "load_scene",
+    "camera_fov",
+    "white_luminance",
+]
+
+#: The bundled Cornell box (``scenes/cornell-box.xml``, shipped as package data).
+BUNDLED_SCENE = Path(__file__).resolve().parent.parent / "data" / "cornell-box.xml"
+
+
+class SceneError(ValueError):
+    """A scene that cannot be rendered or measured; the message names the problem and the fix."""
+
+
+def ensure_variant() -> str:
+    """Make sure a JIT RGB Mitsuba variant is active and return its name.
+
+    A variant the caller already set is kept when it is one of
+    :data:`monitor.backend.VARIANTS` (and, for LLVM, when libLLVM can run kernels);
+    otherwise :func:`monitor.backend.variant` picks ``cuda_ad_rgb`` or ``llvm_ad_rgb``.
+
+    Raises
+    ------
+    monitor.backend.BackendError
+        When neither CUDA nor a usable libLLVM is present.
+    """
+    import mitsuba as mi
+
+    current = mi.variant()
+    if current == "cuda_ad_rgb":
+        return current
+    if current == "llvm_ad_rgb":
+        err = backend.llvm_error()
+        if err is not None:
+            raise backend.BackendError(err)
+        return current
+    chosen = backend.variant()
+    mi.set_variant(chosen)
+    return chosen
+
+
+def _resolution(resolution) -> tuple[int, int] | None:
+    """``resolution`` (an int or ``(width, height)``) as a checked ``(width, height)``."""
+    if resolution is None:
+        return None
+    pair = (resolution, resolution) if np.isscalar(resolution) else tuple(resolution)
+    if len(pair) != 2 or not all(
+        isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v > 0 for v in pair
+    ):
+        raise SceneError(
+            f"resolution must be a positive int or a (width, height) pair of them, got {resolution!r}"
+        )
+    return int(pair[0]), int(pair[1])
+
+
+def _mitsuba_message(error: Exception) -> str:
+    """Mitsuba's error text without its ``[file.cpp:123]`` prefixes, on one line."""
+    text = re.sub(r"\[[\w.]+:\d+\]\s*", "", str(error))
+    return " ".join(text.split())
+
+
+def _parse(scene, config):
+    """``(parser state, description)`` of a path or dict scene."""
+    import mitsuba as mi
+
+    if scene is None or isinstance(scene, (str, os.PathLike)):
+        path = Path(BUNDLED_SCENE if scene is None else scene)
+        what = f"scene file {path}"
+        if not path.is_file():
+            raise SceneError(f"{what} does not exist; give an existing Mitsuba XML scene file")
+        parse = lambda: mi.parser.parse_file(config, str(path))  # noqa: E731
+    elif isinstance(scene, dict):
+        what = "scene dict"
+        parse = lambda: mi.parser.parse_dict(config, scene)  # noqa: E731
+    else:
+        raise SceneError(
+            f"scene must be None (the bundled Cornell box), a path, a dict or a mitsuba.Scene, "
+            f"got {type(scene).__name__}"
+        )
+    try:
+        return parse(), what
+    except RuntimeError as e:
+        raise SceneError(f"{what} did not load: {_mitsuba_message(e)}") from None
+
+
+def _check_parsed(state, what: str) -> None:
+    import mitsuba as mi
+
+    types = {node.type for node in state.nodes}
+    if mi.ObjectType.Sensor not in types:
+        raise SceneError(f"{what} has no sensor; add one (e.g. a perspective camera with an hdrfilm)")
+    if mi.ObjectType.Emitter not in types:
+        raise SceneError(f"{what} has no emitter; add a light (e.g. an area emitter on a shape)")
+
+
+def _set_film_size(state, size: tuple[int, int], what: str) -> None:
+    import mitsuba as mi
+
+    films = [node for node in state.nodes if node.type == mi.ObjectType.Film]
+    if not films:
+        raise SceneError(f"{what} has a sensor without a film; add an hdrfilm to set the resolution")
+    for node in films:
+        node.props["width"], node.props["height"] = size
+
+
+def _check_loaded(scene, what: str) -> None:
+    if not scene.sensors():
+        raise SceneError(f"{what} has no sensor; add one (e.g. a perspective camera with an hdrfilm)")
+    if not scene.emitters():
+        raise SceneError(f"{what} has no emitter; add a light (e.g. an area emitter on a shape)")
+
+
+def load_scene(scene=None, *, resolution=None):
+    """Load a scene for progressive rendering, one shape per object.
+
+    Parameters
+    ----------
+    scene : None, str, os.PathLike, dict or mitsuba.Scene
+        None for the bundled Cornell box (:data:`BUNDLED_SCENE`), a Mitsuba XML file, a
+        ``mi.load_dict``-style dict, or an already loaded scene (returned as is after the
+        checks).
+    resolution : int or (width, height), optional
+        Overrides the size of every film in the scene. Not possible for an already loaded
+        scene unless it matches.
+
+    Returns
+    -------
+    mitsuba.Scene
+        Loaded with ``merge_meshes`` off, in the variant :func:`ensure_variant` chose.
+
+    Raises
+    ------
+    SceneError
+        A file that does not exist or does not load, a dict Mitsuba rejects, no sensor,
+        no emitter, or a bad resolution.
+    """
+    import mitsuba as mi
+
+    variant = ensure_variant()
+    size = _resolution(resolution)
+    if isinstance(scene, mi.Scene):
+        _check_loaded(scene, "scene")
+        film = scene.sensors()[0].film()
+        if size is not None and tuple(film.size()) != size:
+            raise SceneError(
+                f"cannot resize an already loaded scene's film from {tuple(film.size())} to {size}; "
+                "pass the scene's path or dict instead"
+            )
+        return scene
+
+    config = mi.parser.ParserConfig(variant)
+    config.merge_meshes = False
+    state, what = _parse(scene, config)
+    _check_parsed(state, what)
+    if size is not None:
+        _set_film_size(state, size, what)
+    try:
+        mi.parser.transform_all(config, state)
+        loaded = mi.parser.instantiate(config, state)
+    except RuntimeError as e:
+        raise SceneError(f"{what} did not load: {_mitsuba_message(e)}") from None
+    if not isinstance(loaded, mi.Scene):
+        raise SceneError(f"{what} describes a {type(loaded).__name__}, not a scene; use type 'scene'")
+    _check_loaded(loaded, what)
+    return loaded
+
+
+def _sensor(scene_or_sensor):
+    import mitsuba as mi
+
+    if isinstance(scene_or_sensor, mi.Scene):
+        if not scene_or_sensor.sensors():
+            raise SceneError("scene has no sensor; add one (e.g. a perspective camera)")
+        return scene_or_sensor.sensors()[0]
+    return scene_or_sensor
+
+
+def camera_fov(scene) -> tuple[float, float]:
+    """Horizontal and vertical field of view of the scene's (first) sensor, in degrees.
+
+    The horizontal aperture is the sensor's ``x_fov``; the vertical one follows from the
+    film aspect, ``tan(fov_y / 2) = tan(fov_x / 2) * H / W`` (a pinhole with square
+    pixels).
+
+    Parameters
+    ----------
+    scene : mitsuba.Scene or mitsuba.Sensor
+
+    Returns
+    -------
+    (fov_x, fov_y) : tuple of float, degrees
+
+    References
+    ----------
+    Albin et al. (2002), Section IV-A (alpha_h and alpha_v of equation 1).
+    """
+    import mitsuba as mi
+
+    sensor = _sensor(scene)
+    params = mi.traverse(sensor)
+    if "x_fov" not in params.keys():
+        raise SceneError(
+            f"sensor {type(sensor).__name__} has no field of view (no 'x_fov' parameter); "
+            "use a perspective sensor or give the metric pixels per degree"
+        )
+    fov_x = float(np.asarray(params["x_fov"]).ravel()[0])
+    width, height = (int(v) for v in sensor.film().size())
+    fov_y = math.degrees(2 * math.atan(math.tan(math.radians(fov_x) / 2) * height / width))
+    return fov_x, fov_y
+
+
+def _emitter_rgb(emitter, uv: np.ndarray) -> np.ndarray:
+    """(n, 3) RGB radiance of ``emitter`` seen head-on at surface coordinates ``uv``."""
+    import drjit as dr
+    import mitsuba as mi
+
+    si = dr.zeros(mi.SurfaceInteraction3f, len(uv))
+    si.uv = mi.Point2f(uv[:, 0], uv[:, 1])
+    si.wi = mi.Vector3f(0, 0, 1)  # local frame: looking straight at the emitting side
+    value = emitter.eval(si)
+    return np.stack([np.asarray(value[c], dtype=np.float64) for c in range(3)], axis=-1)
+
+
+def white_luminance(scene) -> float:
+    """Luminance of the brightest emitter's radiance, in the renderer's units.
+
+    Each emitter is evaluated head-on at a 4x4 grid of surface coordinates (so a
+    textured area light counts its brightest sampled texel); the luminance is
+    Rec. 709 Y of the linear sRGB radiance (:func:`monitor.colour.luminance`). Delta
+    lights (point, spot, directional) have no radiance and count as 0.
+
+    For the bundled Cornell box the light's radiance is RGB (18.387, 13.9873, 6.75357),
+    Y = 14.40.
+
+    Raises
+    ------
+    SceneError
+        No emitter has a finite, positive radiance: pass the white luminance to the
+        metric explicitly.
+
+    References
+    ----------
+    Albin et al. (2002), Section V-A (the white the XYZ values are scaled to).
+    """
+    from ..colour import luminance
+
+    u = (np.arange(4) + 0.5) / 4
+    uv = np.stack(np.meshgrid(u, u), axis=-1).reshape(-1, 2)
+    best = 0.0
+    for emitter in scene.emitters():
+        y = luminance(_emitter_rgb(emitter, uv))
+        y = y[np.isfinite(y)]
+        if y.size:
+            best = max(best, float(y.max()))
+    if not best > 0:
+        raise SceneError(
+            f"none of the scene's {len(scene.emitters())} emitters has a positive radiance "
+            "(delta lights have none); give the white luminance explicitly"
+        )
+    return best
