@@ -256,8 +256,6 @@ def _percentiles(full, glob):
 
 def _write_outputs(out, full, adaptive, attributes) -> list[str]:
     """Write every output into a staging folder, then move them into ``out`` together."""
-    import json as _json
-
     import numpy as np
 
     from monitor.display import colour_mapped, false_grey, quadtree_overlay, write_png
@@ -278,7 +276,7 @@ def _write_outputs(out, full, adaptive, attributes) -> list[str]:
             write_png(staging / "adaptive.png", quadtree_overlay(false_grey(amap), adaptive.leaves))
             leaves = [[int(v) for v in leaf[:4]] + [_number(leaf[4])] for leaf in adaptive.leaves]
             (staging / "adaptive-leaves.json").write_text(
-                _json.dumps({"columns": ["y0", "x0", "h", "w", "value"], "leaves": leaves}) + "\n"
+                json.dumps({"columns": ["y0", "x0", "h", "w", "value"], "leaves": leaves}) + "\n"
             )
         out.mkdir(parents=True, exist_ok=True)
         written = []

@@ -6,13 +6,13 @@ folder, then ``os.replace``), so a failed write never leaves a half-written file
 
 Header attributes written by ``monitor`` (all optional):
 
-=========================  ======  ==============================================
-``monitor.fov_x``          float   horizontal field of view of the camera, degrees
-``monitor.white_luminance``float   input luminance that maps to Y = 100
-``monitor.colour_space``   str     one of ``monitor.colour.SPACES``
-``monitor.spp``            int     samples per pixel of the render
-``monitor.shape_names``    str     JSON list of shape names, indexed by ``shape_id``
-=========================  ======  ==============================================
+============================  ======  ==============================================
+``monitor.fov_x``             float   horizontal field of view of the camera, degrees
+``monitor.white_luminance``   float   input luminance that maps to Y = 100
+``monitor.colour_space``      str     one of ``monitor.colour.SPACES``
+``monitor.spp``               int     samples per pixel of the render
+``monitor.shape_names``       str     JSON list of shape names, indexed by ``shape_id``
+============================  ======  ==============================================
 
 References
 ----------
@@ -210,6 +210,8 @@ def _expand_channels(channels: dict) -> dict[str, np.ndarray]:
     first = next(iter(shapes.values()))
     if len(first) != 2 or any(s != first for s in shapes.values()):
         raise ValueError(f"every channel must have the same (H, W) shape, got {shapes}")
+    if min(first) < 1:
+        raise ValueError(f"channels must hold at least one pixel, got shape {first}")
     return out
 
 

@@ -30,6 +30,9 @@ from . import llab
 from .backend import jit
 from .field import VisualField
 
+#: Id of pixels excluded from targets and surrounds (non-finite or negative input).
+INVALID_ID = 0xFFFFFFFF
+
 #: Largest focus (pixels) the median scratch buffer accepts per centre.
 MEDIAN_MAX_FOCUS = 1 << 16
 
@@ -83,8 +86,7 @@ class DeviceField:
     br: object
     bt: object
     bb: object
-    ids: object  # UInt32 (H*W)
-    valid: object  # Float (H*W), 1 or 0
+    ids: object  # UInt32 (H*W); INVALID_ID where a pixel is not valid
     V0: object | None  # prefix sums of valid (None when every pixel is valid)
     V1: object | None
     max_focus: int
@@ -94,8 +96,10 @@ def upload_field(field: VisualField, ids: np.ndarray | None, valid: np.ndarray) 
     m = jit()
     h, w = field.height, field.width
     i32 = lambda a: m.Int32(np.ascontiguousarray(a, dtype=np.int32))  # noqa: E731
-    if ids is None:
-        ids = np.zeros((h, w), dtype=np.uint32)
+    ids = np.zeros((h, w), dtype=np.uint32) if ids is None else np.asarray(ids, dtype=np.uint32)
+    if (ids == INVALID_ID).any():
+        raise ValueError(f"shape id {INVALID_ID} is reserved for invalid pixels")
+    ids = np.where(valid, ids, np.uint32(INVALID_ID))
     V0 = V1 = None
     if not valid.all():
         p0, p1 = _row_prefix(valid.astype(np.float64))
@@ -104,8 +108,7 @@ def upload_field(field: VisualField, ids: np.ndarray | None, valid: np.ndarray) 
     fy = np.minimum(field.focus_y[0] + field.focus_y[1] + 1, h)
     return DeviceField(
         w, h, *(i32(a) for a in (*field.focus_x, *field.focus_y, *field.background_x, *field.background_y)),
-        ids=m.UInt32(np.ascontiguousarray(ids, dtype=np.uint32).ravel()),
-        valid=m.Float(valid.astype(np.float32).ravel()), V0=V0, V1=V1,
+        ids=m.UInt32(np.ascontiguousarray(ids, dtype=np.uint32).ravel()), V0=V0, V1=V1,
         max_focus=int(fx.max()) * int(fy.max()),
     )
 
@@ -137,7 +140,9 @@ def _kernel(centres, F: DeviceField, I1: DeviceImage, I2: DeviceImage, surround,
     c = Int(centres)
     cy = c // W
     cx = c - cy * W
+    # An invalid centre matches no pixel: its target is empty and dist is NaN.
     cid = dr.gather(m.UInt32, F.ids, m.UInt32(c))
+    cid = dr.select(cid == INVALID_ID, INVALID_ID - 1, cid)
 
     bl = dr.gather(Int, F.bl, cx)
     br = dr.gather(Int, F.br, cx)
@@ -188,33 +193,35 @@ def _kernel(centres, F: DeviceField, I1: DeviceImage, I2: DeviceImage, surround,
     fx1 = dr.minimum(cx + dr.gather(Int, F.fr, cx), W - 1)
     fy0 = dr.maximum(cy - dr.gather(Int, F.ft, cy), 0)
     fy1 = dr.minimum(cy + dr.gather(Int, F.fb, cy), H - 1)
-    T1 = F64(0)
-    T2 = F64(0)
-    Wt = F64(0)
-    A1 = F64(0)
-    A2 = F64(0)
-    Wa = F64(0)
+    # Float32 is enough over a focus of at most a few thousand pixels.
+    T1 = Float(0)
+    T2 = Float(0)
+    Wt = Float(0)
+    A1 = Float(0)
+    A2 = Float(0)
+    Wa = Float(0)
     y = Int(fy0)
     while y <= fy1:
         dyf = dr.abs(Float(y - cy)) / Float(dr.select(y < cy, ht, hb))
         x = Int(fx0)
         while x <= fx1:
             q = m.UInt32(y * W + x)
-            v = dr.gather(Float, F.valid, q)
+            qid = dr.gather(m.UInt32, F.ids, q)
             y1v = dr.gather(Float, I1.Y, q)
             y2v = dr.gather(Float, I2.Y, q)
             dxf = dr.abs(Float(x - cx)) / Float(dr.select(x < cx, hl, hr))
-            extra = v * (1.0 - dr.maximum(0.0, 1.0 - dr.maximum(dxf, dyf)))
-            A1 += F64(extra * y1v)
-            A2 += F64(extra * y2v)
-            Wa += F64(extra)
-            tgt = (dr.gather(m.UInt32, F.ids, q) == cid) & (v > 0)
-            T1 += F64(dr.select(tgt, y1v, 0.0))
-            T2 += F64(dr.select(tgt, y2v, 0.0))
+            extra = dr.select(qid == INVALID_ID, 0.0, dr.minimum(dr.maximum(dxf, dyf), 1.0))
+            A1 += extra * y1v
+            A2 += extra * y2v
+            Wa += extra
+            tgt = qid == cid
+            T1 += dr.select(tgt, y1v, 0.0)
+            T2 += dr.select(tgt, y2v, 0.0)
             Wt += dr.select(tgt, 1.0, 0.0)
             x += 1
         y += 1
 
+    T1, T2, Wt, A1, A2, Wa = (F64(v) for v in (T1, T2, Wt, A1, A2, Wa))
     window = Wsum + Wa
     surr = window - Wt
     has_surr = surr > 1e-9
@@ -234,7 +241,7 @@ def _kernel(centres, F: DeviceField, I1: DeviceImage, I2: DeviceImage, surround,
         x = Int(fx0)
         while x <= fx1:
             q = m.UInt32(y * W + x)
-            tgt = (dr.gather(m.UInt32, F.ids, q) == cid) & (dr.gather(Float, F.valid, q) > 0)
+            tgt = dr.gather(m.UInt32, F.ids, q) == cid
             L1, Aa1, Bb1, C1, CL1 = _llab_at(I1, q, s1, k1, z1, g1, chroma)
             L2, Aa2, Bb2, C2, CL2 = _llab_at(I2, q, s2, k2, z2, g2, chroma)
             dE = llab.delta_E_L_opponent(L1, Aa1, Bb1, C1, CL1, L2, Aa2, Bb2, C2, CL2)

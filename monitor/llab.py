@@ -180,15 +180,17 @@ def delta_E_L(llab1: LLAB, llab2: LLAB) -> np.ndarray:
 def delta_E_L_opponent(L1, A1, B1, C1, CL1, L2, A2, B2, C2, CL2):
     """Equation (2) without hue angles (for kernels).
 
-    ``dH^2 = 4 C_L1 C_L2 sin^2(dh/2) = 2 C_L1 C_L2 (1 - cos dh)`` with
-    ``cos dh = (A1 A2 + B1 B2) / (C1 C2)``; where either chroma is 0 the hue
-    difference is taken as 0 (so is C_L1 C_L2 up to the clamp).
+    ``dH^2 = 4 C_L1 C_L2 sin^2(dh/2) = C_L1 C_L2 |u1 - u2|^2`` with ``u = (A, B) / C``
+    the unit hue vectors (the chord of the hue circle: no atan2, and no
+    cancellation in ``1 - cos dh`` for nearly equal hues). Where a chroma C is 0
+    its hue is undefined and ``C_L`` is 0 up to the clamp, so ``dH`` is 0.
     """
     xp = _ops(L1)
-    cc = C1 * C2
-    cos_dh = xp.select(cc > 0.0, (A1 * A2 + B1 * B2) / xp.maximum(cc, 1e-30), 1.0)
-    cos_dh = xp.minimum(xp.maximum(cos_dh, -1.0), 1.0)
+    i1 = xp.select(C1 > 0.0, 1.0 / xp.maximum(C1, 1e-30), 0.0)
+    i2 = xp.select(C2 > 0.0, 1.0 / xp.maximum(C2, 1e-30), 0.0)
+    du = A1 * i1 - A2 * i2
+    dv = B1 * i1 - B2 * i2
+    chord2 = xp.select((C1 > 0.0) & (C2 > 0.0), du * du + dv * dv, 0.0)
     dL = L2 - L1
     dC = CL2 - CL1
-    dH2 = 2.0 * CL1 * CL2 * (1.0 - cos_dh)
-    return xp.sqrt(dL * dL + dC * dC + xp.maximum(dH2, 0.0))
+    return xp.sqrt(dL * dL + dC * dC + xp.maximum(CL1 * CL2 * chord2, 0.0))

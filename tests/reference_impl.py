@@ -36,6 +36,8 @@ def dist_at(y, x, xyz1, xyz2, ids, fld, valid, *, pool="mean", surround="smooth"
     ft, fb = fld.focus_y[0][y], fld.focus_y[1][y]
     bl, br = fld.background_x[0][x], fld.background_x[1][x]
     bt, bb = fld.background_y[0][y], fld.background_y[1][y]
+    if not valid[y, x]:
+        return float("nan")  # an invalid centre has no target
     target = []
     sums = [0.0, 0.0]
     wsum = 0.0

@@ -178,6 +178,7 @@ def test_write_exr_rejects_bad_input(tmp_path):
         ({}, None, r"non-empty dict"),
         ({"RGB": z}, None, r"'RGB' must have shape \(H, W, 3\), got \(2, 3\)"),
         ({"R": z, "G": np.zeros((3, 3), np.float32)}, None, r"same \(H, W\) shape"),
+        ({"R": np.zeros((0, 3), np.float32)}, None, r"at least one pixel, got shape \(0, 3\)"),
         ({"R": z.astype(bool)}, None, r"dtype bool; EXR stores"),
         ({"R": np.full((2, 3), -1)}, None, r"outside \[0, 2\*\*32 - 1\]"),
         ({"R": z}, {"monitor.names": ["a"]}, r"type list; header attributes must be float, int or str"),

@@ -1,1 +1,39 @@
-"""Progressive Mitsuba rendering for the convergence monitor."""
+"""Progressive Mitsuba rendering for the convergence monitor.
+
+- :mod:`.scene`: :func:`load_scene` (bundled Cornell box, files, dicts; no mesh
+  merging), :func:`camera_fov`, :func:`white_luminance`.
+- :mod:`.ids`: :func:`shape_ids`, the exact primary-ray shape-ID buffer.
+- :mod:`.progressive`: :class:`ProgressiveRenderer`, passes with per-pixel budgets,
+  split half buffers, bit-identical resume.
+- :mod:`.checkpoint`: atomic :func:`save_checkpoint` / :func:`load_checkpoint`.
+"""
+
+from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from .ids import BACKGROUND, shape_ids
+from .progressive import MAX_WAVEFRONT, PassRecord, ProgressiveRenderer, pass_seed
+from .scene import (
+    BUNDLED_SCENE,
+    SceneError,
+    camera_fov,
+    ensure_variant,
+    load_scene,
+    white_luminance,
+)
+
+__all__ = [
+    "BACKGROUND",
+    "BUNDLED_SCENE",
+    "MAX_WAVEFRONT",
+    "CheckpointError",
+    "PassRecord",
+    "ProgressiveRenderer",
+    "SceneError",
+    "camera_fov",
+    "ensure_variant",
+    "load_checkpoint",
+    "load_scene",
+    "pass_seed",
+    "save_checkpoint",
+    "shape_ids",
+    "white_luminance",
+]

@@ -107,7 +107,7 @@ def _centre_hits(scene, sensor):
     x, y = index % width, index // width
     position = mi.Point2f((mi.Float(x) + 0.5) / width, (mi.Float(y) + 0.5) / height)
     ray, _ = sensor.sample_ray(sensor.shutter_open(), 0.5, position, mi.Point2f(0.5, 0.5))
-    hit = scene.ray_intersect_preliminary(ray, coherent=True)
+    hit = scene.ray_intersect_preliminary(ray, coherent=False)
     registry = dr.reinterpret_array(mi.UInt32, hit.shape)
     dr.eval(registry, hit.prim_index, hit.t)
     valid = np.asarray(hit.is_valid(), dtype=bool)

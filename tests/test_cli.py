@@ -1,0 +1,248 @@
+"""The ``monitor`` command line, end to end on small EXR pairs written here."""
+
+import csv
+import json
+import re
+
+import numpy as np
+import OpenEXR
+import pytest
+from PIL import Image
+
+from monitor import cli
+from monitor.cli import main
+from monitor.io import read_dist, write_exr
+
+H = W = 32
+FOV = 40.0
+ATTRS = {"monitor.fov_x": FOV, "monitor.white_luminance": 1.0, "monitor.colour_space": "srgb-linear"}
+
+
+def _pair(seed=0, noise=0.04):
+    """A flat two-object scene and a noisy copy of it (dist spans the paper's thresholds)."""
+    ref = np.full((H, W, 3), 0.4, np.float32)
+    ref[:, W // 2 :] = (0.1, 0.6, 0.2)
+    ids = np.zeros((H, W), np.uint32)
+    ids[:, W // 2 :] = 1
+    rng = np.random.default_rng(seed)
+    test = (ref * (1 + noise * rng.standard_normal((H, W, 3)))).astype(np.float32)
+    return ref, test, ids
+
+
+@pytest.fixture
+def files(tmp_path):
+    ref, test, ids = _pair()
+    r = write_exr(tmp_path / "ref.exr", {"RGB": ref, "shape_id": ids}, attributes=ATTRS)
+    t = write_exr(tmp_path / "test.exr", {"RGB": test, "shape_id": ids}, attributes=ATTRS)
+    return str(r), str(t)
+
+
+def _error(capture, argv, match):
+    """Run ``argv``; it must fail with status 2 and one ``monitor: error:`` line only.
+
+    ``capture`` is pytest's capsys or capfd (the latter also sees C-level output).
+    """
+    capture.readouterr()
+    assert main(argv) == 2
+    out, err = capture.readouterr()
+    assert out == ""
+    assert err.endswith("\n") and err.count("\n") == 1, err
+    assert err.startswith("monitor: error: ")
+    assert re.search(match, err), err
+    return err
+
+
+# --------------------------------------------------------------------------- success
+
+
+def test_json_output_parses_and_matches_the_python_api(files, capsys):
+    from monitor.distance import adaptive_map, distance_map, global_distance
+
+    ref_path, test_path = files
+    assert main(["compare", ref_path, test_path, "--full", "--adaptive", "--json"]) == 0
+    out, err = capsys.readouterr()
+    assert err == ""  # no progress bar in --json mode without --progress
+    assert out.count("\n") == 1
+    summary = json.loads(out)
+    assert set(summary) >= {
+        "mean", "stderr", "n", "seed", "full_mean", "percentiles", "adaptive_mean",
+        "adaptive_leaves", "invalid", "seconds", "params",
+    }
+    assert set(summary["percentiles"]) == {"p50", "p90", "p95", "p99"}
+    assert set(summary["seconds"]) >= {"global", "full", "adaptive", "total"}
+
+    ref, test, ids = _pair()
+    kw = dict(ids=ids, fov_x=FOV, white_luminance=1.0)
+    g = global_distance(ref, test, n=2000, seed=0, **kw)
+    assert summary["mean"] == pytest.approx(g.mean, rel=1e-12)
+    assert summary["stderr"] == pytest.approx(g.stderr, rel=1e-12)
+    assert (summary["n"], summary["seed"], summary["invalid"]) == (2000, 0, 0)
+    full = distance_map(ref, test, **kw)
+    assert summary["full_mean"] == pytest.approx(float(np.nanmean(full.map)), rel=1e-6)
+    assert summary["percentiles"]["p90"] == pytest.approx(np.percentile(full.map, 90), rel=1e-6)
+    a = adaptive_map(ref, test, seed=0, **kw)
+    assert summary["adaptive_leaves"] == len(a.leaves)
+    assert summary["adaptive_mean"] == pytest.approx(a.mean, rel=1e-12)
+    p = summary["params"]
+    assert (p["fov_x"], p["white_luminance"], p["colour_space"]) == (FOV, 1.0, "srgb-linear")
+    assert (p["pool"], p["surround"], p["chroma"], p["luminance"]) == ("mean", "smooth", "luo1996", 6.83e5)
+    assert p["ids"] == f"{ref_path}:shape_id" and p["samples"] == 2000
+
+
+def test_out_writes_every_file_consistently(files, tmp_path, capsys):
+    out_dir = tmp_path / "result"
+    argv = ["compare", *files, "--adaptive", "--out", str(out_dir), "--json"]
+    assert main(argv) == 0
+    summary = json.loads(capsys.readouterr().out)
+    names = {"distance.exr", "distance.png", "distance-colour.png", "distance.dist",
+             "adaptive.exr", "adaptive.png", "adaptive-leaves.json"}
+    assert {p.name for p in out_dir.iterdir()} == names
+    assert sorted(summary["outputs"]) == sorted(str(out_dir / n) for n in names)
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []  # staging removed
+
+    dmap = read_dist(out_dir / "distance.dist", (H, W))
+    with OpenEXR.File(str(out_dir / "distance.exr"), separate_channels=True) as f:
+        np.testing.assert_array_equal(f.channels()["distance"].pixels, dmap)
+        assert json.loads(f.header()["monitor.params"])["fov_x"] == FOV
+    assert summary["full_mean"] == pytest.approx(float(np.nanmean(dmap)), rel=1e-6)
+    with Image.open(out_dir / "distance.png") as im:
+        grey = np.asarray(im)
+    assert grey.shape == (H, W)
+    # the paper's rule, checked on the written map: black below 2.5, white above 6
+    assert ((dmap < 2.5).any() and (dmap > 6).any())
+    np.testing.assert_array_equal(grey[dmap < 2.5], 0)
+    np.testing.assert_array_equal(grey[dmap > 6.0], 255)
+    with Image.open(out_dir / "distance-colour.png") as im:
+        assert im.size == (W, H) and im.mode == "RGB"
+    with Image.open(out_dir / "adaptive.png") as im:
+        assert im.size == (W, H) and im.mode == "RGB"
+    leaves = json.loads((out_dir / "adaptive-leaves.json").read_text())["leaves"]
+    assert len(leaves) == summary["adaptive_leaves"]
+    assert sum(h * w for _, _, h, w, _ in leaves) == H * W
+
+
+def test_csv_appends_rows_with_one_header(files, tmp_path, capsys):
+    table = tmp_path / "runs.csv"
+    for seed in (0, 1):
+        assert main(["compare", *files, "--csv", str(table), "--seed", str(seed), "--json"]) == 0
+    means = [json.loads(line)["mean"] for line in capsys.readouterr().out.splitlines()]
+    with open(table, newline="") as f:
+        rows = list(csv.reader(f))
+    assert rows[0] == list(cli.CSV_COLUMNS) and len(rows) == 3
+    col = rows[0].index("mean")
+    assert [float(r[col]) for r in rows[1:]] == pytest.approx(means, rel=1e-12)
+    assert [r[rows[0].index("seed")] for r in rows[1:]] == ["0", "1"]
+    assert json.loads(rows[2][rows[0].index("params")])["seed"] == 1
+
+
+def test_human_summary_and_progress_bar(files, capsys):
+    assert main(["compare", *files, "--full", "--progress"]) == 0
+    out, err = capsys.readouterr()
+    assert out.startswith("global distance ") and "full-map mean" in out
+    assert err.endswith(f"100% ({H * W}/{H * W})\n")
+
+
+def test_flags_override_the_file_attributes(files, tmp_path, capsys):
+    ids = np.zeros((H, W), np.int64)
+    np.save(tmp_path / "ids.npy", ids)
+    argv = ["compare", *files, "--fov-x", "30", "--white-luminance", "2", "--pool", "median",
+            "--ids", str(tmp_path / "ids.npy"), "--samples", "100", "--json"]
+    assert main(argv) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert (s["params"]["fov_x"], s["params"]["white_luminance"], s["params"]["pool"]) == (30.0, 2.0, "median")
+    assert s["params"]["ids"] == str(tmp_path / "ids.npy") and s["n"] == 100
+    assert main(["compare", *files, "--ppd", "10", "--json"]) == 0
+    p = json.loads(capsys.readouterr().out)["params"]
+    assert p["ppd"] == 10.0 and "fov_x" not in p
+
+
+def test_files_without_ids_compare_whole_focus(tmp_path, capsys):
+    ref, test, _ = _pair()
+    r = write_exr(tmp_path / "r.exr", {"RGB": ref}, attributes=ATTRS)
+    t = write_exr(tmp_path / "t.exr", {"RGB": test}, attributes=ATTRS)
+    assert main(["compare", str(r), str(t), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["params"]["ids"] is None
+
+
+def test_help_version_and_constants(capsys):
+    assert main(["--help"]) == 0
+    assert "compare" in capsys.readouterr().out
+    assert main(["--version"]) == 0
+    import monitor
+
+    assert capsys.readouterr().out.strip() == f"monitor {monitor.__version__}"
+    assert main([]) == 2
+    from monitor import colour, distance
+
+    assert cli.COLOUR_SPACES == colour.SPACES
+    assert cli.PERCENTILES == distance.PERCENTILES
+
+
+# --------------------------------------------------------------------------- errors
+
+
+def test_missing_truncated_and_non_exr_files(files, tmp_path, capfd):
+    ref_path, test_path = files
+    _error(capfd, ["compare", str(tmp_path / "gone.exr"), test_path], r"gone\.exr: no such EXR file")
+    data = open(test_path, "rb").read()
+    (tmp_path / "cut.exr").write_bytes(data[: len(data) // 2])
+    capfd.readouterr()
+    assert main(["compare", ref_path, str(tmp_path / "cut.exr")]) == 2
+    out, err = capfd.readouterr()  # fd level: OpenEXR's own messages must not leak
+    assert out == "" and err.count("\n") == 1 and "cut.exr is truncated or corrupt" in err
+    (tmp_path / "text.exr").write_text("not an image")
+    _error(capfd, ["compare", ref_path, str(tmp_path / "text.exr")], r"text\.exr is not an OpenEXR file")
+
+
+def test_missing_viewing_and_white(tmp_path, capsys):
+    ref, test, _ = _pair()
+    bare_r = write_exr(tmp_path / "r.exr", {"RGB": ref})
+    bare_t = write_exr(tmp_path / "t.exr", {"RGB": test})
+    args = ["compare", str(bare_r), str(bare_t)]
+    _error(capsys, args, r"no field of view: .*r\.exr has no monitor\.fov_x attribute; pass --fov-x DEG or --ppd N")
+    _error(capsys, args + ["--fov-x", "40"], r"no white luminance: .* pass --white-luminance")
+    assert main(args + ["--fov-x", "40", "--white-luminance", "1", "--json"]) == 0
+    capsys.readouterr()
+
+
+def test_disagreeing_attributes(tmp_path, capsys):
+    ref, test, _ = _pair()
+    r = write_exr(tmp_path / "r.exr", {"RGB": ref}, attributes=ATTRS)
+    t = write_exr(tmp_path / "t.exr", {"RGB": test}, attributes={**ATTRS, "monitor.fov_x": 45.0})
+    _error(capsys, ["compare", str(r), str(t)], r"disagree on monitor\.fov_x \(40\.0 vs 45\.0\); pass --fov-x")
+    assert main(["compare", str(r), str(t), "--fov-x", "40", "--json"]) == 0
+    capsys.readouterr()
+
+
+def test_core_errors_leave_existing_outputs_alone(files, tmp_path, capsys):
+    ref_path, _ = files
+    small = write_exr(tmp_path / "small.exr", {"RGB": np.ones((16, 16, 3), np.float32)}, attributes=ATTRS)
+    out_dir = tmp_path / "out"
+    out_dir.mkdir()
+    (out_dir / "distance.png").write_bytes(b"old")
+    _error(capsys, ["compare", ref_path, str(small), "--out", str(out_dir)],
+           r"same shape, got \(32, 32, 3\) and \(16, 16, 3\)")
+    assert [p.name for p in out_dir.iterdir()] == ["distance.png"]
+    assert (out_dir / "distance.png").read_bytes() == b"old"
+
+    bad_space = write_exr(tmp_path / "xyz.exr", {"RGB": np.ones((H, W, 3), np.float32)},
+                          attributes={**ATTRS, "monitor.colour_space": "adobe"})
+    _error(capsys, ["compare", str(bad_space), str(bad_space)], r"colour_space must be one of")
+
+
+def test_bad_ids_file(files, tmp_path, capsys):
+    np.save(tmp_path / "ids.npy", np.zeros((8, 8), np.int32))
+    _error(capsys, ["compare", *files, "--ids", str(tmp_path / "ids.npy")],
+           r"ids must have the image's shape \(32, 32\), got \(8, 8\)")
+
+
+def test_usage_errors_are_one_line(files, tmp_path, capsys):
+    _error(capsys, ["compare", *files, "--samples", "0"], r"argument --samples: must be positive, got 0")
+    _error(capsys, ["compare", *files, "--fov-x", "40", "--ppd", "10"], r"not allowed with argument")
+    _error(capsys, ["compare", *files, "--alpha", "80"], r"--alpha: only used with --adaptive")
+    _error(capsys, ["compare", *files, "--pool", "max"], r"invalid choice: 'max'")
+    table = tmp_path / "other.csv"
+    table.write_text("a,b\n1,2\n")
+    _error(capsys, ["compare", *files, "--csv", str(table), "--out", str(tmp_path / "o")],
+           r"other\.csv has columns a,b, not monitor's")
+    assert table.read_text() == "a,b\n1,2\n" and not (tmp_path / "o").exists()

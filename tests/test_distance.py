@@ -1,0 +1,130 @@
+"""The distance kernel against the plain loop, the three outputs, and bad input."""
+
+import numpy as np
+import pytest
+
+import reference_impl as R
+from conftest import segmented_pair
+from monitor import colour
+from monitor.distance import Comparison, distance_map, global_distance
+
+pytestmark = pytest.mark.usefixtures("jit_backend")
+
+
+def _reference(a, b, ids, cmp, **kw):
+    valid = np.isfinite(a).all(-1) & np.isfinite(b).all(-1) & (a >= 0).all(-1) & (b >= 0).all(-1)
+    clean = lambda x: np.where(valid[..., None], x, 0.0)  # noqa: E731
+    x1 = colour.to_xyz(clean(a), white_luminance=1.0)
+    x2 = colour.to_xyz(clean(b), white_luminance=1.0)
+    return R.full_map(x1, x2, ids if ids is not None else np.zeros(a.shape[:2], int), cmp.field, valid, **kw)
+
+
+@pytest.mark.parametrize(
+    "opts",
+    [
+        dict(fov_x=20.0),
+        dict(fov_x=20.0, pool="median"),
+        dict(fov_x=20.0, surround="table", chroma="fairchild2013"),
+        dict(ppd=1.5),
+        dict(fov_x=35.0, luminance=250.0),
+    ],
+)
+def test_kernel_matches_plain_loop(opts):
+    a, b, ids = segmented_pair()
+    cmp = Comparison(a, b, ids=ids, white_luminance=1.0, **opts)
+    fast = cmp.full_map().map
+    kw = {k: v for k, v in opts.items() if k in ("pool", "surround", "chroma")}
+    if "luminance" in opts:
+        kw["L"] = opts["luminance"]
+    slow = _reference(a, b, ids, cmp, **kw)
+    assert np.nanmean(fast) == pytest.approx(np.nanmean(slow), rel=1e-5)
+    np.testing.assert_allclose(fast, slow, rtol=2e-4, atol=1e-4)
+
+
+def test_kernel_without_ids_and_with_invalid_pixels():
+    a, b, ids = segmented_pair(seed=5)
+    a[3, 4] = np.nan
+    b[10, 10:14] = -1.0
+    a[0, 0, 1] = np.inf
+    cmp = Comparison(a, b, fov_x=20.0, white_luminance=1.0)
+    assert cmp.invalid == 6
+    fast = cmp.full_map()
+    slow = _reference(a, b, None, cmp)
+    assert np.isnan(fast.map[3, 4]) and np.isnan(fast.map[10, 12])
+    assert fast.undefined == 6
+    assert fast.mean == pytest.approx(np.nanmean(slow), rel=1e-5)
+
+
+def test_identical_images_have_zero_distance():
+    a, _, ids = segmented_pair()
+    d = distance_map(a, a.copy(), ids=ids, fov_x=30.0, white_luminance=1.0)
+    assert np.nanmax(np.abs(d.map)) < 1e-3
+
+
+def test_all_black_pair_is_finite():
+    z = np.zeros((16, 16, 3))
+    d = distance_map(z, z, fov_x=30.0, white_luminance=1.0)
+    assert np.isfinite(d.map).all() and d.mean == 0.0
+
+
+def test_global_distance_is_seeded_and_close_to_full_mean():
+    a, b, ids = segmented_pair(h=40, w=48, seed=1)
+    cmp = Comparison(a, b, ids=ids, fov_x=25.0, white_luminance=1.0)
+    g1 = cmp.global_distance(n=500, seed=7)
+    g2 = cmp.global_distance(n=500, seed=7)
+    assert g1.mean == g2.mean and (g1.centres == g2.centres).all()
+    full = cmp.full_map()
+    # The sampled values are exactly the full map's values at the centres.
+    np.testing.assert_allclose(g1.values, full.map.ravel()[g1.centres], rtol=1e-6)
+    assert abs(g1.mean - full.mean) < 4 * g1.stderr
+    assert g1.params["n"] == 500 and g1.params["seed"] == 7 and g1.params["fov_x"] == 25.0
+
+
+def test_functional_api_and_params():
+    a, b, ids = segmented_pair()
+    g = global_distance(a, b, ids=ids, fov_x=20.0, white_luminance=1.0, n=100, seed=3)
+    assert g.n == 100 and g.params["colour_space"] == "srgb-linear"
+    d = g.to_dict()
+    assert "centres" not in d and d["mean"] == g.mean
+
+
+def test_progress_callback_reaches_total():
+    a, b, ids = segmented_pair()
+    calls = []
+    Comparison(a, b, ids=ids, fov_x=20.0, white_luminance=1.0).full_map(progress=lambda d, t: calls.append((d, t)))
+    assert calls[-1] == (a.shape[0] * a.shape[1],) * 2
+
+
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        (dict(test=np.zeros((8, 9, 3))), r"reference and test must have the same shape, got \(8, 8, 3\) and \(8, 9, 3\)"),
+        (dict(test=np.zeros((8, 8, 4)), reference=np.zeros((8, 8, 4))), r"must be an \(H, W, 3\) image"),
+        (dict(ids=np.zeros((8, 7), int)), r"ids must have the image's shape \(8, 8\), got \(8, 7\)"),
+        (dict(ids=np.full((8, 8), 0.5)), "ids must be non-negative whole numbers"),
+        (dict(white_luminance=None), "white_luminance is required"),
+        (dict(white_luminance=0.0), "white_luminance must be a finite positive"),
+        (dict(fov_x=None), "give exactly one of fov_x"),
+        (dict(ppd=10.0), "give exactly one of fov_x"),
+        (dict(fov_x=200.0), r"fov_x must lie in \(0, 180\)"),
+        (dict(colour_space="rec2020"), "colour_space must be one of"),
+        (dict(pool="max"), "pool must be one of"),
+        (dict(luminance=-1.0), "luminance must be a positive"),
+    ],
+)
+def test_bad_input(kwargs, match):
+    base = dict(reference=np.zeros((8, 8, 3)), test=np.zeros((8, 8, 3)), fov_x=30.0, white_luminance=1.0)
+    base.update(kwargs)
+    ref, tst = base.pop("reference"), base.pop("test")
+    with pytest.raises(ValueError, match=match):
+        Comparison(ref, tst, **base)
+
+
+def test_bad_queries():
+    cmp = Comparison(np.zeros((8, 8, 3)), np.zeros((8, 8, 3)), fov_x=30.0, white_luminance=1.0)
+    with pytest.raises(ValueError, match="n must be a positive"):
+        cmp.global_distance(n=0)
+    with pytest.raises(ValueError, match=r"centres must be flat pixel indices in \[0, 64\)"):
+        cmp.dist([64])
+    with pytest.raises(ValueError, match="alpha must be a percentage"):
+        cmp.adaptive_map(alpha=120)
