@@ -75,16 +75,18 @@ come from prefix sums in float64, taken along rows then columns: because the win
 row bounds depend only on y and its column bounds only on x, this is the summed-area
 table factored into two 1-D passes (the same rectangle sums, each O(1), with prefix
 totals of one row or one window-wide column instead of the whole image, so less
-cancellation). Colours are first shifted by the reference's mean. The eigenvectors come
-from one batched ``np.linalg.eigh``; the window maximum of d_Fish from a sparse table
-(doubling), separable by rows then columns.
+cancellation). Colours are first shifted by the reference's mean. The principal axis
+comes from a closed-form 3x3 symmetric eigen-solve, with ``np.linalg.eigh`` for the
+few ill-conditioned windows (see ``_eig3``); the window maximum of d_Fish from a sparse
+table (doubling), separable by rows then columns.
 
 References
 ----------
 Albin, S., Rougeron, G., Peroche, B., Tremeau, A. (2002). Quality Image Metrics for
 Synthetic Images Based on Perceptual Color Differences. IEEE TIP 11(9), Section V-C
 (definitions) and Section VI-B-1 (Figures 9 and 10). Project readings:
-shared/notes/reading-the-paper.md, section 11.
+shared/notes/reading-the-paper.md, section 11. Smith, O. K. (1961). Eigenvalues of a
+symmetric 3 x 3 matrix. Commun. ACM 4(4), 168.
 """
 
 from __future__ import annotations
@@ -200,9 +202,10 @@ class _Window:
             left, right, top, bottom = _check_extents(extents, H, W)
             y, x = np.arange(H), np.arange(W)
             bounds = (y - top, y + bottom, x - left, x + right)
+            names = ("left", "right", "top", "bottom")
             params = {
                 "window": None,
-                "extents": {k: v.tolist() for k, v in zip(("left", "right", "top", "bottom"), (left, right, top, bottom))},
+                "extents": {k: v.tolist() for k, v in zip(names, (left, right, top, bottom))},
             }
         else:
             n = DEFAULT_WINDOW if window is None else window
@@ -380,11 +383,58 @@ class KLT(NamedTuple):
     eigenvalues: np.ndarray  #: (H, W, 3) covariance eigenvalues, largest first, >= 0
 
 
+def _eig3(C: np.ndarray, floor: np.ndarray, rtol: float = 1e-4):
+    """Eigenvalues (largest first) and principal unit eigenvector of symmetric (..., 3, 3) C.
+
+    Closed form: the largest eigenvalue by the trigonometric solution of the
+    characteristic cubic (Smith 1961), its eigenvector as the largest cross product of
+    two rows of C - lambda I (a column of the adjugate), the eigenvalue refined by the
+    Rayleigh quotient, the other two from the deflated matrix. Where that cross product
+    is under ``rtol`` of |C|^2 (the top eigenvalue nearly double, or C isotropic) the
+    vector is ill-conditioned and ``np.linalg.eigh`` is used for those windows only.
+    """
+    a, b, c = C[..., 0, 0], C[..., 1, 1], C[..., 2, 2]
+    d, e, f = C[..., 0, 1], C[..., 1, 2], C[..., 0, 2]
+    q = (a + b + c) / 3.0
+    aq, bq, cq = a - q, b - q, c - q
+    p = np.sqrt((aq * aq + bq * bq + cq * cq + 2.0 * (d * d + e * e + f * f)) / 6.0)
+    det = aq * (bq * cq - e * e) - d * (d * cq - e * f) + f * (d * e - bq * f)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        r = np.where(p > 0, np.clip(det / (2.0 * p**3), -1.0, 1.0), 1.0)
+    lam1 = q + 2.0 * p * np.cos(np.arccos(r) / 3.0)
+    A, B, Cc = a - lam1, b - lam1, c - lam1
+    crosses = (
+        (d * e - f * B, f * d - A * e, A * B - d * d),
+        (d * Cc - f * e, f * f - A * Cc, A * e - d * f),
+        (B * Cc - e * e, e * f - d * Cc, d * e - B * f),
+    )
+    v, best = np.array(crosses[0]), sum(u * u for u in crosses[0])
+    for x in crosses[1:]:
+        n2 = sum(u * u for u in x)
+        v, best = np.where(n2 > best, np.array(x), v), np.maximum(n2, best)
+    v = np.moveaxis(v, 0, -1)
+    nb = np.sqrt(best)
+    bad = (nb <= rtol * (a * a + b * b + c * c + 2.0 * (d * d + e * e + f * f))) & (lam1 > floor)
+    v = v / np.where(nb > 0, nb, 1.0)[..., None]
+    v0, v1, v2 = v[..., 0], v[..., 1], v[..., 2]
+    lam1 = a * v0 * v0 + b * v1 * v1 + c * v2 * v2 + 2.0 * (d * v0 * v1 + e * v1 * v2 + f * v0 * v2)
+    a2, b2, c2 = a - lam1 * v0 * v0, b - lam1 * v1 * v1, c - lam1 * v2 * v2
+    d2, e2, f2 = d - lam1 * v0 * v1, e - lam1 * v1 * v2, f - lam1 * v0 * v2
+    T = a2 + b2 + c2  # lambda2 + lambda3
+    E2 = a2 * b2 - d2 * d2 + b2 * c2 - e2 * e2 + a2 * c2 - f2 * f2  # lambda2 lambda3
+    lam2 = 0.5 * (T + np.sqrt(np.maximum(T * T - 4.0 * E2, 0.0)))
+    lam3 = np.where(lam2 > 0, E2 / np.where(lam2 > 0, lam2, 1.0), 0.0)
+    lam = np.stack([lam1, lam2, lam3], axis=-1)
+    hard = np.nonzero(bad)
+    if hard[0].size:
+        w, V = np.linalg.eigh(C[hard])
+        lam[hard], v[hard] = w[..., ::-1], V[..., :, 2]
+    return lam, v
+
+
 def _klt(st: _Image) -> KLT:
-    w, v = np.linalg.eigh(st.cov)  # ascending eigenvalues, batched over (H, W)
-    lam = w[..., ::-1]
+    lam, axis = _eig3(st.cov, st.floor)
     lam = np.where(lam <= st.floor[..., None], 0.0, lam)
-    axis = v[..., :, 2]
     norm_m = np.linalg.norm(st.mean, axis=-1)
     single = lam[..., 0] == 0.0
     mean_dir = np.where(
@@ -462,9 +512,9 @@ def klt(
 
 class _Pair(NamedTuple):
     ref: _Image
-    test: _Image
+    test: _Image | None
     klt_ref: KLT
-    klt_test: KLT
+    klt_test: KLT | None
     C12: np.ndarray | None  # cross covariance (own-axis NMSE)
     Cd: np.ndarray | None  # covariance of c1 - c2 (reference-axis NMSE)
     md: np.ndarray | None  # mean of c1 - c2
@@ -473,10 +523,16 @@ class _Pair(NamedTuple):
     params: dict
 
 
-def _pair(reference, test, window, extents, space, colour_space, white_luminance, nmse_axis) -> _Pair:
+def _pair(
+    reference, test, window, extents, space, colour_space, white_luminance, *,
+    fisher_axis=None, nmse_axis=None, everything=False,
+) -> _Pair:
+    """Window statistics of a pair; only what the requested measures need is computed."""
     r, t = _check_pair(reference, test)
     space, colour_space, white = _resolve_space(space, colour_space, white_luminance)
-    _check_choice(nmse_axis, AXES, "nmse_axis")
+    for value, name in ((fisher_axis, "fisher_axis"), (nmse_axis, "nmse_axis")):
+        if value is not None or everything:
+            _check_choice(value, AXES, name)
     win = _Window.make(r.shape[:2], window, extents)
     x1, v1 = _working(r, space, colour_space, white)
     x2, v2 = _working(t, space, colour_space, white)
@@ -487,7 +543,10 @@ def _pair(reference, test, window, extents, space, colour_space, white_luminance
     g = max(_scale(_shifted(x1, valid, o)), _scale(_shifted(x2, valid, o)), _scale(d))
     n = win.sums(valid[..., None].astype(np.float64))[..., 0]
     ref, y1 = _image_stats(x1, valid, win, o, g, n)
-    tst, y2 = _image_stats(x2, valid, win, o, g, n)
+    own = "own" in (fisher_axis, nmse_axis)
+    tst = y2 = None
+    if fisher_axis is not None or own or everything:
+        tst, y2 = _image_stats(x2, valid, win, o, g, n)
     C12 = Cd = md = None
     if nmse_axis == "own":
         S = win.sums(_products(y1, y2))
@@ -495,7 +554,7 @@ def _pair(reference, test, window, extents, space, colour_space, white_luminance
         C12 = S.reshape(S.shape[:-1] + (3, 3)) / np.maximum(n, 1.0)[..., None, None] - (
             m1[..., :, None] * m2[..., None, :]
         )
-    else:
+    elif nmse_axis == "reference":
         S = win.sums(np.concatenate([d, _products(d)], axis=-1))
         md = S[..., :3] / np.maximum(n, 1.0)[..., None]
         Cd = _cov(n, S[..., :3], S[..., 3:])
@@ -504,11 +563,10 @@ def _pair(reference, test, window, extents, space, colour_space, white_luminance
         "space": space,
         "colour_space": colour_space,
         "white_luminance": white,
-        "nmse_axis": nmse_axis,
         "shape": [int(r.shape[0]), int(r.shape[1])],
     }
-    invalid = int((~valid).sum())
-    return _Pair(ref, tst, _klt(ref), _klt(tst), C12, Cd, md, invalid, win, params)
+    klt_test = _klt(tst) if own or everything else None
+    return _Pair(ref, tst, _klt(ref), klt_test, C12, Cd, md, int((~valid).sum()), win, params)
 
 
 def _d_fisher(p: _Pair, epsilon: float, fisher_axis: str) -> np.ndarray:
@@ -571,7 +629,7 @@ def fisher(
     """
     _check_choice(axis, AXES, "axis")
     eps = _check_epsilon(epsilon)
-    p = _pair(reference, test, window, extents, space, colour_space, white_luminance, "reference")
+    p = _pair(reference, test, window, extents, space, colour_space, white_luminance, fisher_axis=axis)
     return _fisher_map(_d_fisher(p, eps, axis), p.win)
 
 
@@ -592,7 +650,8 @@ def nmse(
     ``axis`` is ``nmse_axis`` of the module notes; other parameters as
     :func:`dispersion_maps`.
     """
-    p = _pair(reference, test, window, extents, space, colour_space, white_luminance, axis)
+    _check_choice(axis, AXES, "axis")
+    p = _pair(reference, test, window, extents, space, colour_space, white_luminance, nmse_axis=axis)
     return _nmse_map(p)
 
 
@@ -681,12 +740,14 @@ def dispersion_maps(
     DispersionMaps
     """
     t0 = time.perf_counter()
-    _check_choice(fisher_axis, AXES, "fisher_axis")
     eps = _check_epsilon(epsilon)
-    p = _pair(reference, test, window, extents, space, colour_space, white_luminance, nmse_axis)
+    p = _pair(
+        reference, test, window, extents, space, colour_space, white_luminance,
+        fisher_axis=fisher_axis, nmse_axis=nmse_axis, everything=True,
+    )
     d = _d_fisher(p, eps, fisher_axis)
     f32 = lambda a: np.asarray(a, dtype=np.float32)  # noqa: E731
-    params = {**p.params, "epsilon": eps, "fisher_axis": fisher_axis}
+    params = {**p.params, "epsilon": eps, "fisher_axis": fisher_axis, "nmse_axis": nmse_axis}
     return DispersionMaps(
         std_ref=f32(_trace_std(p.ref)),
         std_test=f32(_trace_std(p.test)),
@@ -767,10 +828,8 @@ def write_dispersion(
 
     out_dir = Path(out_dir)
     pictures = to_pictures(maps, gamma=gamma)
-    channels = {
-        name: getattr(maps, name)
-        for name in ("std_ref", "std_test", "mu_ref", "mu_test", "sigma_ref", "sigma_test", "d_fisher", "fisher", "nmse")
-    }
+    names = ("std_ref", "std_test", "mu_ref", "mu_test", "sigma_ref", "sigma_test")
+    channels = {name: getattr(maps, name) for name in names + ("d_fisher", "fisher", "nmse")}
     channels["card"] = maps.card.astype(np.float32)
     for name in ("axis_ref", "axis_test"):
         for i, c in enumerate("RGB"):

@@ -329,10 +329,13 @@ def test_working_spaces_against_colour_science():
     b = loop_bounds(12, 14, 5)
     valid = np.ones((12, 14), bool)
     for space, conv in (("xyz", xyz), ("lab", lab), ("rgb", ref / 2.0)):
-        expect = np.array([[loop_klt(window_pixels(conv, valid, b[y, x]))[3][0] for x in range(14)] for y in range(12)])
+        expect = np.zeros((12, 14))
+        for (y, x), bx in b.items():
+            expect[y, x] = loop_klt(window_pixels(conv, valid, bx))[3][0]
         k = D.klt(ref, window=5, space=space, white_luminance=2.0)
         np.testing.assert_allclose(k.sigma**2, expect, rtol=1e-6)
-    np.testing.assert_allclose(D.local_std(ref, window=5), 2.0 * D.local_std(ref, window=5, white_luminance=2.0))
+    scaled = D.local_std(ref, window=5, white_luminance=2.0)
+    np.testing.assert_allclose(D.local_std(ref, window=5), 2.0 * scaled)
 
 
 # --------------------------------------------------------------------------- results, display
@@ -395,32 +398,94 @@ def test_write_dispersion(tmp_path):
 # --------------------------------------------------------------------------- bad input
 
 
-@pytest.mark.parametrize(
-    "call, match",
-    [
-        (lambda a: D.dispersion_maps(a, a[:, :5]), r"reference and test must have the same shape, got \(8, 6, 3\) and \(8, 5, 3\)"),
-        (lambda a: D.local_std(a[..., :2]), r"image must be an \(H, W, 3\) colour image, got shape \(8, 6, 2\)"),
-        (lambda a: D.fisher(a[..., 0], a), r"reference must be an \(H, W, 3\) colour image, got shape \(8, 6\)"),
-        (lambda a: D.klt(np.zeros((0, 4, 3))), r"image must have at least one pixel"),
-        (lambda a: D.klt(a.astype(complex)), r"image must hold real numbers, got dtype complex128"),
-        (lambda a: D.local_std(a, window=0), r"window must be an integer >= 1 \(pixels\), got 0"),
-        (lambda a: D.local_std(a, window=2.5), r"window must be an integer >= 1 \(pixels\), got 2.5"),
-        (lambda a: D.local_std(a, window=3, extents=random_extents(8, 6, 0)), r"give window or extents, not both"),
-        (lambda a: D.local_std(a, extents=random_extents(6, 8, 0)), r"extents left must have shape \(6,\) \(W\), got \(8,\)"),
-        (lambda a: D.local_std(a, extents=(np.zeros(6, int), np.zeros(6, int), -np.ones(8, int), np.zeros(8, int))), r"extents top must be >= 0, got minimum -1"),
-        (lambda a: D.local_std(a, extents=(np.zeros(6), np.zeros(6), np.zeros(8), np.zeros(8))), r"extents left must hold integers, got dtype float64"),
-        (lambda a: D.local_std(a, extents=(1, 2)), r"extents must be a tuple \(left, right, top, bottom\)"),
-        (lambda a: D.local_std(a, space="hsv"), r"space must be one of rgb, xyz, lab, got 'hsv'"),
-        (lambda a: D.local_std(a, space="xyz"), r"space='xyz' needs white_luminance"),
-        (lambda a: D.local_std(a, colour_space="adobe"), r"colour_space must be one of srgb-linear, cie-rgb, xyz, got 'adobe'"),
-        (lambda a: D.local_std(a, white_luminance=-1.0), r"white_luminance must be a finite positive luminance, got -1.0"),
-        (lambda a: D.fisher(a, a, epsilon=-1e-4), r"epsilon must be a finite variance >= 0, got -0.0001"),
-        (lambda a: D.fisher(a, a, axis="test"), r"axis must be one of own, reference, got 'test'"),
-        (lambda a: D.dispersion_maps(a, a, nmse_axis="both"), r"nmse_axis must be one of own, reference, got 'both'"),
-        (lambda a: D.dispersion_maps(a, a, fisher_axis=None), r"fisher_axis must be one of own, reference, got None"),
-    ],
-)
+Z6, Z8 = np.zeros(6, int), np.zeros(8, int)
+BAD = [
+    (lambda a: D.dispersion_maps(a, a[:, :5]),
+     r"reference and test must have the same shape, got \(8, 6, 3\) and \(8, 5, 3\)"),
+    (lambda a: D.local_std(a[..., :2]), r"image must be an \(H, W, 3\) colour image, got shape \(8, 6, 2\)"),
+    (lambda a: D.fisher(a[..., 0], a), r"reference must be an \(H, W, 3\) colour image, got shape \(8, 6\)"),
+    (lambda a: D.klt(np.zeros((0, 4, 3))), r"image must have at least one pixel"),
+    (lambda a: D.klt(a.astype(complex)), r"image must hold real numbers, got dtype complex128"),
+    (lambda a: D.local_std(a, window=0), r"window must be an integer >= 1 \(pixels\), got 0"),
+    (lambda a: D.local_std(a, window=2.5), r"window must be an integer >= 1 \(pixels\), got 2.5"),
+    (lambda a: D.local_std(a, window=3, extents=random_extents(8, 6, 0)), r"give window or extents, not both"),
+    (lambda a: D.local_std(a, extents=random_extents(6, 8, 0)),
+     r"extents left must have shape \(6,\) \(W\), got \(8,\)"),
+    (lambda a: D.local_std(a, extents=(Z6, Z6, Z8 - 1, Z8)), r"extents top must be >= 0, got minimum -1"),
+    (lambda a: D.local_std(a, extents=(Z6 * 1.0, Z6, Z8, Z8)), r"extents left must hold integers, got dtype float64"),
+    (lambda a: D.local_std(a, extents=(1, 2)), r"extents must be a tuple \(left, right, top, bottom\)"),
+    (lambda a: D.local_std(a, space="hsv"), r"space must be one of rgb, xyz, lab, got 'hsv'"),
+    (lambda a: D.local_std(a, space="xyz"), r"space='xyz' needs white_luminance"),
+    (lambda a: D.local_std(a, colour_space="adobe"),
+     r"colour_space must be one of srgb-linear, cie-rgb, xyz, got 'adobe'"),
+    (lambda a: D.local_std(a, white_luminance=-1.0), r"white_luminance must be a finite positive luminance, got -1.0"),
+    (lambda a: D.fisher(a, a, epsilon=-1e-4), r"epsilon must be a finite variance >= 0, got -0.0001"),
+    (lambda a: D.fisher(a, a, axis="test"), r"axis must be one of own, reference, got 'test'"),
+    (lambda a: D.nmse(a, a, axis="test"), r"axis must be one of own, reference, got 'test'"),
+    (lambda a: D.dispersion_maps(a, a, nmse_axis="both"), r"nmse_axis must be one of own, reference, got 'both'"),
+    (lambda a: D.dispersion_maps(a, a, fisher_axis=None), r"fisher_axis must be one of own, reference, got None"),
+]
+
+
+@pytest.mark.parametrize("call, match", BAD)
 def test_bad_input(call, match):
     a = np.random.default_rng(0).random((8, 6, 3))
     with pytest.raises(ValueError, match=match):
         call(a)
+
+
+# --------------------------------------------------------------------------- eigen-solver
+
+
+def test_closed_form_eigen_solver_matches_eigh():
+    """The 3x3 solver behind klt, on random and on ill-conditioned covariances."""
+    rng = np.random.default_rng(13)
+    X = rng.standard_normal((4000, 3, 5))
+    C = X @ X.transpose(0, 2, 1) * (rng.random((4000, 1, 1)) ** 6)
+    R, _ = np.linalg.qr(rng.standard_normal((3, 3)))
+    hard = [
+        np.eye(3), np.diag([2.0, 2.0, 1.0]), np.diag([2.0, 1.0, 1.0]), np.diag([1.0, 1 - 1e-9, 0.5]),
+        np.diag([1.0, 1 - 1e-3, 0.5]), np.diag([1.0, 0.0, 0.0]), np.diag([1.0, 1.0, 0.0]),
+        np.outer([1.0, 2.0, 3.0], [1.0, 2.0, 3.0]) * 1e-6,
+    ]
+    C = np.concatenate([C, np.array([R @ h @ R.T for h in hard])])
+    lam, v = D._eig3(C, np.zeros(len(C)))
+    w, V = np.linalg.eigh(C)
+    scale = w[:, -1:]
+    np.testing.assert_allclose(lam / scale, w[:, ::-1] / scale, atol=1e-12)
+    rayleigh = np.einsum("ij,ijk,ik->i", v, C, v)
+    np.testing.assert_allclose(rayleigh / scale[:, 0], w[:, -1] / scale[:, 0], atol=1e-12)
+    # Where the top eigenvalue is simple the vector is eigh's up to sign.
+    simple = (w[:, 2] - w[:, 1]) > 1e-6 * w[:, 2]
+    assert simple.sum() > 3990
+    np.testing.assert_allclose(np.abs(np.einsum("ij,ij->i", v, V[:, :, 2]))[simple], 1.0, atol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(v, axis=-1), 1.0, atol=1e-12)
+
+
+def test_isotropic_window_matches_loop():
+    """Colours +-s along three orthonormal axes: the covariance is s^2/3 I (no unique axis)."""
+    R, _ = np.linalg.qr(np.random.default_rng(14).standard_normal((3, 3)))
+    steps = np.concatenate([R, -R]) * 0.1  # six colours around the mean
+    img = 0.5 + steps[np.arange(36) % 6].reshape(6, 6, 3)
+    ext = (np.arange(6), 5 - np.arange(6), np.arange(6), 5 - np.arange(6))  # whole image
+    k = D.klt(img, extents=ext)
+    np.testing.assert_allclose(k.eigenvalues, 0.01 / 3, rtol=1e-9)
+    np.testing.assert_allclose(k.sigma, 0.1 / math.sqrt(3), rtol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(k.axis, axis=-1), 1.0)
+    np.testing.assert_allclose(k.mu, k.axis @ np.full(3, 0.5), rtol=1e-9)
+    assert (k.mu >= 0).all()
+
+
+def test_focus_extents_from_the_visual_field():
+    """The focus extents of monitor.field give the same clipped windows as its own window()."""
+    from monitor.field import VisualField
+
+    vf = VisualField.from_ppd(24, 16, ppd=3.0)
+    ref, test = noisy_pair(16, 24, seed=15)
+    m = D.dispersion_maps(ref, test, extents=(*vf.focus_x, *vf.focus_y))
+    for y in range(16):
+        for x in range(24):
+            y0, y1, x0, x1 = vf.window(y, x)
+            assert m.card[y, x] == (y1 - y0 + 1) * (x1 - x0 + 1)
+            pts = ref[y0 : y1 + 1, x0 : x1 + 1].reshape(-1, 3)
+            np.testing.assert_allclose(m.std_ref[y, x], math.sqrt(pts.var(axis=0).sum()), rtol=1e-5)

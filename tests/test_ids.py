@@ -89,12 +89,26 @@ def test_ids_agree_with_hit_points_and_bounding_boxes(scene, ids_names):
     """Each pixel's hit point lies on the shape its id names (Mitsuba's own bboxes)."""
     ids, names = ids_names
     p, _, valid = _centre_hits(scene)
-    assert np.array_equal(valid, ids != len(names) - 1)
+    background = ids == len(names) - 1
+    assert not (background & valid).any()
+    # where the plain centre ray slips through a seam, the id comes from a nudged ray
+    assert (~valid & ~background).sum() <= 2
+    valid &= ~background
     for i, shape in enumerate(scene.shapes()):
         box = shape.bbox()
         lo, hi = np.array(box.min) - 1e-4, np.array(box.max) + 1e-4
         inside = np.all((p >= lo) & (p <= hi), axis=-1)
-        assert inside[ids == i].all(), names[i]
+        assert inside[(ids == i) & valid].all(), names[i]
+
+
+@pytest.mark.parametrize("res", [64, 256])
+def test_no_cracks_inside_the_box(res):
+    """The walls meet at seams that are not watertight; no centre ray may fall through them."""
+    ids, names = shape_ids(load_scene(resolution=res))
+    b = ids == len(names) - 1
+    isolated = b[1:-1, 1:-1] & ~b[:-2, 1:-1] & ~b[2:, 1:-1] & ~b[1:-1, :-2] & ~b[1:-1, 2:]
+    assert not isolated.any()
+    assert not b[res // 8 : -res // 8, res // 8 : -res // 8].any()
 
 
 def test_non_square_film():

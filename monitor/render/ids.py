@@ -15,6 +15,8 @@ Id layout (``names[i]`` is the name of id ``i``):
   Single-face shapes (rectangles, spheres) and curved meshes (more than
   :data:`MAX_FACES` planar faces) keep one id.
 - Rays that hit nothing get the last id, ``len(names) - 1``, named ``"background"``.
+  A centre ray that slips through the crack where two shapes meet is retried with the
+  tiny offsets of :data:`SEAM_NUDGES` first (the id of a surface, not of the void).
 
 References
 ----------
@@ -25,7 +27,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["BACKGROUND", "MAX_FACES", "shape_ids"]
+__all__ = ["BACKGROUND", "MAX_FACES", "SEAM_NUDGES", "shape_ids"]
 
 #: Name of the id given to pixels whose centre ray leaves the scene.
 BACKGROUND = "background"
@@ -97,26 +99,47 @@ def _id_tables(shapes, face_ids: bool):
     return names, first_id, triangle_group
 
 
-def _centre_hits(scene, sensor):
-    """Registry id of the shape hit by each pixel-centre ray, its primitive index, validity."""
+#: Pixel offsets tried, in order, for a centre ray that hits nothing. Shapes meet at
+#: seams that are not watertight (each wall is its own mesh), so a ray aimed exactly at a
+#: shared edge can slip through; a nudge of 1/64 pixel finds the surface behind the crack.
+#: Rays that really leave the scene miss every nudge.
+SEAM_NUDGES = ((0.0, 0.0), (1 / 64, 1 / 64), (-1 / 64, -1 / 64), (1 / 64, -1 / 64), (-1 / 64, 1 / 64))
+
+
+def _trace(scene, sensor, x, y, size):
+    """(registry id, primitive index, hit?) of the rays through film points ``(x, y)``, in pixels."""
     import drjit as dr
     import mitsuba as mi
 
-    width, height = (int(v) for v in sensor.film().crop_size())
-    index = dr.arange(mi.UInt32, width * height)
-    x, y = index % width, index // width
-    position = mi.Point2f((mi.Float(x) + 0.5) / width, (mi.Float(y) + 0.5) / height)
+    width, height = size
+    position = mi.Point2f((x / width).astype(np.float32), (y / height).astype(np.float32))
     ray, _ = sensor.sample_ray(sensor.shutter_open(), 0.5, position, mi.Point2f(0.5, 0.5))
     hit = scene.ray_intersect_preliminary(ray, coherent=False)
     registry = dr.reinterpret_array(mi.UInt32, hit.shape)
-    dr.eval(registry, hit.prim_index, hit.t)
-    valid = np.asarray(hit.is_valid(), dtype=bool)
+    valid = hit.is_valid()
+    dr.eval(registry, hit.prim_index, valid)
     return (
         np.asarray(registry, dtype=np.int64),
         np.asarray(hit.prim_index, dtype=np.int64),
-        valid,
-        (height, width),
+        np.asarray(valid, dtype=bool),
     )
+
+
+def _centre_hits(scene, sensor):
+    """Registry id of the shape hit by each pixel-centre ray, its primitive index, validity."""
+    width, height = (int(v) for v in sensor.film().crop_size())
+    row, col = np.divmod(np.arange(width * height), width)
+    registry = np.zeros(width * height, dtype=np.int64)
+    prim = np.zeros(width * height, dtype=np.int64)
+    valid = np.zeros(width * height, dtype=bool)
+    todo = np.arange(width * height)
+    for dx, dy in SEAM_NUDGES:
+        r, p, v = _trace(scene, sensor, col[todo] + 0.5 + dx, row[todo] + 0.5 + dy, (width, height))
+        registry[todo[v]], prim[todo[v]], valid[todo[v]] = r[v], p[v], True
+        todo = todo[~v]
+        if not todo.size:
+            break
+    return registry, prim, valid, (height, width)
 
 
 def shape_ids(scene, *, face_ids: bool = False, sensor=None) -> tuple[np.ndarray, list[str]]:

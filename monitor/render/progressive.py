@@ -13,15 +13,16 @@ Floating-point atomics are not associative: when the samples of one pixel are ad
 several threads (LLVM) or warps (CUDA) in a different order, the sum changes in its last
 bits. Each pass therefore scatters *fixed-point* values into 64-bit integers (integer
 addition is exact and order-free) and the host adds the pass to float64 accumulators.
-The fixed-point unit is a power of two near ``2**-32`` times the scene's white
-luminance, so the quantisation (below ``2**-33`` of the white per sample) is far below
-anything visible, and float32 radiance values above ``2**-9`` of the white are stored
-exactly. With the per-pass seed a function of ``(seed, pass index)`` only, a renderer
+The fixed-point unit is a power of two between ``2**-32`` and ``2**-31`` times the
+scene's white luminance, so the quantisation (at most ``2**-32`` of the white per
+sample) is far below anything visible, and float32 radiance values above ``2**-8`` of
+the white are stored exactly. With the per-pass seed a function of ``(seed, pass index)`` only, a renderer
 restored from :meth:`~ProgressiveRenderer.state` continues bit-identically.
 
-Non-finite samples (NaN, inf) contribute 0 but are counted; samples beyond
-``2**30 / budget`` times the white (far beyond any real radiance) are clamped so that a
-pass cannot overflow the integers.
+Non-finite samples (NaN, inf) contribute 0 but are counted; samples beyond (at least)
+``2**30 / budget`` times the white, ``budget`` being the pass's largest per-pixel
+budget (far beyond any real radiance), are clamped so that a pass cannot overflow the
+integers.
 """
 
 from __future__ import annotations
@@ -103,7 +104,9 @@ def _make_integrator(scene, integrator, max_depth):
         chosen = mi.load_dict(spec)
     except (RuntimeError, TypeError) as e:
         raise ValueError(f"integrator {spec!r} did not load: {' '.join(str(e).split())}") from None
-    if not isinstance(chosen, mi.SamplingIntegrator) or isinstance(chosen, mi.CppADIntegrator):
+    # Python AD integrators (prb, ...) subclass SamplingIntegrator with another sample()
+    ad_integrator = getattr(mi, "CppADIntegrator", ())
+    if not isinstance(chosen, mi.SamplingIntegrator) or isinstance(chosen, ad_integrator):
         raise ValueError(
             f"integrator type {spec.get('type')!r} is not a primal sampling integrator "
             "(such as 'path'); the progressive loop calls integrator.sample(scene, sampler, ray)"

@@ -1,0 +1,201 @@
+"""Distance-steered sample allocation: a distance map sets the next pass's budget.
+
+A per-pixel distance map (the adaptive quadtree map of Section V-E, cheap, or
+the full map of Section V-B) between two estimates says where the image is
+still visibly unconverged. :class:`Allocator` turns it into an integer number
+of samples per pixel for the next pass:
+
+1. *spread*: the map is dilated (a separable max filter of radius ``spread``)
+   and then blurred (a separable box filter of the same radius), so that the
+   neighbours of a noisy region are sampled too and the quadtree's block edges
+   do not show in the budget;
+2. *floor*: the weights are ``floor + (1 - floor) * map / mean(map)``; their mean
+   is 1, so every pixel expects at least ``floor`` times the mean budget and no
+   pixel starves (the map is an estimate: a pixel it calls converged may not be);
+3. *rounding*: ``spp_per_pixel * weights`` is rounded to integers by systematic
+   stochastic rounding (one seeded uniform offset on the running sum), which is
+   unbiased per pixel, keeps each pixel within one sample of its real-valued
+   share, and spends the total ``spp_per_pixel * H * W`` exactly when that is a
+   whole number (otherwise its floor or ceiling).
+
+``mode="uniform"`` returns the constant budget, for comparison.
+
+References
+----------
+Albin et al. 2002, Sections V-B and V-E (the maps); issue 3, item 4.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+MODES = ("adaptive", "uniform")
+SOURCES = ("quadtree", "full")
+QUADTREE_KEYS = ("alpha", "k", "min_size", "n")
+
+
+def _check_choice(value, choices, name):
+    if value not in choices:
+        raise ValueError(f"{name} must be one of {', '.join(choices)}, got {value!r}")
+    return value
+
+
+def _filter1d(a: np.ndarray, radius: int, axis: int, reduce) -> np.ndarray:
+    """``reduce`` over a window of ``2 radius + 1`` pixels along ``axis``, edges replicated."""
+    pad = [(0, 0)] * a.ndim
+    pad[axis] = (radius, radius)
+    windows = np.lib.stride_tricks.sliding_window_view(np.pad(a, pad, mode="edge"), 2 * radius + 1, axis=axis)
+    return reduce(windows, axis=-1)
+
+
+def spread_map(distance_map, radius: int) -> np.ndarray:
+    """Dilate then box-blur an (H, W) map by ``radius`` pixels (separable, edges replicated).
+
+    Undefined (NaN) pixels take the map's largest finite value first, so regions
+    the metric could not score are sampled as if they were the worst.
+    """
+    m = np.asarray(distance_map, dtype=np.float64)
+    if m.ndim != 2:
+        raise ValueError(f"distance map must be (H, W), got shape {m.shape}")
+    if int(radius) != radius or radius < 0:
+        raise ValueError(f"spread must be a non-negative whole number of pixels, got {radius}")
+    finite = np.isfinite(m)
+    m = np.where(finite, m, m[finite].max() if finite.any() else 0.0)
+    r = int(radius)
+    if r == 0:
+        return m
+    for axis in (0, 1):
+        m = _filter1d(m, r, axis, np.max)
+    for axis in (0, 1):
+        m = _filter1d(m, r, axis, np.mean)
+    return m
+
+
+def weights(distance_map, floor: float) -> np.ndarray:
+    """``floor + (1 - floor) * map / mean(map)``: mean 1, at least ``floor`` everywhere.
+
+    A map that is zero everywhere (identical estimates) gives uniform weights.
+    """
+    m = np.asarray(distance_map, dtype=np.float64)
+    mean = float(m.mean())
+    if not mean > 0:
+        return np.ones_like(m)
+    return floor + (1.0 - floor) * m / mean
+
+
+def stochastic_round(values, rng: np.random.Generator) -> np.ndarray:
+    """Round non-negative reals to int32 by systematic sampling on their running sum.
+
+    Each output is ``floor(v)`` or ``ceil(v)`` with expectation ``v``; the total
+    is ``floor(sum + u)`` for one uniform ``u``, i.e. exactly the sum when the sum
+    is a whole number.
+    """
+    v = np.asarray(values, dtype=np.float64)
+    c = np.cumsum(v.ravel())
+    total = float(c[-1]) if c.size else 0.0
+    if c.size and abs(total - round(total)) < 1e-6 * max(1.0, total):
+        c[-1] = round(total)  # float round-off must not cost or add a sample
+    c = np.maximum.accumulate(c)
+    edges = np.floor(c + rng.random())
+    out = np.diff(edges, prepend=0.0)  # floor(0 + u) = 0
+    return out.reshape(v.shape).astype(np.int32)
+
+
+class Allocator:
+    """Per-pixel sample budgets from distance maps.
+
+    Parameters
+    ----------
+    mode
+        ``adaptive`` (budgets follow the map) or ``uniform`` (the constant budget).
+    source
+        Map made from a :class:`~monitor.distance.Comparison`: ``quadtree``
+        (Section V-E, a few hundred dist evaluations) or ``full`` (Section V-B,
+        every pixel).
+    floor
+        Fraction in [0, 1] of the mean budget that every pixel expects; 1 is uniform.
+    spread
+        Radius in pixels of the dilation and blur applied to the map.
+    seed
+        Seed of the stochastic rounding and of the quadtree's draws, combined
+        with the ``step`` of each call so that every pass gets its own draws.
+    quadtree
+        Options of :meth:`~monitor.distance.Comparison.adaptive_map`
+        (``alpha``, ``k``, ``min_size``, ``n``); ``None`` keeps its defaults.
+    """
+
+    def __init__(self, *, mode: str = "adaptive", source: str = "quadtree", floor: float = 0.25,
+                 spread: int = 2, seed: int = 0, quadtree: dict | None = None):
+        _check_choice(mode, MODES, "mode")
+        _check_choice(source, SOURCES, "source")
+        if not (isinstance(floor, (int, float)) and 0.0 <= floor <= 1.0):
+            raise ValueError(f"floor must be a fraction of the mean budget in [0, 1], got {floor}")
+        if isinstance(spread, bool) or not isinstance(spread, (int, np.integer)) or spread < 0:
+            raise ValueError(f"spread must be a non-negative whole number of pixels, got {spread}")
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+        quadtree = dict(quadtree or {})
+        unknown = sorted(set(quadtree) - set(QUADTREE_KEYS))
+        if unknown:
+            raise ValueError(f"quadtree options must be among {', '.join(QUADTREE_KEYS)}, got {', '.join(unknown)}")
+        self.mode, self.source, self.floor = mode, source, float(floor)
+        self.spread, self.seed, self.quadtree = int(spread), int(seed), quadtree
+
+    @property
+    def params(self) -> dict:
+        """Resolved parameters, JSON-serialisable; ``Allocator(**params)`` rebuilds it."""
+        return {"mode": self.mode, "source": self.source, "floor": self.floor, "spread": self.spread,
+                "seed": self.seed, "quadtree": dict(self.quadtree)}
+
+    def __repr__(self) -> str:
+        return "Allocator(" + ", ".join(f"{k}={v!r}" for k, v in self.params.items()) + ")"
+
+    def _rng(self, step: int) -> np.random.Generator:
+        return np.random.default_rng([self.seed, int(step)])
+
+    def distance_map(self, comparison, *, step: int = 0) -> np.ndarray:
+        """The (H, W) map of ``comparison`` named by ``source``, float64, NaN where undefined."""
+        if self.source == "full":
+            return comparison.full_map().map.astype(np.float64)
+        seed = int(self._rng(step).integers(0, 2**31))
+        return comparison.adaptive_map(**self.quadtree, seed=seed).map.astype(np.float64)
+
+    def budget(self, comparison_or_map, spp_per_pixel: float, shape=None, *, step: int = 0) -> np.ndarray:
+        """(H, W) int32 samples for the next pass, ``spp_per_pixel`` on average.
+
+        ``comparison_or_map`` is a :class:`~monitor.distance.Comparison` (its map
+        is made from ``source``), a result with a ``.map`` (DistanceMap,
+        AdaptiveMap) or an (H, W) array; uniform mode only reads its shape, and
+        accepts ``None`` when ``shape`` is given.
+        """
+        if not (isinstance(spp_per_pixel, (int, float, np.integer, np.floating))
+                and math.isfinite(spp_per_pixel) and spp_per_pixel > 0):
+            raise ValueError(f"spp_per_pixel must be a positive finite mean budget, got {spp_per_pixel}")
+        m, have = self._map(comparison_or_map, step)
+        if have is None and shape is None:
+            raise ValueError("give a distance map, a Comparison or a shape to allocate over")
+        want = have
+        if shape is not None:
+            want = tuple(int(s) for s in shape)
+            if len(want) != 2 or min(want) < 1:
+                raise ValueError(f"shape must be (H, W) with positive sides, got {tuple(shape)}")
+            if have is not None and have != want:
+                raise ValueError(f"distance map has shape {have} but the budget asks for {want}")
+        w = np.ones(want) if m is None else weights(spread_map(m, self.spread), self.floor)
+        return stochastic_round(w * float(spp_per_pixel), self._rng(step))
+
+    def _map(self, source, step):
+        """``(map or None, its shape or None)``; no map is made in uniform mode."""
+        if source is None:
+            return None, None
+        if hasattr(source, "dist") and hasattr(source, "field"):  # a Comparison
+            shape = tuple(source.shape)
+            return (None if self.mode == "uniform" else self.distance_map(source, step=step)), shape
+        m = np.asarray(getattr(source, "map", source), dtype=np.float64)
+        if m.ndim != 2:
+            raise ValueError(f"distance map must be (H, W), got shape {m.shape}")
+        if np.any(m[np.isfinite(m)] < 0):
+            raise ValueError("distance map must be non-negative (Delta E_L values)")
+        return (None if self.mode == "uniform" else m), m.shape

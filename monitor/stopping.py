@@ -1,0 +1,469 @@
+"""Perceptual stopping for progressive rendering: the convergence monitor as a hook.
+
+A progressive loop, any loop, calls :meth:`ConvergenceMonitor.update` after each
+pass with plain arrays (the radiance sum, the per-pixel sample count, optionally
+the shape ids and the even/odd half buffers) and gets a :class:`Decision`: stop
+or go on, why, the estimated perceptual distance of the current image to the
+converged one with its standard error, and, with an :class:`~monitor.allocation.Allocator`,
+the per-pixel sample budget of the next pass. The monitor knows nothing of the
+renderer.
+
+Policies, and how each turns a measured distance into an estimate of the true one
+----------------------------------------------------------------------------------
+Let ``X_N`` be the estimate from ``N`` samples at a pixel, with per-sample
+standard deviation ``s``, so its error has standard deviation ``s / sqrt(N)``.
+For small differences Delta E_L is, to first order, a norm of a linear map of
+the colour difference, so dist(p) (a mean or median of Delta E_L over the
+target) is positively homogeneous of degree 1 in the difference; and the
+expected norm of a zero-mean Gaussian difference is proportional to its standard
+deviation. Distances between two noisy estimates therefore scale like the
+*standard deviation* of their difference (not its variance), and each policy
+multiplies the distance it measures at a centre pixel by the ratio of standard
+deviations, with the counts summed over that centre's focus (Section IV-A):
+
+- ``reference``: ``d(reference, X_N)``, factor 1. It sees bias as well as noise.
+- ``split``: ``d(X_even, X_odd)`` between the even-pass and odd-pass half
+  buffers, independent estimates from ``N_e`` and ``N_o`` samples. Their
+  difference has variance ``s^2 (1/N_e + 1/N_o)``, the full estimate's error
+  ``s^2 / (N_e + N_o)``, so the factor is ``sqrt(N_e N_o) / (N_e + N_o)``:
+  1/2 for equal halves (each half has sqrt(2) times the full error, and the
+  difference of two independent ones another sqrt(2)).
+- ``previous`` (the default): ``d(X_{N-M}, X_N)``, the estimate ``lag`` passes
+  ago against the current one, ``M`` samples apart. The two share ``N - M``
+  samples, so ``X_N - X_{N-M} = (M / N)(Y_M - X_{N-M})`` with ``Y_M`` the mean of
+  the new samples alone: variance ``s^2 M / (N (N - M))``. The raw distance thus
+  falls like ``sqrt(M) / N`` (as 1/k with k passes of equal size) while the
+  error falls like ``1 / sqrt(N)``; uncorrected it would stop far too early. The
+  factor is ``sqrt((N - M) / M)`` (``sqrt(k - 1)`` at pass k of equal passes),
+  which is exact for variance-dominated error at any per-pixel budgets.
+
+Beyond first order Delta E_L is compressive (cube-root lightness, logarithmic
+chroma), so a large error scores less than the scaled small difference predicts:
+the scaled estimates err on the side of rendering longer. What they cannot see
+is noise the samples do not show yet: heavy-tailed radiance (rare bright paths)
+makes the mean of few samples look less noisy than the CLT says, which lowers
+``previous`` with a small ``lag`` (its difference holds only ``M`` samples) more
+than ``split`` (``N / 2`` each). ``lag`` (more samples in the difference) and
+``scale`` (a multiplier on every factor) are the knobs that calibrate this on a
+real renderer; the defaults are the variance-only theory (``lag=1``, ``scale=1``).
+
+Stop rules
+----------
+An update is *below* when ``distance + z * stderr < threshold`` (``z`` the
+one-sided normal quantile of ``confidence``; the standard error is that of the
+Monte Carlo mean over ``n`` centres, Section V-D). The monitor stops with reason
+``converged`` after ``patience`` consecutive below updates once the mean spp is
+at least ``min_spp``; else ``max_spp`` when the mean spp reaches ``max_spp``;
+else ``time_budget`` when the elapsed wall-clock time reaches ``time_budget``.
+Otherwise the reason says why it goes on: ``warmup`` (nothing to compare yet),
+``continue``, ``patience`` (below, not long enough) or ``min_spp``.
+
+References
+----------
+Albin et al. 2002, Sections IV-A, V-D and VI-B (threshold 2.5, the imperceptibility
+threshold of Section V-B); issue 3, item 3.
+"""
+
+from __future__ import annotations
+
+import base64
+import hashlib
+import math
+import time
+from collections import deque
+from dataclasses import asdict, dataclass, field
+from statistics import NormalDist
+
+import numpy as np
+
+from . import llab
+from .allocation import Allocator
+from .distance import Comparison
+
+POLICIES = ("previous", "reference", "split")
+REASONS = ("warmup", "continue", "patience", "min_spp", "converged", "max_spp", "time_budget")
+STATE_VERSION = 1
+#: Default imperceptibility threshold in Delta E_L units (Section V-B).
+THRESHOLD = 2.5
+
+
+@dataclass(frozen=True)
+class Decision:
+    """What the monitor says after one update.
+
+    ``distance`` is the calibrated estimate of the current image's distance to
+    the converged one (Delta E_L), ``raw_distance`` the distance actually
+    measured between the compared images, ``spp`` the mean samples per pixel so
+    far, ``eta_spp`` the mean spp at which ``distance`` would reach the threshold
+    if it falls like ``1 / sqrt(spp)``. ``next_budget`` is the (H, W) int32
+    budget of the next pass (``None`` without an allocator or when stopping);
+    ``map`` the calibrated distance map it came from (``None`` when none was made).
+    """
+
+    stop: bool
+    reason: str
+    distance: float
+    stderr: float
+    raw_distance: float
+    spp: float
+    pass_index: int
+    streak: int
+    eta_spp: float
+    elapsed: float
+    params: dict = field(repr=False, default_factory=dict)
+    next_budget: np.ndarray | None = field(repr=False, default=None)
+    map: np.ndarray | None = field(repr=False, default=None)
+
+    def to_dict(self) -> dict:
+        """JSON-serialisable record (no per-pixel arrays; the budget's total and range)."""
+        out = {k: v for k, v in asdict(self).items() if k not in ("next_budget", "map", "params")}
+        b = self.next_budget
+        out["next_budget"] = None if b is None else {
+            "total": int(b.sum()), "min": int(b.min()), "max": int(b.max())}
+        return out
+
+
+def _encode(a: np.ndarray) -> dict:
+    a = np.ascontiguousarray(a)
+    return {"dtype": a.dtype.str, "shape": list(a.shape), "data": base64.b64encode(a.tobytes()).decode("ascii")}
+
+
+def _decode(d: dict) -> np.ndarray:
+    return np.frombuffer(base64.b64decode(d["data"]), dtype=np.dtype(d["dtype"])).reshape(d["shape"]).copy()
+
+
+def _digest(a) -> str | None:
+    if a is None:
+        return None
+    a = np.ascontiguousarray(a)
+    h = hashlib.sha256(a.dtype.str.encode() + str(a.shape).encode())
+    h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def _check_number(name, value, *, low=None, allow_none=False, integer=False, low_inclusive=True):
+    if value is None and allow_none:
+        return None
+    ok_type = (int, np.integer) if integer else (int, float, np.integer, np.floating)
+    if isinstance(value, bool) or not isinstance(value, ok_type) or not math.isfinite(value):
+        kind = "an integer" if integer else "a finite number"
+        raise ValueError(f"{name} must be {kind}, got {value!r}")
+    if low is not None and (value < low or (value == low and not low_inclusive)):
+        bound = ">=" if low_inclusive else ">"
+        raise ValueError(f"{name} must be {bound} {low}, got {value}")
+    return int(value) if integer else float(value)
+
+
+def _accumulation(name, accum_sum, count):
+    """Validated (sum (H,W,3) float64, count (H,W) float64) of one accumulation."""
+    s = np.asarray(accum_sum)
+    if s.ndim != 3 or s.shape[2] != 3 or not np.issubdtype(s.dtype, np.number):
+        raise ValueError(f"{name} sum must be an (H, W, 3) numeric array, got shape {s.shape}")
+    c = np.asarray(count)
+    if c.ndim == 3 and c.shape[2] == 1:
+        c = c[..., 0]
+    if c.ndim == 0:
+        c = np.full(s.shape[:2], c)
+    if c.shape != s.shape[:2] or not np.issubdtype(c.dtype, np.number):
+        raise ValueError(f"{name} count must be a number or an {s.shape[:2]} array, got shape {c.shape}")
+    c = c.astype(np.float64)
+    if not (np.isfinite(c).all() and (c >= 0).all()):
+        raise ValueError(f"{name} count must hold finite non-negative sample counts")
+    return s, c
+
+
+def _estimate(s, c) -> np.ndarray:
+    """Per-pixel mean ``sum / count``; NaN where no sample fell (the metric skips it)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(c[..., None] > 0, s / c[..., None], np.nan)
+
+
+def focus_sum(a: np.ndarray, comparison: Comparison) -> np.ndarray:
+    """Sum of the (H, W) array ``a`` over each pixel's focus window (Section IV-A), clipped."""
+    f = comparison.field
+    h, w = a.shape
+    sat = np.zeros((h + 1, w + 1))
+    sat[1:, 1:] = np.cumsum(np.cumsum(a, axis=0), axis=1)
+    ys, xs = np.arange(h), np.arange(w)
+    y0 = np.maximum(ys - f.focus_y[0], 0)[:, None]
+    y1 = np.minimum(ys + f.focus_y[1], h - 1)[:, None] + 1
+    x0 = np.maximum(xs - f.focus_x[0], 0)[None, :]
+    x1 = np.minimum(xs + f.focus_x[1], w - 1)[None, :] + 1
+    return sat[y1, x1] - sat[y0, x1] - sat[y1, x0] + sat[y0, x0]
+
+
+class ConvergenceMonitor:
+    """Decides after each pass of a progressive render whether it is perceptually done.
+
+    Parameters
+    ----------
+    policy
+        ``previous`` (the estimate ``lag`` passes ago), ``reference`` (a given
+        high-spp image) or ``split`` (even against odd half buffers); see the
+        module docstring for how each is calibrated.
+    reference
+        (H, W, 3) image for ``policy="reference"``, in ``colour_space``.
+    threshold
+        Imperceptibility threshold in Delta E_L (2.5, Section V-B).
+    patience
+        Consecutive below-threshold updates needed to stop.
+    min_spp, max_spp
+        Mean samples per pixel before which the monitor never converges, and at
+        which it stops regardless (``None``: no cap).
+    time_budget
+        Wall-clock seconds after which it stops (``None``: no budget); measured
+        from construction unless ``update`` is given ``elapsed``.
+    n, seed
+        Centres of the Monte Carlo global distance (Section V-D) and the seed
+        from which every pass's draws derive.
+    lag, scale
+        Calibration of ``previous`` (passes back) and a multiplier on every
+        policy's factor.
+    confidence
+        One-sided confidence in [0.5, 1) that the Monte Carlo mean is below the
+        threshold; 0.5 compares the mean itself.
+    fov_x, fov_y, ppd, ids, colour_space, white_luminance, luminance, pool, surround, chroma
+        Viewing and metric options of :class:`~monitor.distance.Comparison`.
+    allocation
+        An :class:`~monitor.allocation.Allocator` for the next pass's budget, or
+        ``None`` (the loop keeps its own, uniform, budget).
+    pass_spp
+        Mean budget of the next pass; ``None`` repeats the last pass's mean.
+    """
+
+    def __init__(
+        self, *, policy: str = "previous", reference=None, threshold: float = THRESHOLD,
+        patience: int = 2, min_spp: float = 0, max_spp: float | None = None,
+        time_budget: float | None = None, n: int = 2000, seed: int = 0, lag: int = 1,
+        scale: float = 1.0, confidence: float = 0.95, fov_x: float | None = None,
+        fov_y: float | None = None, ppd: float | None = None, ids=None,
+        colour_space: str = "srgb-linear", white_luminance: float | None = None,
+        luminance: float = llab.L_PAPER, pool: str = "mean", surround: str = "smooth",
+        chroma: str = "luo1996", allocation: Allocator | None = None, pass_spp: float | None = None,
+    ):
+        if policy not in POLICIES:
+            raise ValueError(f"policy must be one of {', '.join(POLICIES)}, got {policy!r}")
+        if (policy == "reference") != (reference is not None):
+            raise ValueError("give a reference image exactly when policy='reference'")
+        self.threshold = _check_number("threshold", threshold, low=0, low_inclusive=False)
+        self.patience = _check_number("patience", patience, low=1, integer=True)
+        self.min_spp = _check_number("min_spp", min_spp, low=0)
+        self.max_spp = _check_number("max_spp", max_spp, low=0, low_inclusive=False, allow_none=True)
+        if self.max_spp is not None and self.max_spp < self.min_spp:
+            raise ValueError(f"max_spp ({max_spp}) must not be below min_spp ({min_spp})")
+        self.time_budget = _check_number("time_budget", time_budget, low=0, low_inclusive=False, allow_none=True)
+        self.n = _check_number("n", n, low=1, integer=True)
+        self.seed = _check_number("seed", seed, low=0, integer=True)
+        self.lag = _check_number("lag", lag, low=1, integer=True)
+        self.scale = _check_number("scale", scale, low=0, low_inclusive=False)
+        self.confidence = _check_number("confidence", confidence, low=0.5)
+        if self.confidence >= 1:
+            raise ValueError(f"confidence must lie in [0.5, 1), got {confidence}")
+        self.pass_spp = _check_number("pass_spp", pass_spp, low=0, low_inclusive=False, allow_none=True)
+        if allocation is not None and not isinstance(allocation, Allocator):
+            raise TypeError(f"allocation must be a monitor.allocation.Allocator or None, got {type(allocation).__name__}")
+        if white_luminance is None:
+            raise ValueError("white_luminance is required: the input luminance of the reference white (e.g. the light's)")
+        if (fov_x is None) == (ppd is None):
+            raise ValueError("give exactly one of fov_x (camera aperture, degrees) or ppd (pixels per degree)")
+        self.policy, self.allocation = policy, allocation
+        self.reference = None if reference is None else np.asarray(reference)
+        if self.reference is not None and (self.reference.ndim != 3 or self.reference.shape[2] != 3):
+            raise ValueError(f"reference must be an (H, W, 3) image, got shape {self.reference.shape}")
+        self.ids = None if ids is None else np.asarray(ids)
+        self._digests = {"reference_sha256": _digest(self.reference), "ids_sha256": _digest(self.ids)}
+        self._metric = {
+            "fov_x": fov_x, "fov_y": fov_y, "ppd": ppd, "colour_space": colour_space,
+            "white_luminance": white_luminance, "luminance": luminance, "pool": pool,
+            "surround": surround, "chroma": chroma,
+        }
+        self._z = NormalDist().inv_cdf(self.confidence) if self.confidence > 0.5 else 0.0
+        self.pass_index = 0
+        self.streak = 0
+        self.last_spp = 0.0
+        self._history: deque = deque()
+        self._elapsed0 = 0.0
+        self._t0 = time.monotonic()
+        self.decisions: list[Decision] = []
+
+    # ------------------------------------------------------------------ params
+    @property
+    def params(self) -> dict:
+        """Resolved parameters, JSON-serialisable (the reference and ids by digest)."""
+        return {
+            "policy": self.policy, "threshold": self.threshold, "patience": self.patience,
+            "min_spp": self.min_spp, "max_spp": self.max_spp, "time_budget": self.time_budget,
+            "n": self.n, "seed": self.seed, "lag": self.lag, "scale": self.scale,
+            "confidence": self.confidence, "pass_spp": self.pass_spp, **self._metric,
+            "allocation": None if self.allocation is None else self.allocation.params,
+            **self._digests,
+        }
+
+    # ------------------------------------------------------------------ update
+    def update(self, accum_sum, count, *, ids=None, half=None, elapsed: float | None = None,
+               next_spp: float | None = None) -> Decision:
+        """Take the accumulation after a pass and decide.
+
+        Parameters
+        ----------
+        accum_sum, count
+            (H, W, 3) radiance sum and the (H, W) sample count (or one number).
+        ids
+            (H, W) shape ids for this update (default: the constructor's).
+        half
+            ``(sum_even, count_even, sum_odd, count_odd)``, required by ``split``.
+        elapsed
+            Seconds since the render started (default: the monitor's clock).
+        next_spp
+            Mean budget of the next pass (default: ``pass_spp``, else the last pass's).
+        """
+        s, c = _accumulation("accumulation", accum_sum, count)
+        ids = self.ids if ids is None else np.asarray(ids)
+        if self.reference is not None and self.reference.shape != s.shape:
+            raise ValueError(f"reference has shape {self.reference.shape} but the accumulation has {s.shape}")
+        if elapsed is None:
+            elapsed = self._elapsed0 + time.monotonic() - self._t0
+        elapsed = _check_number("elapsed", elapsed, low=0)
+        spp = float(c.mean())
+        budget_spp = None
+        if self.allocation is not None:
+            budget_spp = next_spp if next_spp is not None else (self.pass_spp or spp - self.last_spp)
+            if not budget_spp > 0:
+                raise ValueError(
+                    f"the next pass's mean budget must be positive, got {budget_spp} (the count did not "
+                    "grow since the last update); give next_spp or pass_spp"
+                )
+        pair = self._pair(s, c, half)
+        distance = stderr = raw = float("nan")
+        cal_map = None
+        if pair is not None:
+            a, b, factor = pair
+            cmp = Comparison(a, b, ids=ids, **self._metric)
+            g = cmp.global_distance(n=self.n, seed=self._seed("global"))
+            raw = g.mean
+            f = factor(cmp) * self.scale
+            v = g.values.astype(np.float64) * f.ravel()[g.centres]
+            v = v[np.isfinite(v)]
+            if v.size:
+                distance = float(v.mean())
+                stderr = float(v.std(ddof=1) / math.sqrt(v.size)) if v.size > 1 else float("inf")
+            if self.allocation is not None and self.allocation.mode == "adaptive":
+                cal_map = self.allocation.distance_map(cmp, step=self._seed("allocation")) * f
+        budget = None
+        if self.allocation is not None:
+            budget = self.allocation.budget(cal_map, float(budget_spp), c.shape, step=self._seed("allocation"))
+        # Nothing above changed the monitor; from here on the update is committed.
+        if self.policy == "previous":
+            self._remember(s, c)
+        decision = self._decide(distance, stderr, raw, spp, elapsed)
+        if decision.stop:
+            budget = None
+        decision = Decision(**{**asdict(decision), "params": self.params, "next_budget": budget, "map": cal_map})
+        self.decisions.append(decision)
+        self.pass_index += 1
+        self.last_spp = spp
+        return decision
+
+    def _seed(self, what: str) -> int:
+        """A seed for this pass's draws of ``what``: a function of (seed, pass, what) only."""
+        tag = {"global": 0, "allocation": 1}[what]
+        return int(np.random.SeedSequence([self.seed, self.pass_index, tag]).generate_state(1)[0])
+
+    def _pair(self, s, c, half):
+        """``(image a, image b, factor(comparison) -> (H, W))`` to compare, or None (warm-up)."""
+        x = _estimate(s, c)
+        if self.policy == "reference":
+            return self.reference, x, lambda cmp: np.ones(c.shape)
+        if self.policy == "split":
+            if half is None or len(half) != 4:
+                raise ValueError("policy='split' needs half=(sum_even, count_even, sum_odd, count_odd)")
+            se, ce = _accumulation("even half", half[0], half[1])
+            so, co = _accumulation("odd half", half[2], half[3])
+            if se.shape != s.shape or so.shape != s.shape:
+                raise ValueError(f"half buffers must have the accumulation's shape {s.shape}, got {se.shape} and {so.shape}")
+            if not (ce.any() and co.any()):
+                return None
+
+            def split_factor(cmp):
+                ne, no = focus_sum(ce, cmp), focus_sum(co, cmp)
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    return np.where((ne > 0) & (no > 0), np.sqrt(ne * no) / (ne + no), np.nan)
+
+            return _estimate(se, ce), _estimate(so, co), split_factor
+        if len(self._history) < self.lag:
+            return None
+        s_old, c_old = self._history[0]
+        if s_old.shape != s.shape:
+            raise ValueError(f"accumulation shape changed from {s_old.shape} to {s.shape} between updates")
+        if np.any(c < c_old):
+            raise ValueError("count decreased since an earlier update: give the running accumulation, not one pass")
+
+        def previous_factor(cmp):
+            old, new = focus_sum(c_old, cmp), focus_sum(c - c_old, cmp)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                return np.where(new > 0, np.sqrt(old / new), np.nan)
+
+        return _estimate(s_old, c_old), x, previous_factor
+
+    def _remember(self, s, c):
+        # Copies: the caller's loop keeps accumulating into its own buffers.
+        self._history.append((np.array(s, copy=True), c.copy()))
+        while len(self._history) > self.lag:
+            self._history.popleft()
+
+    def _decide(self, distance, stderr, raw, spp, elapsed) -> Decision:
+        below = math.isfinite(distance) and distance + self._z * stderr < self.threshold
+        self.streak = self.streak + 1 if below else 0
+        stop = True
+        if below and self.streak >= self.patience and spp >= self.min_spp:
+            reason = "converged"
+        elif self.max_spp is not None and spp >= self.max_spp:
+            reason = "max_spp"
+        elif self.time_budget is not None and elapsed >= self.time_budget:
+            reason = "time_budget"
+        else:
+            stop = False
+            if not math.isfinite(distance):
+                reason = "warmup"
+            elif self.streak >= self.patience:
+                reason = "min_spp"
+            else:
+                reason = "patience" if below else "continue"
+        eta = spp * (distance / self.threshold) ** 2 if math.isfinite(distance) else float("nan")
+        return Decision(
+            stop=stop, reason=reason, distance=distance, stderr=stderr, raw_distance=raw, spp=spp,
+            pass_index=self.pass_index, streak=self.streak, eta_spp=float(eta), elapsed=elapsed,
+        )
+
+    # ------------------------------------------------------------------ state
+    def state(self) -> dict:
+        """Everything needed to resume with identical decisions, JSON-serialisable.
+
+        Arrays the monitor holds (the estimates ``previous`` compares against)
+        are stored exactly, base64-encoded; the reference and constructor ids
+        are not stored (give them again to :meth:`from_state`), only their digests.
+        """
+        return {
+            "version": STATE_VERSION, "params": self.params, "pass_index": self.pass_index,
+            "streak": self.streak, "last_spp": self.last_spp,
+            "elapsed": self._elapsed0 + time.monotonic() - self._t0,
+            "history": [{"sum": _encode(s), "count": _encode(c)} for s, c in self._history],
+        }
+
+    @classmethod
+    def from_state(cls, state: dict, *, reference=None, ids=None) -> "ConvergenceMonitor":
+        """Rebuild a monitor from :meth:`state`; ``reference`` and ``ids`` as originally given."""
+        if not isinstance(state, dict) or state.get("version") != STATE_VERSION:
+            got = state.get("version") if isinstance(state, dict) else type(state).__name__
+            raise ValueError(f"not a monitor state of version {STATE_VERSION} (got {got!r})")
+        p = dict(state["params"])
+        for name, given in (("reference", reference), ("ids", ids)):
+            want = p.pop(f"{name}_sha256")
+            if _digest(None if given is None else np.asarray(given)) != want:
+                raise ValueError(f"{name} differs from the one the state was saved with; pass the same {name}")
+        alloc = p.pop("allocation")
+        m = cls(**p, reference=reference, ids=ids, allocation=None if alloc is None else Allocator(**alloc))
+        m.pass_index, m.streak, m.last_spp = int(state["pass_index"]), int(state["streak"]), float(state["last_spp"])
+        m._elapsed0 = float(state["elapsed"])
+        m._history = deque((_decode(h["sum"]), _decode(h["count"])) for h in state["history"])
+        return m
