@@ -218,21 +218,45 @@ class Comparison:
             percentiles=_percentiles(m), undefined=int((~finite).sum()),
         )
 
-    def global_distance(self, *, n: int = 2000, seed: int = 0) -> GlobalDistance:
-        """Section V-D: mean of dist over ``n`` pixels drawn with replacement (seeded)."""
+    def global_distance(self, *, n: int = 2000, seed: int = 0, sampling: str = "uniform") -> GlobalDistance:
+        """Section V-D: mean of dist over ``n`` random pixels (seeded).
+
+        ``sampling="uniform"`` (the paper) draws pixels uniformly with
+        replacement. ``"stratified"`` draws one pixel in each cell of a jittered
+        grid of about ``n`` equal cells: still unbiased, with a smaller error
+        where the map is spatially smooth; its standard error is the
+        conservative collapsed-strata estimate from pairs of neighbouring cells.
+        """
         if int(n) < 1:
             raise ValueError(f"n must be a positive number of sampled pixels, got {n}")
+        llab.check_choice(sampling, ("uniform", "stratified"), "sampling")
         t0 = time.perf_counter()
         rng = np.random.default_rng(seed)
-        centres = rng.integers(0, self.shape[0] * self.shape[1], size=int(n), dtype=np.int64)
+        H, W = self.shape
+        if sampling == "uniform":
+            centres = rng.integers(0, H * W, size=int(n), dtype=np.int64)
+        else:
+            rows = max(1, min(H, round(math.sqrt(n * H / W))))
+            cols = max(1, min(W, math.ceil(n / rows)))
+            r, c = np.divmod(np.arange(rows * cols), cols)
+            ys = ((r + rng.random(r.size)) * (H / rows)).astype(np.int64).clip(0, H - 1)
+            xs = ((c + rng.random(c.size)) * (W / cols)).astype(np.int64).clip(0, W - 1)
+            centres = ys * W + xs
         values = self.dist(centres)
         ok = np.isfinite(values)
         k = int(ok.sum())
         mean = float(values[ok].mean()) if k else float("nan")
-        stderr = float(values[ok].std(ddof=1) / math.sqrt(k)) if k > 1 else float("nan")
+        if k < 2:
+            stderr = float("nan")
+        elif sampling == "uniform":
+            stderr = float(values[ok].std(ddof=1) / math.sqrt(k))
+        else:
+            v = values[ok][: 2 * (k // 2)]
+            stderr = float(math.sqrt(np.sum((v[0::2] - v[1::2]) ** 2)) / k)
         return GlobalDistance(
-            params={**self.params, "n": int(n), "seed": seed}, seconds=time.perf_counter() - t0,
-            mean=mean, stderr=stderr, n=int(n), seed=seed, undefined=int(n) - k,
+            params={**self.params, "n": int(centres.size), "seed": seed, "sampling": sampling},
+            seconds=time.perf_counter() - t0,
+            mean=mean, stderr=stderr, n=int(centres.size), seed=seed, undefined=int(centres.size) - k,
             centres=centres, values=values,
         )
 

@@ -128,3 +128,22 @@ def test_bad_queries():
         cmp.dist([64])
     with pytest.raises(ValueError, match="alpha must be a percentage"):
         cmp.adaptive_map(alpha=120)
+
+
+def test_stratified_sampling_is_unbiased_and_tighter():
+    from monitor.io import read_exr
+    from pathlib import Path
+
+    data = Path(__file__).resolve().parents[1] / "monitor" / "data"
+    ref, test = read_exr(data / "cornell-1024spp.exr"), read_exr(data / "cornell-16spp.exr")
+    cmp = Comparison(ref.rgb, test.rgb, ids=ref.shape_ids, fov_x=ref.fov_x, white_luminance=ref.white_luminance)
+    full = cmp.full_map().mean
+    uni = np.array([cmp.global_distance(n=400, seed=s).mean for s in range(40)])
+    strat = [cmp.global_distance(n=400, seed=s, sampling="stratified") for s in range(40)]
+    sm = np.array([g.mean for g in strat])
+    assert abs(sm.mean() - full) < 3 * sm.std() / np.sqrt(len(sm)) + 1e-3
+    assert sm.std() < uni.std()
+    # The collapsed-strata standard error is conservative.
+    assert np.mean([g.stderr for g in strat]) >= 0.8 * sm.std()
+    with pytest.raises(ValueError, match="sampling must be one of"):
+        cmp.global_distance(sampling="sobol")
