@@ -132,6 +132,10 @@ def add_compare(subparsers) -> None:
                    help="quadtree: smallest region side in pixels (core default)")
     p.add_argument("--region-samples", type=_positive_int, metavar="N",
                    help="quadtree: pixels drawn per region (core default)")
+    p.add_argument("--dispersion", action="store_true",
+                   help="also write the colour-dispersion maps of Section V-C (needs --out)")
+    p.add_argument("--dispersion-window", type=_positive_int, default=10, metavar="PX",
+                   help="dispersion window side in pixels (default 10, the paper's figures)")
     p.add_argument("--out", metavar="DIR",
                    help="write distance.exr/.png/.dist, distance-colour.png (implies --full) "
                         "and, with --adaptive, adaptive.exr/.png and adaptive-leaves.json")
@@ -254,7 +258,7 @@ def _percentiles(full, glob):
     return {f"p{q}": _number(np.percentile(values, q)) for q in PERCENTILES}, "samples"
 
 
-def _write_outputs(out, full, adaptive, attributes) -> list[str]:
+def _write_outputs(out, full, adaptive, attributes, dispersion=None) -> list[str]:
     """Write every output into a staging folder, then move them into ``out`` together."""
     import numpy as np
 
@@ -278,6 +282,10 @@ def _write_outputs(out, full, adaptive, attributes) -> list[str]:
             (staging / "adaptive-leaves.json").write_text(
                 json.dumps({"columns": ["y0", "x0", "h", "w", "value"], "leaves": leaves}) + "\n"
             )
+        if dispersion is not None:
+            from monitor.dispersion import write_dispersion
+
+            write_dispersion(dispersion, staging)
         out.mkdir(parents=True, exist_ok=True)
         written = []
         for f in sorted(staging.iterdir()):
@@ -367,6 +375,8 @@ def run_compare(args) -> int:
                                       ("--region-samples", args.region_samples)) if v is not None]
         if given:
             raise CommandError(f"{', '.join(given)}: only used with --adaptive; add it or drop them")
+    if args.dispersion and args.out is None:
+        raise CommandError("--dispersion writes pictures: give --out DIR")
     if args.csv is not None:
         _check_csv(args.csv)
     full_wanted = args.full or args.out is not None
@@ -396,6 +406,16 @@ def run_compare(args) -> int:
         adaptive = comparison.adaptive_map(**options, seed=args.seed)
         seconds["adaptive"] = adaptive.seconds
 
+    dispersion = None
+    if args.dispersion:
+        from monitor.dispersion import dispersion_maps
+
+        dispersion = dispersion_maps(
+            ref.rgb, test.rgb, window=args.dispersion_window, colour_space=kwargs["colour_space"],
+            white_luminance=kwargs["white_luminance"],
+        )
+        seconds["dispersion"] = dispersion.seconds
+
     params = _jsonable({
         **comparison.params,
         "reference": str(ref.path), "test": str(test.path), "ids": ids_source,
@@ -407,7 +427,7 @@ def run_compare(args) -> int:
     if args.out is not None:
         t_write = time.perf_counter()
         attributes = {"monitor.params": json.dumps(params, sort_keys=True)}
-        outputs = _write_outputs(args.out, full, adaptive, attributes)
+        outputs = _write_outputs(args.out, full, adaptive, attributes, dispersion)
         seconds["write"] = time.perf_counter() - t_write
     seconds["total"] = time.perf_counter() - t_start
 

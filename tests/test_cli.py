@@ -246,3 +246,29 @@ def test_usage_errors_are_one_line(files, tmp_path, capsys):
     _error(capsys, ["compare", *files, "--csv", str(table), "--out", str(tmp_path / "o")],
            r"other\.csv has columns a,b, not monitor's")
     assert table.read_text() == "a,b\n1,2\n" and not (tmp_path / "o").exists()
+
+
+def test_compare_dispersion_writes_maps(tmp_path):
+    from pathlib import Path
+
+    from PIL import Image
+
+    from monitor.cli import main
+
+    data = Path(__file__).resolve().parents[1] / "monitor" / "data"
+    out = tmp_path / "out"
+    rc = main(["compare", str(data / "cornell-1024spp.exr"), str(data / "cornell-16spp.exr"),
+               "--dispersion", "--out", str(out)])
+    assert rc == 0
+    pngs = sorted(p.name for p in out.glob("dispersion*.png"))
+    assert len(pngs) >= 4
+    for name in pngs:
+        assert Image.open(out / name).size == (128, 128)
+    assert list(out.glob("dispersion*.exr"))
+
+
+def test_compare_dispersion_needs_out(capsys):
+    from monitor.cli import main
+
+    assert main(["compare", "a.exr", "b.exr", "--dispersion"]) == 2
+    assert "--dispersion writes pictures" in capsys.readouterr().err
