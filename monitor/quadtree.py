@@ -45,7 +45,7 @@ class AdaptiveMap(_Result):
 
 
 def adaptive_map(comparison, *, alpha: float = 90.0, k: float = 1.0, min_size: int = 16,
-                 n: int = 64, seed: int = 0) -> AdaptiveMap:
+                 n: int = 64, seed: int = 0, initial=None) -> AdaptiveMap:
     """Quadtree distance map of a :class:`~monitor.distance.Comparison`.
 
     Parameters
@@ -61,6 +61,10 @@ def adaptive_map(comparison, *, alpha: float = 90.0, k: float = 1.0, min_size: i
         Pixels drawn per region (at most its area), with replacement.
     seed
         Seed of the draws.
+    initial
+        ``(centres, values)`` already evaluated (e.g. a global distance's draws,
+        ``GlobalDistance.centres`` and ``.values``): the root inherits them as its
+        draws, so they are reused instead of drawn again.
     """
     if not 0.0 <= alpha <= 100.0:
         raise ValueError(f"alpha must be a percentage in [0, 100], got {alpha}")
@@ -75,7 +79,15 @@ def adaptive_map(comparison, *, alpha: float = 90.0, k: float = 1.0, min_size: i
     value = np.full(H * W, np.nan, dtype=np.float32)
 
     # Each open region: (y0, x0, h, w, inherited draws as flat indices).
-    regions = [(0, 0, H, W, np.empty(0, dtype=np.int64))]
+    root = np.empty(0, dtype=np.int64)
+    if initial is not None:
+        root = np.asarray(initial[0], dtype=np.int64)
+        vals = np.asarray(initial[1], dtype=np.float32)
+        if root.shape != vals.shape or (root.size and (root.min() < 0 or root.max() >= H * W)):
+            raise ValueError("initial must be (centres, values) of equal length with centres in the image")
+        value[root] = vals
+        known[root] = True
+    regions = [(0, 0, H, W, root)]
     leaves = []
     levels = 0
     while regions:

@@ -147,3 +147,34 @@ def test_stratified_sampling_is_unbiased_and_tighter():
     assert np.mean([g.stderr for g in strat]) >= 0.8 * sm.std()
     with pytest.raises(ValueError, match="sampling must be one of"):
         cmp.global_distance(sampling="sobol")
+
+
+def test_adaptive_map_reuses_initial_draws():
+    a, b, ids = segmented_pair(h=64, w=64, seed=2)
+    cmp = Comparison(a, b, ids=ids, fov_x=25.0, white_luminance=1.0)
+    g = cmp.global_distance(n=300, seed=1)
+    seeded = cmp.adaptive_map(initial=(g.centres, g.values), min_size=8, n=32)
+    full = cmp.full_map()
+    # Every leaf value is the mean of real dist values inside it.
+    for y0, x0, h, w, d in seeded.leaves:
+        block = full.map[y0:y0 + h, x0:x0 + w]
+        assert block.min() - 1e-4 <= d <= block.max() + 1e-4
+    assert seeded.evaluated >= len(np.unique(g.centres))
+    with pytest.raises(ValueError, match="initial must be"):
+        cmp.adaptive_map(initial=(g.centres, g.values[:-1]))
+
+
+def test_adaptive_mean_tracks_full_mean():
+    from pathlib import Path
+
+    from monitor.io import read_exr
+
+    data = Path(__file__).resolve().parents[1] / "monitor" / "data"
+    ref, test = read_exr(data / "cornell-1024spp.exr"), read_exr(data / "cornell-16spp.exr")
+    cmp = Comparison(ref.rgb, test.rgb, ids=ref.shape_ids, fov_x=ref.fov_x, white_luminance=ref.white_luminance)
+    full = cmp.full_map()
+    quad = cmp.adaptive_map(seed=0)
+    assert abs(quad.mean - full.mean) / full.mean < 0.03
+    assert quad.evaluated < 0.5 * ref.rgb.shape[0] * ref.rgb.shape[1]
+    painted = np.isfinite(quad.map)
+    assert painted.all()

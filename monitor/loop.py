@@ -1,0 +1,228 @@
+"""The perceptual progressive render: render, accumulate, measure, decide, allocate.
+
+:func:`render` joins the Mitsuba :class:`~monitor.render.ProgressiveRenderer`
+(render, accumulate) to the renderer-independent
+:class:`~monitor.stopping.ConvergenceMonitor` (measure, decide) and
+:class:`~monitor.allocation.Allocator` (allocate). After every pass it writes an
+atomic checkpoint, so a render killed at any point (SIGKILL, Ctrl-C) resumes
+from its last finished pass with :func:`render` ``(resume=True)`` and ends with
+the same image and decisions as an uninterrupted run with the same seed (a
+wall-clock ``time_budget`` is the one input that is not reproducible).
+
+Outputs in ``out_dir``: ``render.exr`` (RGB, ``shape_id``, ``spp``), ``render.png``
+(tone-mapped), ``distance.png`` (false grey of the last distance map),
+``spp.png`` (the sample-count map), ``log.json`` (one record per pass and the
+resolved settings), ``convergence.png`` (distance against spp, thresholds
+drawn) and ``checkpoint.npz``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from .io import decode_array, encode_array
+
+POLICIES = ("previous", "split", "reference")
+CHECKPOINT = "checkpoint.npz"
+
+
+@dataclass(frozen=True)
+class RenderSettings:
+    """Everything that decides a perceptual render; stored in its checkpoint and log."""
+
+    scene: str | None = None  #: scene file; None is the bundled Cornell box
+    resolution: int = 128
+    policy: str = "previous"
+    reference: str | None = None  #: EXR path, for policy="reference"
+    threshold: float = 2.5
+    patience: int = 2
+    pass_spp: int = 4
+    min_spp: float = 0.0
+    max_spp: float | None = 1024.0
+    time_budget: float | None = None
+    adaptive: bool = True
+    seed: int = 0
+    n: int = 2000
+    lag: int | str = "half"
+    scale: float = 1.0
+    max_depth: int | None = None
+    face_ids: bool = False
+    floor: float = 0.25
+    spread: int = 2
+
+    def __post_init__(self):
+        if self.policy not in POLICIES:
+            raise ValueError(f"policy must be one of {', '.join(POLICIES)}, got {self.policy!r}")
+        if (self.policy == "reference") != (self.reference is not None):
+            raise ValueError("give a reference image (--reference FILE) exactly when the policy is 'reference'")
+        if int(self.pass_spp) < 1:
+            raise ValueError(f"pass_spp must be a positive number of samples per pixel, got {self.pass_spp}")
+        if self.max_spp is None and self.time_budget is None and self.threshold <= 0:
+            raise ValueError("nothing would stop this render: give max_spp, time_budget or a positive threshold")
+
+
+@dataclass
+class RenderResult:
+    """The finished render: its settings, one record per pass, the final decision and files."""
+
+    settings: RenderSettings
+    records: list = field(default_factory=list)
+    image: np.ndarray | None = field(default=None, repr=False)
+    count: np.ndarray | None = field(default=None, repr=False)
+    outputs: list = field(default_factory=list)
+
+    @property
+    def final(self) -> dict:
+        return self.records[-1] if self.records else {}
+
+
+def _load_reference(settings: RenderSettings, shape):
+    if settings.reference is None:
+        return None
+    from .io import read_exr
+
+    ref = read_exr(settings.reference)
+    if ref.shape != shape:
+        raise ValueError(
+            f"reference {settings.reference} is {ref.shape[1]}x{ref.shape[0]} but the render is "
+            f"{shape[1]}x{shape[0]}; render the reference at --resolution {shape[1]}"
+        )
+    return ref.rgb
+
+
+def _build(settings: RenderSettings):
+    from .allocation import Allocator
+    from .render import ProgressiveRenderer
+    from .stopping import ConvergenceMonitor
+
+    renderer = ProgressiveRenderer(
+        settings.scene, seed=settings.seed, resolution=settings.resolution,
+        face_ids=settings.face_ids, max_depth=settings.max_depth,
+    )
+    if renderer.white_luminance is None:
+        raise ValueError("the scene's emitters have no radiance to take the white from")
+    reference = _load_reference(settings, renderer.shape)
+    allocator = Allocator(
+        mode="adaptive" if settings.adaptive else "uniform", floor=settings.floor,
+        spread=settings.spread, seed=settings.seed,
+    )
+    monitor = ConvergenceMonitor(
+        policy=settings.policy, reference=reference, threshold=settings.threshold,
+        patience=settings.patience, min_spp=settings.min_spp, max_spp=settings.max_spp,
+        time_budget=settings.time_budget, n=settings.n, seed=settings.seed, lag=settings.lag,
+        scale=settings.scale, fov_x=renderer.fov_x, fov_y=renderer.fov_y, ids=renderer.ids,
+        white_luminance=renderer.white_luminance, allocation=allocator, pass_spp=settings.pass_spp,
+    )
+    return renderer, monitor, reference
+
+
+def _settings_from(d: dict) -> RenderSettings:
+    return RenderSettings(**d)
+
+
+def render(
+    settings: RenderSettings | None = None, *, out_dir, resume: bool = False,
+    progress: Callable[[dict], None] | None = None, **kwargs,
+) -> RenderResult:
+    """Render until perceptually converged (or a budget runs out); see the module docstring.
+
+    ``settings`` or keyword arguments of :class:`RenderSettings`. With ``resume``
+    the settings come from ``out_dir``'s checkpoint and giving others is an
+    error. ``progress(record)`` is called after every pass.
+    """
+    from .render import load_checkpoint, save_checkpoint
+    from .stopping import ConvergenceMonitor
+
+    out = Path(out_dir)
+    ckpt = out / CHECKPOINT
+    records: list = []
+    next_budget = None
+    if resume:
+        if settings is not None or kwargs:
+            raise ValueError("--resume takes its settings from the checkpoint; give no other render options")
+        state, extra = load_checkpoint(ckpt)
+        settings = _settings_from(extra["settings"])
+        renderer, _, reference = _build(settings)
+        renderer.load_state(state)
+        monitor = ConvergenceMonitor.from_state(extra["monitor"], reference=reference, ids=renderer.ids)
+        records = extra["records"]
+        if extra.get("next_budget") is not None:
+            next_budget = decode_array(extra["next_budget"])
+        if records and records[-1]["stop"]:
+            return _finish(settings, renderer, records, out, monitor_map=None)
+    else:
+        settings = settings if settings is not None else RenderSettings(**kwargs)
+        if settings is not None and kwargs:
+            settings = RenderSettings(**{**asdict(settings), **kwargs})
+        if ckpt.exists():
+            raise ValueError(f"{out} already holds a render; pass --resume to continue it or choose another --out")
+        renderer, monitor, reference = _build(settings)
+
+    t_start = time.perf_counter() - (records[-1]["elapsed"] if records else 0.0)
+    last_map = None
+    while True:
+        budget = settings.pass_spp if next_budget is None else next_budget
+        rec = renderer.render_pass(budget)
+        half = (renderer.sum_even, renderer.count_even, renderer.sum_odd, renderer.count_odd)
+        t0 = time.perf_counter()
+        decision = monitor.update(renderer.sum, renderer.count, half=half,
+                                  elapsed=time.perf_counter() - t_start)
+        monitor_seconds = time.perf_counter() - t0
+        if decision.map is not None:
+            last_map = decision.map
+        next_budget = decision.next_budget
+        record = {**decision.to_dict(), "render_seconds": rec.seconds, "monitor_seconds": monitor_seconds,
+                  "samples": int(rec.samples), "elapsed": time.perf_counter() - t_start}
+        records.append(record)
+        extra = {
+            "settings": asdict(settings), "monitor": monitor.state(), "records": records,
+            "next_budget": None if next_budget is None else encode_array(next_budget),
+        }
+        save_checkpoint(ckpt, renderer, extra)
+        if progress is not None:
+            progress(record)
+        if decision.stop:
+            break
+    return _finish(settings, renderer, records, out, monitor_map=last_map)
+
+
+def _finish(settings, renderer, records, out: Path, monitor_map) -> RenderResult:
+    from .display import false_grey, plot_convergence, tonemap, write_png, colour_mapped
+    from .io import write_exr
+
+    image = renderer.image().astype(np.float32)
+    count = renderer.count
+    attrs = {
+        "monitor.fov_x": float(renderer.fov_x), "monitor.white_luminance": float(renderer.white_luminance),
+        "monitor.colour_space": "srgb-linear", "monitor.spp": int(round(float(count.mean()))),
+        "monitor.shape_names": json.dumps(list(renderer.shape_names)),
+    }
+    outputs = [
+        write_exr(out / "render.exr", {"RGB": image, "shape_id": renderer.ids.astype(np.uint32),
+                                       "spp": count.astype(np.float32)}, attributes=attrs),
+        write_png(out / "render.png", tonemap(image)),
+        write_png(out / "spp.png", colour_mapped(count.astype(np.float32), cmap="viridis")),
+    ]
+    if monitor_map is not None:
+        outputs.append(write_png(out / "distance.png", false_grey(np.asarray(monitor_map, dtype=np.float32))))
+    spp = [r["spp"] for r in records if r.get("distance") is not None]
+    dist = [r["distance"] for r in records if r.get("distance") is not None]
+    err = [r["stderr"] for r in records if r.get("distance") is not None]
+    if dist:
+        outputs.append(plot_convergence(
+            spp, dist, out / "convergence.png", stderr=err, thresholds=(settings.threshold, 6.0),
+            title=f"policy {settings.policy}, {'adaptive' if settings.adaptive else 'uniform'} sampling",
+        ))
+    log = {"settings": asdict(settings), "records": records}
+    from .io import atomic_path
+
+    with atomic_path(out / "log.json") as tmp:
+        Path(tmp).write_text(json.dumps(log, indent=1) + "\n")
+    outputs.append(out / "log.json")
+    return RenderResult(settings, records, image, count, [str(p) for p in outputs])
