@@ -461,13 +461,112 @@ def run_compare(args) -> int:
     return 0
 
 
+# --------------------------------------------------------------------------- render, demo
+
+
+def _render_options(p, *, demo: bool = False) -> None:
+    from monitor.loop import RenderSettings
+
+    d = RenderSettings()
+    p.add_argument("--policy", choices=("previous", "split", "reference"), default=d.policy,
+                   help="what the distance is measured against (default: %(default)s)")
+    p.add_argument("--reference", metavar="FILE", help="high-spp EXR for --policy reference")
+    p.add_argument("--threshold", type=_positive_float, default=d.threshold,
+                   help="imperceptibility threshold in Delta E_L (default: %(default)s)")
+    p.add_argument("--patience", type=_positive_int, default=d.patience,
+                   help="consecutive passes below the threshold before stopping (default: %(default)s)")
+    p.add_argument("--pass-spp", type=_positive_int, default=d.pass_spp, help="mean spp per pass (default: %(default)s)")
+    p.add_argument("--min-spp", type=_non_negative_float, default=d.min_spp, help="never stop below this mean spp")
+    p.add_argument("--max-spp", type=_positive_float, default=d.max_spp, help="stop at this mean spp (default: %(default)s)")
+    p.add_argument("--time-budget", type=_positive_float, metavar="SECONDS", help="stop after this wall-clock time")
+    alloc = p.add_mutually_exclusive_group()
+    alloc.add_argument("--adaptive", dest="adaptive", action="store_true", default=d.adaptive,
+                       help="distance maps steer the next pass's samples (default)")
+    alloc.add_argument("--uniform", dest="adaptive", action="store_false", help="the same spp everywhere")
+    p.add_argument("--samples", type=_positive_int, default=d.n, metavar="N",
+                   help="pixels of the Monte Carlo global distance per pass (default: %(default)s)")
+    p.add_argument("--seed", type=_non_negative_int, default=d.seed, help="seed of the render and the monitor")
+    p.add_argument("--resolution", type=_positive_int, default=d.resolution, metavar="PX",
+                   help="film width and height (default: %(default)s)")
+    p.add_argument("--max-depth", type=_positive_int, help="path depth (default: the scene's)")
+    p.add_argument("--face-ids", action="store_true", help="one shape id per box face")
+    p.add_argument("--json", action="store_true", help="print the final record as one JSON object")
+    p.add_argument("--quiet", action="store_true", help="no per-pass progress line")
+
+
+def add_render(subparsers) -> None:
+    p = subparsers.add_parser(
+        "render", help="render a scene until it is perceptually converged",
+        description="Progressive Mitsuba render that stops when the LLAB distance says it is done.",
+    )
+    p.add_argument("scene", nargs="?", help="Mitsuba scene file (default: the bundled Cornell box)")
+    _render_options(p)
+    p.add_argument("--out", metavar="DIR", default="out/render", help="output folder (default: %(default)s)")
+    p.add_argument("--resume", metavar="DIR", help="continue the render checkpointed in DIR")
+    p.set_defaults(run=run_render)
+
+
+def add_demo(subparsers) -> None:
+    p = subparsers.add_parser("demo", help="perceptual render of the bundled Cornell box",
+                              description="monitor render on the bundled Cornell box, written to out/demo.")
+    _render_options(p, demo=True)
+    p.add_argument("--out", metavar="DIR", default="out/demo", help="output folder (default: %(default)s)")
+    p.set_defaults(run=run_render, scene=None, resume=None)
+
+
+class _PassLine:
+    """One line per pass on stderr: spp so far, distance, the spp at which it would stop."""
+
+    def __init__(self, stream, threshold):
+        self.stream, self.threshold = stream, threshold
+
+    def __call__(self, r):
+        d = r.get("distance")
+        dist = "   -  " if d is None else f"{d:6.3f} +- {r['stderr']:.3f}"
+        eta = r.get("eta_spp")
+        eta = "" if eta is None or not math.isfinite(eta) else f"  stop near {eta:.0f} spp"
+        bar = "#" * min(30, int(30 * self.threshold / d)) if d else ""
+        self.stream.write(f"pass {r['pass_index']:3d}  spp {r['spp']:7.1f}  distance {dist}  [{bar:<30}]"
+                          f"{eta}  {r['reason']}\n")
+        self.stream.flush()
+
+
+def run_render(args) -> int:
+    from dataclasses import asdict
+
+    from monitor.loop import RenderSettings, render
+
+    progress = None if args.quiet else _PassLine(sys.stderr, args.threshold)
+    if args.resume:
+        result = render(out_dir=args.resume, resume=True, progress=progress)
+    else:
+        settings = RenderSettings(
+            scene=args.scene, resolution=args.resolution, policy=args.policy, reference=args.reference,
+            threshold=args.threshold, patience=args.patience, pass_spp=args.pass_spp,
+            min_spp=args.min_spp, max_spp=args.max_spp, time_budget=args.time_budget,
+            adaptive=args.adaptive, seed=args.seed, n=args.samples, max_depth=args.max_depth,
+            face_ids=args.face_ids,
+        )
+        result = render(settings, out_dir=args.out, progress=progress)
+    final = result.final
+    if args.json:
+        print(json.dumps({"final": final, "settings": asdict(result.settings), "outputs": result.outputs},
+                         allow_nan=False, default=_number))
+    else:
+        d = final.get("distance")
+        print(f"stopped: {final.get('reason')} at {final.get('spp', 0):.1f} spp"
+              + ("" if d is None else f", distance {d:.3f} +- {final['stderr']:.3f}")
+              + f"; outputs in {Path(result.outputs[0]).parent}")
+    return 0
+
+
 # --------------------------------------------------------------------------- dispatch
 
 #: One registering function per subcommand; add yours here.
-SUBCOMMANDS = [add_compare]
+SUBCOMMANDS = [add_compare, add_render, add_demo]
 
 #: Failures reported as one line and exit status 2 (ImageError and CommandError are ValueErrors).
-EXPECTED_ERRORS = (ValueError, OSError, BackendError)
+EXPECTED_ERRORS = (ValueError, OSError, BackendError, MemoryError)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -481,6 +580,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _one_line(error: BaseException) -> str:
+    if isinstance(error, MemoryError):
+        return f"out of memory ({' '.join(str(error).split()) or 'MemoryError'}); use a smaller image or resolution"
     text = str(error) or type(error).__name__
     if isinstance(error, OSError) and error.filename and str(error.filename) not in text:
         text = f"{error.filename}: {text}"
@@ -503,7 +604,9 @@ def main(argv=None) -> int:
         print(f"monitor: error: {_one_line(e)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("monitor: interrupted", file=sys.stderr)
+        resume = getattr(args, "resume", None) or getattr(args, "out", None)
+        hint = f"; continue with: monitor render --resume {resume}" if getattr(args, "command", "") in ("render", "demo") else ""
+        print(f"monitor: interrupted{hint}", file=sys.stderr)
         return 130
 
 

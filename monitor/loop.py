@@ -30,6 +30,7 @@ from .io import decode_array, encode_array
 
 POLICIES = ("previous", "split", "reference")
 CHECKPOINT = "checkpoint.npz"
+MAX_RESOLUTION = 16384
 
 
 @dataclass(frozen=True)
@@ -63,6 +64,14 @@ class RenderSettings:
             raise ValueError("give a reference image (--reference FILE) exactly when the policy is 'reference'")
         if int(self.pass_spp) < 1:
             raise ValueError(f"pass_spp must be a positive number of samples per pixel, got {self.pass_spp}")
+        if not 8 <= int(self.resolution) <= MAX_RESOLUTION:
+            raise ValueError(f"resolution must lie in [8, {MAX_RESOLUTION}] pixels, got {self.resolution}")
+        wavefront = int(self.resolution) ** 2 * int(self.pass_spp)
+        if wavefront >= 2**32:
+            raise ValueError(
+                f"a pass of {self.resolution}x{self.resolution} pixels at {self.pass_spp} spp is {wavefront} "
+                "samples, over Mitsuba's 2**32 wavefront limit; lower --pass-spp or --resolution"
+            )
         if self.max_spp is None and self.time_budget is None and self.threshold <= 0:
             raise ValueError("nothing would stop this render: give max_spp, time_budget or a positive threshold")
 
@@ -76,6 +85,7 @@ class RenderResult:
     image: np.ndarray | None = field(default=None, repr=False)
     count: np.ndarray | None = field(default=None, repr=False)
     outputs: list = field(default_factory=list)
+    distance_map: np.ndarray | None = field(default=None, repr=False)  #: the last pass's map
 
     @property
     def final(self) -> dict:
@@ -225,4 +235,4 @@ def _finish(settings, renderer, records, out: Path, monitor_map) -> RenderResult
     with atomic_path(out / "log.json") as tmp:
         Path(tmp).write_text(json.dumps(log, indent=1) + "\n")
     outputs.append(out / "log.json")
-    return RenderResult(settings, records, image, count, [str(p) for p in outputs])
+    return RenderResult(settings, records, image, count, [str(p) for p in outputs], monitor_map)
