@@ -563,7 +563,13 @@ def run_render(args) -> int:
 # --------------------------------------------------------------------------- dispatch
 
 #: One registering function per subcommand; add yours here.
-SUBCOMMANDS = [add_compare, add_render, add_demo]
+def add_experiment(subparsers) -> None:
+    from monitor.experiments import add_experiment as register
+
+    register(subparsers)
+
+
+SUBCOMMANDS = [add_compare, add_render, add_demo, add_experiment]
 
 #: Failures reported as one line and exit status 2 (ImageError and CommandError are ValueErrors).
 EXPECTED_ERRORS = (ValueError, OSError, BackendError, MemoryError)
@@ -601,13 +607,29 @@ def main(argv=None) -> int:
     try:
         return args.run(args)
     except EXPECTED_ERRORS as e:
-        print(f"monitor: error: {_one_line(e)}", file=sys.stderr)
-        return 2
+        if not _interrupted(e):
+            print(f"monitor: error: {_one_line(e)}", file=sys.stderr)
+            return 2
     except KeyboardInterrupt:
-        resume = getattr(args, "resume", None) or getattr(args, "out", None)
-        hint = f"; continue with: monitor render --resume {resume}" if getattr(args, "command", "") in ("render", "demo") else ""
-        print(f"monitor: interrupted{hint}", file=sys.stderr)
-        return 130
+        pass
+    except RuntimeError as e:  # Dr.Jit wraps a Ctrl-C that lands inside a traced loop
+        if not _interrupted(e):
+            raise
+    resume = getattr(args, "resume", None) or getattr(args, "out", None)
+    hint = f"; continue with: monitor render --resume {resume}" if getattr(args, "command", "") in ("render", "demo") else ""
+    print(f"monitor: interrupted{hint}", file=sys.stderr)
+    return 130
+
+
+def _interrupted(error: BaseException) -> bool:
+    """Whether ``error`` is, or was caused by, a KeyboardInterrupt."""
+    seen = set()
+    while error is not None and id(error) not in seen:
+        if isinstance(error, KeyboardInterrupt):
+            return True
+        seen.add(id(error))
+        error = error.__cause__ or error.__context__
+    return False
 
 
 if __name__ == "__main__":

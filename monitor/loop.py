@@ -174,25 +174,15 @@ def render(
             raise ValueError(f"{out} already holds a render; pass --resume to continue it or choose another --out")
         renderer, monitor, reference = _build(settings)
 
-    t_start = time.perf_counter() - (records[-1]["elapsed"] if records else 0.0)
     last_map = None
-    while True:
-        budget = settings.pass_spp if next_budget is None else next_budget
-        rec = renderer.render_pass(budget)
-        half = (renderer.sum_even, renderer.count_even, renderer.sum_odd, renderer.count_odd)
-        t0 = time.perf_counter()
-        decision = monitor.update(renderer.sum, renderer.count, half=half,
-                                  elapsed=time.perf_counter() - t_start)
-        monitor_seconds = time.perf_counter() - t0
+    for record, decision in passes(renderer, monitor, settings, next_budget=next_budget,
+                                   elapsed=records[-1]["elapsed"] if records else 0.0):
         if decision.map is not None:
             last_map = decision.map
-        next_budget = decision.next_budget
-        record = {**decision.to_dict(), "render_seconds": rec.seconds, "monitor_seconds": monitor_seconds,
-                  "samples": int(rec.samples), "elapsed": time.perf_counter() - t_start}
         records.append(record)
         extra = {
             "settings": asdict(settings), "monitor": monitor.state(), "records": records,
-            "next_budget": None if next_budget is None else encode_array(next_budget),
+            "next_budget": None if decision.next_budget is None else encode_array(decision.next_budget),
         }
         save_checkpoint(ckpt, renderer, extra)
         if progress is not None:
@@ -200,6 +190,27 @@ def render(
         if decision.stop:
             break
     return _finish(settings, renderer, records, out, monitor_map=last_map)
+
+
+def passes(renderer, monitor, settings: RenderSettings, *, next_budget=None, elapsed: float = 0.0):
+    """Render pass after pass, forever; yield ``(record, decision)`` after each.
+
+    The one place where a pass is rendered, measured and decided. The caller
+    stops when it likes (:func:`render` at the monitor's stop; the stopping
+    study later, to find the oracle spp). The next pass takes the monitor's
+    budget, or ``settings.pass_spp`` everywhere when it gives none.
+    """
+    t_start = time.perf_counter() - elapsed
+    while True:
+        budget = settings.pass_spp if next_budget is None else next_budget
+        rec = renderer.render_pass(budget)
+        half = (renderer.sum_even, renderer.count_even, renderer.sum_odd, renderer.count_odd)
+        t0 = time.perf_counter()
+        decision = monitor.update(renderer.sum, renderer.count, half=half, elapsed=time.perf_counter() - t_start)
+        record = {**decision.to_dict(), "render_seconds": rec.seconds, "monitor_seconds": time.perf_counter() - t0,
+                  "samples": int(rec.samples), "elapsed": time.perf_counter() - t_start}
+        next_budget = decision.next_budget
+        yield record, decision
 
 
 def _finish(settings, renderer, records, out: Path, monitor_map) -> RenderResult:

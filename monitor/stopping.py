@@ -28,30 +28,54 @@ deviations, with the counts summed over that centre's focus (Section IV-A):
   ``s^2 / (N_e + N_o)``, so the factor is ``sqrt(N_e N_o) / (N_e + N_o)``:
   1/2 for equal halves (each half has sqrt(2) times the full error, and the
   difference of two independent ones another sqrt(2)).
-- ``previous`` (the default): ``d(X_{N-M}, X_N)``, the estimate ``lag`` passes
-  ago against the current one, ``M`` samples apart. The two share ``N - M``
-  samples, so ``X_N - X_{N-M} = (M / N)(Y_M - X_{N-M})`` with ``Y_M`` the mean of
-  the new samples alone: variance ``s^2 M / (N (N - M))``. The raw distance thus
-  falls like ``sqrt(M) / N`` (as 1/k with k passes of equal size) while the
-  error falls like ``1 / sqrt(N)``; uncorrected it would stop far too early. The
-  factor is ``sqrt((N - M) / M)`` (``sqrt(k - 1)`` at pass k of equal passes),
-  which is exact for variance-dominated error at any per-pixel budgets.
+- ``previous`` (the default): ``d(X_S, X_N)``, an earlier estimate of the same
+  accumulation (``S`` samples) against the current one (``N``), ``M = N - S``
+  samples apart. The two share ``S`` samples, so ``X_N - X_S = (M / N)(Y_M - X_S)``
+  with ``Y_M`` the mean of the new samples alone: variance ``s^2 M / (N S)``. With
+  ``lag=1`` (the literal previous pass) the raw distance falls like ``sqrt(M) / N``
+  (as 1/k at pass k of equal passes) while the error falls like ``1 / sqrt(N)``;
+  uncorrected it would stop far too early. The factor is ``sqrt(S / M)``
+  (``sqrt(k - 1)`` at pass k of equal passes), exact for variance-dominated
+  error at any per-pixel budgets.
 
-Beyond first order Delta E_L is compressive (cube-root lightness, logarithmic
-chroma), so a large error scores less than the scaled small difference predicts:
-the scaled estimates err on the side of rendering longer. What they cannot see
-is noise the samples do not show yet: heavy-tailed radiance (rare bright paths)
-makes the mean of few samples look less noisy than the CLT says, which lowers
-``previous`` with a small ``lag`` (its difference holds only ``M`` samples) more
-than ``split`` (``N / 2`` each). ``lag`` (more samples in the difference) and
-``scale`` (a multiplier on every factor) are the knobs that calibrate this on a
-real renderer; the defaults are the variance-only theory (``lag=1``, ``scale=1``).
+In every case the measured difference is uncorrelated with the current image's
+own error (sum and difference of independent estimates), so the estimate
+predicts the distance of *this* image, not only its expectation.
+
+Beyond first order: Delta E_L is nearly linear in the noise level over the
+range that matters here (measured on smooth images: dist / noise constant
+within 4 % from 0.5 % to 8 % relative noise), and the scaling holds there. What
+the scaling cannot see is noise the new samples do not show yet: the mean of
+few samples of heavy-tailed radiance (rare bright paths) is skewed, and its
+mean absolute deviation is smaller than its standard deviation suggests (an
+exponential: 0.74 sigma instead of the Gaussian 0.80 sigma), so with ``lag=1``
+and small passes the estimate is biased low (measured: -7 % with 4-spp passes
+of samples with relative deviation 2, whose pass means are exponential), and
+the monitor stops early. The default
+``lag="half"`` therefore compares against the kept earlier estimate with the
+largest spp not above half the current one (snapshots are kept at doubling
+spp): then ``S`` lies in ``(N/4, N/2]``, both sides of the difference hold a
+quarter of the samples or more, like the halves of ``split``, and the factor
+``sqrt(S / M)`` lies in ``(0.58, 1]``. ``lag=k`` compares ``k`` passes back, and
+``scale`` multiplies every policy's factor: the knobs for calibrating on a real
+renderer.
+
+Standard error
+--------------
+``stderr`` combines (i) the Monte Carlo error of the mean over ``n`` centres
+(Section V-D), ``sd / sqrt(n)``, and, for ``previous`` and ``split``, (ii) the
+noise realisation of the compared images and (iii) that of the current image
+itself, which ``reference`` measures directly. Each of (ii) and (iii) is the
+variance of a mean of per-pixel Delta E_L over the ``H W`` pixels, about
+``var(dist) A / (H W)`` with ``A`` the mean focus area (dist pools about ``A``
+pixels), capped at ``distance^2 / (H W)`` (a per-pixel coefficient of variation
+of 1). (ii) and (iii) matter at small images (about 1 % of the distance each
+at 48 x 48) and vanish at large ones.
 
 Stop rules
 ----------
 An update is *below* when ``distance + z * stderr < threshold`` (``z`` the
-one-sided normal quantile of ``confidence``; the standard error is that of the
-Monte Carlo mean over ``n`` centres, Section V-D). The monitor stops with reason
+one-sided normal quantile of ``confidence``). The monitor stops with reason
 ``converged`` after ``patience`` consecutive below updates once the mean spp is
 at least ``min_spp``; else ``max_spp`` when the mean spp reaches ``max_spp``;
 else ``time_budget`` when the elapsed wall-clock time reaches ``time_budget``.
@@ -70,7 +94,6 @@ import base64
 import hashlib
 import math
 import time
-from collections import deque
 from dataclasses import asdict, dataclass, field
 from statistics import NormalDist
 
@@ -82,7 +105,7 @@ from .distance import Comparison
 
 POLICIES = ("previous", "reference", "split")
 REASONS = ("warmup", "continue", "patience", "min_spp", "converged", "max_spp", "time_budget")
-STATE_VERSION = 1
+STATE_VERSION = 2  # 2: snapshots carry their spp (lag="half")
 #: Default imperceptibility threshold in Delta E_L units (Section V-B).
 THRESHOLD = 2.5
 
@@ -115,8 +138,9 @@ class Decision:
     map: np.ndarray | None = field(repr=False, default=None)
 
     def to_dict(self) -> dict:
-        """JSON-serialisable record (no per-pixel arrays; the budget's total and range)."""
-        out = {k: v for k, v in asdict(self).items() if k not in ("next_budget", "map", "params")}
+        """Strict-JSON record: no per-pixel arrays (the budget's total and range), None for NaN."""
+        out = {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+               for k, v in asdict(self).items() if k not in ("next_budget", "map", "params")}
         b = self.next_budget
         out["next_budget"] = None if b is None else {
             "total": int(b.sum()), "min": int(b.min()), "max": int(b.max())}
@@ -217,8 +241,10 @@ class ConvergenceMonitor:
         Centres of the Monte Carlo global distance (Section V-D) and the seed
         from which every pass's draws derive.
     lag, scale
-        Calibration of ``previous`` (passes back) and a multiplier on every
-        policy's factor.
+        What ``previous`` compares against: ``"half"`` (the kept estimate with
+        the largest spp not above half the current one) or a number of passes
+        back (1: the literal previous pass); and a multiplier on every
+        policy's calibration factor.
     confidence
         One-sided confidence in [0.5, 1) that the Monte Carlo mean is below the
         threshold; 0.5 compares the mean itself.
@@ -234,7 +260,7 @@ class ConvergenceMonitor:
     def __init__(
         self, *, policy: str = "previous", reference=None, threshold: float = THRESHOLD,
         patience: int = 2, min_spp: float = 0, max_spp: float | None = None,
-        time_budget: float | None = None, n: int = 2000, seed: int = 0, lag: int = 1,
+        time_budget: float | None = None, n: int = 2000, seed: int = 0, lag: int | str = "half",
         scale: float = 1.0, confidence: float = 0.95, fov_x: float | None = None,
         fov_y: float | None = None, ppd: float | None = None, ids=None,
         colour_space: str = "srgb-linear", white_luminance: float | None = None,
@@ -254,7 +280,9 @@ class ConvergenceMonitor:
         self.time_budget = _check_number("time_budget", time_budget, low=0, low_inclusive=False, allow_none=True)
         self.n = _check_number("n", n, low=1, integer=True)
         self.seed = _check_number("seed", seed, low=0, integer=True)
-        self.lag = _check_number("lag", lag, low=1, integer=True)
+        if isinstance(lag, str) and lag != "half":
+            raise ValueError(f"lag must be 'half' or a positive number of passes, got {lag!r}")
+        self.lag = lag if lag == "half" else _check_number("lag", lag, low=1, integer=True)
         self.scale = _check_number("scale", scale, low=0, low_inclusive=False)
         self.confidence = _check_number("confidence", confidence, low=0.5)
         if self.confidence >= 1:
@@ -281,10 +309,9 @@ class ConvergenceMonitor:
         self.pass_index = 0
         self.streak = 0
         self.last_spp = 0.0
-        self._history: deque = deque()
+        self._history: list = []  # (mean spp, sum, count) snapshots kept for `previous`
         self._elapsed0 = 0.0
         self._t0 = time.monotonic()
-        self.decisions: list[Decision] = []
 
     # ------------------------------------------------------------------ params
     @property
@@ -343,10 +370,7 @@ class ConvergenceMonitor:
             raw = g.mean
             f = factor(cmp) * self.scale
             v = g.values.astype(np.float64) * f.ravel()[g.centres]
-            v = v[np.isfinite(v)]
-            if v.size:
-                distance = float(v.mean())
-                stderr = float(v.std(ddof=1) / math.sqrt(v.size)) if v.size > 1 else float("inf")
+            distance, stderr = self._mean_stderr(v[np.isfinite(v)], cmp)
             if self.allocation is not None and self.allocation.mode == "adaptive":
                 cal_map = self.allocation.distance_map(cmp, step=self._seed("allocation")) * f
         budget = None
@@ -359,10 +383,24 @@ class ConvergenceMonitor:
         if decision.stop:
             budget = None
         decision = Decision(**{**asdict(decision), "params": self.params, "next_budget": budget, "map": cal_map})
-        self.decisions.append(decision)
         self.pass_index += 1
         self.last_spp = spp
         return decision
+
+    def _mean_stderr(self, v, cmp):
+        """Mean of the calibrated centre values and its standard error (module docstring)."""
+        if v.size == 0:
+            return float("nan"), float("nan")
+        mean = float(v.mean())
+        if v.size == 1:
+            return mean, float("inf")
+        var = float(v.var(ddof=1))
+        se2 = var / v.size
+        if self.policy != "reference":
+            pixels = cmp.shape[0] * cmp.shape[1] - cmp.invalid
+            area = float(focus_sum(np.ones(cmp.shape), cmp).mean())
+            se2 += 2.0 * min(var * area, mean * mean) / max(pixels, 1)
+        return mean, math.sqrt(se2)
 
     def _seed(self, what: str) -> int:
         """A seed for this pass's draws of ``what``: a function of (seed, pass, what) only."""
@@ -390,26 +428,46 @@ class ConvergenceMonitor:
                     return np.where((ne > 0) & (no > 0), np.sqrt(ne * no) / (ne + no), np.nan)
 
             return _estimate(se, ce), _estimate(so, co), split_factor
-        if len(self._history) < self.lag:
+        if self._history:
+            latest = self._history[-1][2]
+            if latest.shape != c.shape:
+                raise ValueError(f"accumulation shape changed from {latest.shape} to {c.shape} between updates")
+            if np.any(c < latest):
+                raise ValueError("count decreased since an earlier update: give the running accumulation, not one pass")
+        old = self._reference_snapshot(float(c.mean()))
+        if old is None:
             return None
-        s_old, c_old = self._history[0]
-        if s_old.shape != s.shape:
-            raise ValueError(f"accumulation shape changed from {s_old.shape} to {s.shape} between updates")
-        if np.any(c < c_old):
-            raise ValueError("count decreased since an earlier update: give the running accumulation, not one pass")
+        s_old, c_old = old
 
         def previous_factor(cmp):
-            old, new = focus_sum(c_old, cmp), focus_sum(c - c_old, cmp)
+            before, new = focus_sum(c_old, cmp), focus_sum(c - c_old, cmp)
             with np.errstate(invalid="ignore", divide="ignore"):
-                return np.where(new > 0, np.sqrt(old / new), np.nan)
+                return np.where(new > 0, np.sqrt(before / new), np.nan)
 
         return _estimate(s_old, c_old), x, previous_factor
 
+    def _reference_snapshot(self, spp):
+        """The kept (sum, count) that ``previous`` compares against now, or None."""
+        if self.lag == "half":
+            older = [h for h in self._history if h[0] <= spp / 2 * (1 + 1e-9)]
+            return older[-1][1:] if older else None
+        return self._history[0][1:] if len(self._history) >= self.lag else None
+
     def _remember(self, s, c):
+        """Keep a copy of this accumulation if a later update may compare against it."""
+        spp = float(c.mean())
+        h = self._history
+        if self.lag == "half":
+            # Snapshots at doubling spp; those older than the one used now are never used again.
+            older = [i for i, (t, _, _) in enumerate(h) if t <= spp / 2 * (1 + 1e-9)]
+            if older:
+                del h[:older[-1]]
+            if h and spp < 2 * h[-1][0]:
+                return
         # Copies: the caller's loop keeps accumulating into its own buffers.
-        self._history.append((np.array(s, copy=True), c.copy()))
-        while len(self._history) > self.lag:
-            self._history.popleft()
+        h.append((spp, np.array(s, copy=True), c.copy()))
+        if self.lag != "half":
+            del h[:-self.lag]
 
     def _decide(self, distance, stderr, raw, spp, elapsed) -> Decision:
         below = math.isfinite(distance) and distance + self._z * stderr < self.threshold
@@ -447,7 +505,7 @@ class ConvergenceMonitor:
             "version": STATE_VERSION, "params": self.params, "pass_index": self.pass_index,
             "streak": self.streak, "last_spp": self.last_spp,
             "elapsed": self._elapsed0 + time.monotonic() - self._t0,
-            "history": [{"sum": _encode(s), "count": _encode(c)} for s, c in self._history],
+            "history": [{"spp": t, "sum": _encode(s), "count": _encode(c)} for t, s, c in self._history],
         }
 
     @classmethod
@@ -465,5 +523,5 @@ class ConvergenceMonitor:
         m = cls(**p, reference=reference, ids=ids, allocation=None if alloc is None else Allocator(**alloc))
         m.pass_index, m.streak, m.last_spp = int(state["pass_index"]), int(state["streak"]), float(state["last_spp"])
         m._elapsed0 = float(state["elapsed"])
-        m._history = deque((_decode(h["sum"]), _decode(h["count"])) for h in state["history"])
+        m._history = [(float(h["spp"]), _decode(h["sum"]), _decode(h["count"])) for h in state["history"]]
         return m

@@ -96,8 +96,10 @@ def test_ctrl_c_leaves_a_valid_checkpoint(tmp_path):
     while not ckpt.exists() and time.time() < deadline:
         time.sleep(0.05)
     p.send_signal(signal.SIGINT)
-    assert p.wait(timeout=60) == 130
-    assert "monitor render --resume" in p.stderr.read()
+    rc = p.wait(timeout=60)
+    err = p.stderr.read()
+    assert rc == 130, err
+    assert "monitor render --resume" in err
     state, extra = load_checkpoint(ckpt)
     assert extra["records"] and state["pass_index"] == len(extra["records"])
 

@@ -19,11 +19,11 @@ diffuse component"; Russian roulette starts at ``rr_depth=5`` and never acts on 
 The ambient radiance
 --------------------
 A ray tracer's ambient term stands for all the light that has bounced at least once.
-The default here is the ambient term of progressive radiosity (Cohen, Chen, Wallace and
-Greenberg 1988), computed from the scene description alone, so Cornell_amb never looks at
-the reference. With the area-weighted mean reflectance ``rho`` of all surfaces and the
-emitted radiance ``L_e`` of every area light of area ``A_e``, in radiance units, per RGB
-channel::
+Cornell_amb is a *local* illumination method, so its default ambient comes from the scene
+description alone, without a global-illumination solve: the ambient term of progressive
+radiosity (Cohen, Chen, Wallace and Greenberg 1988). With the area-weighted mean
+reflectance ``rho`` of all surfaces and the emitted radiance ``L_e`` of every area light
+of area ``A_e``, in radiance units, per RGB channel (:func:`radiosity_ambient`)::
 
     L_amb = rho / (1 - rho) * sum(L_e * A_e) / sum(A)
 
@@ -31,9 +31,12 @@ channel::
 power has landed on them (Lambertian: power ``pi L_e A_e``, spread over the total area
 ``sum(A)``); the geometric series ``rho + rho**2 + ...`` adds the later bounces. It assumes a
 closed room: light leaving through an opening (the Cornell box's open front) is counted as
-if it stayed, so the estimate is somewhat too bright. For the bundled box it is about
-0.0085 times the light's luminance; a constant such as 0.1 times the white luminance would
-be ten times brighter than the box's real indirect light.
+if it stayed, so for the bundled box it is about 2.1 times the true mean indirect
+radiance. (A constant such as 0.1 times the white luminance would be 20 times it.)
+
+:func:`indirect_ambient` measures that true mean instead (path tracing from points spread
+uniformly over every surface): the best a single constant can do, used by the
+experiment as a sensitivity check on the paper's ordering d(amb, mc) > d(diff, mc).
 
 References
 ----------
@@ -51,8 +54,10 @@ __all__ = [
     "DIFF_DEPTH",
     "MC_DEPTH",
     "AmbientIntegrator",
+    "check_ambient",
     "register",
     "radiosity_ambient",
+    "indirect_ambient",
     "integrator_dict",
 ]
 
@@ -64,16 +69,17 @@ DIFF_DEPTH = 3
 MC_DEPTH = 8
 
 _REGISTERED: set[str] = set()
-_AmbientClass = None
+#: The integrator class per Mitsuba variant (its base class is the variant's).
+_CLASSES: dict = {}
 
 
 def _ambient_class():
-    """The ``mi.SamplingIntegrator`` subclass, defined once a variant is active."""
-    global _AmbientClass
-    if _AmbientClass is not None:
-        return _AmbientClass
+    """The ``mi.SamplingIntegrator`` subclass of the active variant, defined on first use."""
     import drjit as dr
     import mitsuba as mi
+
+    if mi.variant() in _CLASSES:
+        return _CLASSES[mi.variant()]
 
     class _Ambient(mi.SamplingIntegrator):
         """Direct light with shadows plus ``ambient`` times the diffuse albedo.
@@ -89,12 +95,7 @@ def _ambient_class():
                     "the amb integrator needs an 'ambient' radiance (float or RGB); "
                     "monitor.render.integrators.integrator_dict('amb', scene) computes one"
                 )
-            value = np.asarray(props["ambient"], dtype=np.float64).ravel()
-            if value.size not in (1, 3) or not np.all(np.isfinite(value)) or np.any(value < 0):
-                raise ValueError(
-                    f"ambient must be a non-negative float or RGB triple, got {props['ambient']}"
-                )
-            self.ambient_rgb = tuple(float(v) for v in np.broadcast_to(value, 3))
+            self.ambient_rgb = tuple(float(v) for v in check_ambient(props["ambient"]))
             self.hide_emitters = bool(props.get("hide_emitters", False))
 
         def sample(self, scene, sampler, ray, medium=None, active=True):
@@ -128,13 +129,24 @@ def _ambient_class():
         def to_string(self):
             return f"AmbientIntegrator[ambient={self.ambient_rgb}, hide_emitters={self.hide_emitters}]"
 
-    _AmbientClass = _Ambient
+    _CLASSES[mi.variant()] = _Ambient
     return _Ambient
 
 
 def AmbientIntegrator(props):  # noqa: N802 - the plugin constructor Mitsuba calls
     """Build the ``amb`` integrator from Mitsuba ``props`` (see :func:`register`)."""
     return _ambient_class()(props)
+
+
+def check_ambient(ambient) -> np.ndarray:
+    """``ambient`` (a float or an RGB triple of radiance) as a checked (3,) float64 array."""
+    try:
+        value = np.asarray(ambient, dtype=np.float64).ravel()
+    except (TypeError, ValueError):
+        value = np.full(2, np.nan)  # reported below
+    if value.size not in (1, 3) or not np.all(np.isfinite(value)) or np.any(value < 0):
+        raise ValueError(f"ambient must be a non-negative float or RGB triple, got {ambient!r}")
+    return np.broadcast_to(value, 3).copy()
 
 
 def register() -> str:
@@ -193,7 +205,7 @@ def radiosity_ambient(scene) -> np.ndarray:
     -------
     ndarray, (3,) float64
         Linear RGB radiance, in the scene's units (for the bundled Cornell box about
-        (0.19, 0.11, 0.04)).
+        (0.313, 0.114, 0.042), luminance 0.151).
 
     Raises
     ------
@@ -232,6 +244,75 @@ def radiosity_ambient(scene) -> np.ndarray:
     return rho / (1.0 - rho) * emitted / area_total
 
 
+def _surface_points(scene, samples: int, rng):
+    """Points spread over every shape with a BSDF, proportionally to area.
+
+    Returns ``(p, n, weight)``: (m, 3) positions and normals, (m,) area per point.
+    """
+    import mitsuba as mi
+
+    shapes = [s for s in scene.shapes() if s.bsdf() is not None]
+    areas = np.array([float(np.asarray(s.surface_area()).ravel()[0]) for s in shapes])
+    counts = np.maximum(1, np.rint(samples * areas / areas.sum()).astype(np.int64))
+    points, normals = [], []
+    for shape, count in zip(shapes, counts):
+        u = rng.random((count, 2))
+        ps = shape.sample_position(0.0, mi.Point2f(u[:, 0], u[:, 1]))
+        # a planar shape returns one normal for all its points: broadcast it
+        for out, v in ((points, ps.p), (normals, ps.n)):
+            out.append(np.broadcast_to(np.stack([np.asarray(v[i]) for i in range(3)], -1), (count, 3)))
+    return np.concatenate(points), np.concatenate(normals), np.repeat(areas / counts, counts)
+
+
+def indirect_ambient(scene, *, samples: int = 1 << 16, seed: int = 0, max_depth: int = MC_DEPTH) -> np.ndarray:
+    """The scene's mean indirect radiance: the best single ambient constant.
+
+    Points are spread over all surfaces proportionally to area; from each, one
+    cosine-distributed ray on the side of its normal is path traced with directly seen
+    emitters hidden, so the estimate is the light that arrives after at least one
+    bounce. The cosine-weighted mean of incident radiance is the irradiance over pi, the
+    uniform radiance that a Lambertian surface would reflect the same way.
+
+    Parameters
+    ----------
+    scene : mitsuba.Scene
+    samples : int
+        Number of surface points (one ray each).
+    seed : int
+        Seeds the points and the paths.
+    max_depth : int
+        Path depth of the camera path this stands in for; the paths from the surface
+        get one segment less.
+
+    Returns
+    -------
+    ndarray, (3,) float64
+        Linear RGB radiance in the scene's units (bundled Cornell box: about
+        (0.132, 0.060, 0.021), luminance 0.073).
+    """
+    import drjit as dr
+    import mitsuba as mi
+
+    if int(samples) < 1:
+        raise ValueError(f"samples must be a positive number of surface points, got {samples}")
+    if int(max_depth) < 2:
+        raise ValueError(f"max_depth must be at least 2 for any indirect light, got {max_depth}")
+    register()
+    rng = np.random.default_rng(seed)
+    p, n, weight = _surface_points(scene, int(samples), rng)
+    sampler = mi.load_dict({"type": "independent"})
+    sampler.seed(int(rng.integers(0, 2**32)), len(p))
+    frame = mi.Frame3f(mi.Vector3f(n[:, 0], n[:, 1], n[:, 2]))
+    it = dr.zeros(mi.Interaction3f, len(p))
+    it.p, it.n = mi.Point3f(p[:, 0], p[:, 1], p[:, 2]), frame.n
+    ray = it.spawn_ray(frame.to_world(mi.warp.square_to_cosine_hemisphere(sampler.next_2d())))
+    path = mi.load_dict({"type": "path", "max_depth": int(max_depth) - 1, "hide_emitters": True})
+    radiance, _, _ = path.sample(scene, sampler, mi.RayDifferential3f(ray), None, True)
+    rgb = np.stack([np.asarray(radiance[c], dtype=np.float64) for c in range(3)], -1)
+    rgb = np.where(np.isfinite(rgb), rgb, 0.0)
+    return (rgb * weight[:, None]).sum(axis=0) / weight.sum()
+
+
 def integrator_dict(name: str, scene=None, *, ambient=None, max_depth: int = MC_DEPTH) -> dict:
     """The ``mi.load_dict`` description of one of the paper's test-set integrators.
 
@@ -265,10 +346,6 @@ def integrator_dict(name: str, scene=None, *, ambient=None, max_depth: int = MC_
         if scene is None:
             raise ValueError("amb needs the scene (to estimate the ambient radiance) or ambient")
         ambient = radiosity_ambient(scene)
-    value = np.asarray(ambient, dtype=np.float64).ravel()
-    if value.size not in (1, 3) or not np.all(np.isfinite(value)) or np.any(value < 0):
-        raise ValueError(f"ambient must be a non-negative float or RGB triple, got {ambient!r}")
     import mitsuba as mi
 
-    rgb = np.broadcast_to(value, 3)
-    return {"type": "amb", "ambient": mi.ScalarColor3f(*(float(v) for v in rgb))}
+    return {"type": "amb", "ambient": mi.ScalarColor3f(*(float(v) for v in check_ambient(ambient)))}

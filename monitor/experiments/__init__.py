@@ -1,0 +1,111 @@
+"""Experiments built on the metric and the renderer (issue 4).
+
+- :mod:`.amb_diff_mc`: the paper's Section VI comparison of Cornell_amb, Cornell_diff and
+  Cornell_mc, with its figures and report.
+- :mod:`.judge`: NVIDIA FLIP as an independent judge, and Spearman rank agreement.
+
+:func:`add_experiment` registers ``monitor experiment <name>``; each experiment adds its
+own sub-subcommand through a function in :data:`EXPERIMENTS`. Nothing heavy is imported
+here, so ``monitor --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+
+__all__ = ["EXPERIMENTS", "add_experiment", "add_amb_diff_mc", "run_amb_diff_mc"]
+
+
+def add_amb_diff_mc(subparsers) -> None:
+    """Register ``monitor experiment amb-diff-mc``."""
+    from monitor.cli import _non_negative_float, _non_negative_int, _positive_int
+
+    p = subparsers.add_parser(
+        "amb-diff-mc",
+        help="reproduce the paper's amb/diff/MC comparison (Section VI)",
+        description=(
+            "Render Cornell_amb, Cornell_diff, Cornell_mc and a high-spp reference of the bundled "
+            "Cornell box; compute full, Monte Carlo and adaptive distance maps (mean and median "
+            "pooling) with their times; score the pairs with FLIP; write Figs. 7, 8, 11, EXR maps "
+            "and report.md / report.csv / report.json into --out."
+        ),
+    )
+    p.add_argument("--out", required=True, metavar="DIR", help="folder for figures, maps and reports")
+    p.add_argument("--resolution", type=_positive_int, default=512, metavar="PX",
+                   help="square image side in pixels, at least 8 (default: 512, the paper's)")
+    p.add_argument("--spp-mc", type=_positive_int, default=256, metavar="N",
+                   help="samples per pixel of Cornell_mc (default: 256, the paper's)")
+    p.add_argument("--spp-reference", type=_positive_int, default=4096, metavar="N",
+                   help="samples per pixel of the reference, above --spp-mc (default: 4096)")
+    p.add_argument("--spp-other", type=_positive_int, metavar="N",
+                   help="samples per pixel of amb and diff (default: min(1024, --spp-reference))")
+    p.add_argument("--seed", type=_non_negative_int, default=0, metavar="S",
+                   help="seed of every render and random draw (default: 0)")
+    p.add_argument("--n-seeds", type=_positive_int, default=10, metavar="K",
+                   help="seeds of the Monte Carlo error statistics (default: 10)")
+    p.add_argument("--ambient", type=_non_negative_float, metavar="L",
+                   help="grey ambient radiance of amb (default: progressive radiosity's estimate)")
+    p.add_argument("--no-judge", action="store_true", help="skip the FLIP judge")
+    p.add_argument("--json", action="store_true", help="print the report as one JSON object on stdout")
+    p.add_argument("--progress", action="store_true",
+                   help="draw progress bars even when stderr is not a terminal")
+    p.set_defaults(run=run_amb_diff_mc)
+
+
+def run_amb_diff_mc(args) -> int:
+    """Carry out ``monitor experiment amb-diff-mc``; returns the exit status."""
+    from monitor.cli import _ProgressBar
+
+    from .amb_diff_mc import paper_table, run
+
+    bars = {}
+
+    def progress(stage, done, total):
+        if stage not in bars:
+            bars[stage] = _ProgressBar(sys.stderr, label=stage)
+        bars[stage](done, total)
+
+    show = args.progress or (not args.json and sys.stderr.isatty())
+    try:
+        report = run(
+            args.out, resolution=args.resolution, spp_mc=args.spp_mc, spp_reference=args.spp_reference,
+            spp_other=args.spp_other, seed=args.seed, n_seeds=args.n_seeds, ambient=args.ambient,
+            judge=not args.no_judge, progress=progress if show else None,
+        )
+    except ModuleNotFoundError as e:  # flip-evaluator missing: a one-line error, not a traceback
+        raise ValueError(f"{e}; or pass --no-judge") from None
+    if args.json:
+        print(json.dumps(report.to_dict(), allow_nan=False))
+        return 0
+    lines = paper_table(report)
+    for pool, o in report.ordering.items():
+        lines.append(f"d(amb, mc) > d(diff, mc), {pool} pooling: {o['amb_mc']:.3f} > {o['diff_mc']:.3f} "
+                     f"{'holds' if o['holds'] else 'does NOT hold'}")
+    if report.judge is not None:
+        for mode, rho in report.judge.spearman.items():
+            lines.append(f"Spearman LLAB vs {mode}-FLIP: {rho:.3f}. {report.judge.disagreement(mode)}")
+    lines.append(f"wrote {len(report.files)} files into {report.out_dir} (see report.md)")
+    print("\n".join(lines))
+    return 0
+
+
+#: One registering function per ``monitor experiment`` sub-subcommand; add yours here.
+EXPERIMENTS = [add_amb_diff_mc]
+
+
+def add_experiment(subparsers) -> None:
+    """Register ``monitor experiment`` and every sub-subcommand of :data:`EXPERIMENTS`."""
+    p = subparsers.add_parser(
+        "experiment", help="run a study (amb-diff-mc, ...)",
+        description="Studies built on the metric and the renderer; each writes its figures and report.",
+    )
+    sub = p.add_subparsers(dest="experiment", metavar="EXPERIMENT")
+    for register in EXPERIMENTS:
+        register(sub)
+
+    def usage(args) -> int:
+        p.print_help(sys.stderr)
+        return 2
+
+    p.set_defaults(run=usage)

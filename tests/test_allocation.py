@@ -1,0 +1,147 @@
+"""Distance-steered sample budgets (numpy only, plus one real Comparison)."""
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from monitor.allocation import Allocator, spread_map, stochastic_round, weights
+from monitor.distance import Comparison
+
+H, W = 32, 48
+
+
+def step_map(h=H, w=W, low=1.0, high=5.0):
+    """A distance map that is high on the right half."""
+    m = np.full((h, w), low)
+    m[:, w // 2:] = high
+    return m
+
+
+def test_stochastic_round_keeps_the_total_and_each_pixel_within_one_sample():
+    rng = np.random.default_rng(0)
+    v = rng.random((H, W)) * 7.0
+    v *= np.round(v.sum()) / v.sum()  # a whole-number total
+    for seed in range(5):
+        b = stochastic_round(v, np.random.default_rng(seed))
+        assert b.dtype == np.int32 and b.shape == v.shape
+        assert int(b.sum()) == round(float(v.sum()))
+        assert np.all((b == np.floor(v)) | (b == np.ceil(v)))
+    # A total that is not whole: its floor or its ceiling.
+    b = stochastic_round(np.full(10, 0.35), np.random.default_rng(1))
+    assert int(b.sum()) in (3, 4)
+
+
+def test_stochastic_round_is_unbiased_per_pixel():
+    v = np.array([0.1, 0.5, 1.25, 2.9, 0.0, 3.0])
+    mean = np.mean([stochastic_round(v, np.random.default_rng(s)) for s in range(4000)], axis=0)
+    # Each pixel is a Bernoulli on its fraction: 4000 draws give a standard error below 0.008.
+    np.testing.assert_allclose(mean, v, atol=0.04)
+
+
+@pytest.mark.parametrize("radius", [0, 1, 3])
+def test_spread_is_a_max_filter_then_a_box_filter_with_replicated_edges(radius):
+    m = np.random.default_rng(2).random((H, W))
+    m[5, 7] = 10.0
+    want = m
+    if radius:
+        want = ndimage.maximum_filter(m, size=2 * radius + 1, mode="nearest")
+        want = ndimage.uniform_filter(want, size=2 * radius + 1, mode="nearest")
+    np.testing.assert_allclose(spread_map(m, radius), want, rtol=1e-12, atol=1e-12)
+
+
+def test_spread_fills_undefined_pixels_with_the_worst_value():
+    m = step_map()
+    m[0, 0] = np.nan
+    assert spread_map(m, 0)[0, 0] == 5.0
+    assert np.all(spread_map(np.full((4, 4), np.nan), 1) == 0.0)
+
+
+def test_weights_have_mean_one_and_the_floor():
+    m = step_map()
+    w = weights(m, 0.25)
+    assert w.mean() == pytest.approx(1.0)
+    assert w.min() >= 0.25
+    np.testing.assert_allclose(w, 0.25 + 0.75 * m / m.mean())
+    np.testing.assert_array_equal(weights(np.zeros((3, 3)), 0.25), np.ones((3, 3)))
+
+
+@pytest.mark.parametrize("spp", [4, 8.0, 16])
+def test_adaptive_budget_spends_more_where_the_map_is_high_and_keeps_floor_and_total(spp):
+    b = Allocator(floor=0.25, spread=2, seed=3).budget(step_map(), spp, (H, W))
+    assert b.shape == (H, W) and b.dtype == np.int32
+    assert int(b.sum()) == spp * H * W
+    low, high = b[:, : W // 2 - 3].mean(), b[:, W // 2 + 3:].mean()
+    assert high > 1.5 * low
+    # Map 1 vs 5 with mean 3: shares 0.25 + 0.75/3 = 0.5 and 0.25 + 0.75*5/3 = 1.5 of spp.
+    assert low == pytest.approx(0.5 * spp, rel=0.06) and high == pytest.approx(1.5 * spp, rel=0.06)
+    assert b.min() >= np.floor(0.25 * spp)
+
+
+def test_uniform_mode_returns_the_constant_budget():
+    a = Allocator(mode="uniform")
+    np.testing.assert_array_equal(a.budget(step_map(), 8, (H, W)), np.full((H, W), 8, np.int32))
+    np.testing.assert_array_equal(a.budget(None, 4, (5, 6)), np.full((5, 6), 4, np.int32))
+    b = a.budget(None, 2.5, (H, W))
+    assert set(np.unique(b)) == {2, 3} and int(b.sum()) == 2.5 * H * W
+    np.testing.assert_array_equal(Allocator(floor=1.0).budget(step_map(), 8), np.full((H, W), 8))
+
+
+def test_same_seed_and_step_same_budget_other_steps_other_rounding():
+    a = Allocator(seed=4)
+    m = step_map() + np.random.default_rng(0).random((H, W))
+    np.testing.assert_array_equal(a.budget(m, 3.3, step=2), Allocator(seed=4).budget(m, 3.3, step=2))
+    assert not np.array_equal(a.budget(m, 3.3, step=2), a.budget(m, 3.3, step=3))
+
+
+@pytest.mark.parametrize("source", ["quadtree", "full"])
+def test_budget_from_a_comparison_follows_where_the_images_differ(jit_backend, source):
+    rng = np.random.default_rng(5)
+    ref = np.full((H, W, 3), 0.3)
+    noise = np.where(np.arange(W)[None, :, None] >= W // 2, 0.06, 0.01)  # right half noisier
+    test = np.clip(ref + noise * rng.standard_normal((H, W, 3)), 0, None)
+    cmp = Comparison(ref, test, ppd=2.0, white_luminance=1.0)
+    a = Allocator(source=source, spread=1, quadtree={"min_size": 8})
+    m = a.distance_map(cmp, step=0)
+    assert m.shape == (H, W) and m[:, W // 2 + 2:].mean() > 3 * m[:, : W // 2 - 2].mean()
+    b = a.budget(cmp, 8, step=0)
+    assert int(b.sum()) == 8 * H * W
+    assert b[:, W // 2 + 2:].mean() > 1.5 * b[:, : W // 2 - 2].mean()
+    assert b.min() >= 2
+    # The result objects work as sources too.
+    np.testing.assert_array_equal(a.budget(cmp.full_map(), 8, step=1), a.budget(cmp.full_map().map, 8, step=1))
+
+
+def test_params_rebuild_the_allocator():
+    a = Allocator(mode="adaptive", source="full", floor=0.1, spread=4, seed=7, quadtree={"n": 32})
+    assert Allocator(**a.params).params == a.params
+    assert "floor=0.1" in repr(a)
+
+
+@pytest.mark.parametrize("kwargs,match", [
+    (dict(mode="greedy"), "mode must be one of adaptive, uniform, got 'greedy'"),
+    (dict(source="dispersion"), "source must be one of quadtree, full, got 'dispersion'"),
+    (dict(floor=1.5), r"floor must be a fraction of the mean budget in \[0, 1\], got 1.5"),
+    (dict(floor=-0.1), r"floor must be a fraction of the mean budget in \[0, 1\], got -0.1"),
+    (dict(spread=1.5), "spread must be a non-negative whole number of pixels, got 1.5"),
+    (dict(spread=-1), "spread must be a non-negative whole number of pixels, got -1"),
+    (dict(seed=-3), "seed must be a non-negative integer, got -3"),
+    (dict(quadtree={"depth": 3}), "quadtree options must be among alpha, k, min_size, n, got depth"),
+])
+def test_constructor_errors_are_one_line(kwargs, match):
+    with pytest.raises(ValueError, match=match) as e:
+        Allocator(**kwargs)
+    assert "\n" not in str(e.value)
+
+
+@pytest.mark.parametrize("args,match", [
+    ((step_map(), 0), "spp_per_pixel must be a positive finite mean budget, got 0"),
+    ((step_map(), float("inf")), "spp_per_pixel must be a positive finite mean budget, got inf"),
+    ((step_map(), 4, (H + 1, W)), r"distance map has shape \(32, 48\) but the budget asks for \(33, 48\)"),
+    ((step_map(), 4, (H,)), r"shape must be \(H, W\) with positive sides, got \(32,\)"),
+    ((np.ones(5), 4), r"distance map must be \(H, W\), got shape \(5,\)"),
+    ((-step_map(), 4), "distance map must be non-negative"),
+    ((None, 4), "give a distance map, a Comparison or a shape to allocate over"),
+])
+def test_budget_errors_are_one_line(args, match):
+    with pytest.raises(ValueError, match=match):
+        Allocator().budget(*args)

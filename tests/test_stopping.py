@@ -1,0 +1,425 @@
+"""The convergence monitor on a plain numpy noise process (no Mitsuba)."""
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from monitor.allocation import Allocator
+from monitor.distance import Comparison
+from monitor.stopping import ConvergenceMonitor, Decision, focus_sum
+
+H = W = 48
+VIEW = dict(fov_x=40.0, white_luminance=1.0)
+
+
+def scene(h=H, w=W):
+    """A smooth image with two flat regions, each its own shape id, linear sRGB in [0, 1]."""
+    y, x = np.mgrid[0:h, 0:w] / np.array([h - 1, w - 1])[:, None, None]
+    truth = np.stack([0.15 + 0.6 * x, 0.2 + 0.5 * y * (1 - x), 0.1 + 0.3 * x * y], axis=-1)
+    ids = np.zeros((h, w), np.uint32)
+    ids[: h // 3, : w // 2] = 1
+    truth[: h // 3, : w // 2] = (0.6, 0.1, 0.1)
+    ids[h // 2:, w // 2:] = 2
+    truth[h // 2:, w // 2:] = (0.1, 0.5, 0.2)
+    return truth, ids
+
+
+class NoiseRenderer:
+    """A stand-in progressive renderer: every sample is ``truth * Gamma(k, 1/k)``.
+
+    The sum of ``c`` such samples is exactly ``Gamma(c k, truth / k)``: non-negative
+    like radiance, per-sample relative standard deviation ``1 / sqrt(k)`` (``k`` may
+    be an (H, W) map). ``grow`` makes the per-sample deviation grow by that
+    fraction per pass (a diverging render), ``bias`` the mean by that fraction.
+    Same attributes as the Mitsuba renderer: ``sum``, ``count``, even/odd halves.
+    """
+
+    def __init__(self, truth, *, k=4.0, seed=0, grow=0.0, bias=0.0):
+        self.truth, self.rng = truth, np.random.default_rng(seed)
+        self.k = np.broadcast_to(np.asarray(k, dtype=float), truth.shape[:2])
+        self.grow, self.bias, self.passes = grow, bias, 0
+        h, w = truth.shape[:2]
+        self.sum, self.count = np.zeros((h, w, 3)), np.zeros((h, w), np.int64)
+        self.halves = [np.zeros((h, w, 3)), np.zeros((h, w), np.int64), np.zeros((h, w, 3)), np.zeros((h, w), np.int64)]
+
+    def render_pass(self, spp):
+        spp = np.broadcast_to(np.asarray(spp, dtype=np.int64), self.count.shape)
+        k = (self.k / (1.0 + self.grow * self.passes) ** 2)[..., None]
+        s = self.rng.gamma(spp[..., None] * k, self.truth * (1.0 + self.bias * self.passes) / k)
+        self.sum += s
+        self.count += spp
+        i = 2 * (self.passes % 2)
+        self.halves[i] += s
+        self.halves[i + 1] += spp
+        self.passes += 1
+
+    def image(self):
+        return self.sum / self.count[..., None]
+
+    def half(self):
+        return tuple(self.halves)
+
+
+def record(d):
+    """A decision as strict JSON, without the wall-clock time (NaN-safe equality)."""
+    rec = d.to_dict()
+    rec.pop("elapsed")
+    return json.dumps(rec, sort_keys=True, allow_nan=False)
+
+
+def true_distance(truth, image, ids, seed=0):
+    return Comparison(truth, image, ids=ids, **VIEW).global_distance(n=2000, seed=seed).mean
+
+
+def make(policy, truth, ids, **kw):
+    if policy == "reference":
+        kw.setdefault("reference", truth)
+    return ConvergenceMonitor(policy=policy, ids=ids, **VIEW, **kw)
+
+
+def run(monitor, proc, spp=8, passes=200, elapsed=None):
+    out = []
+    budget = spp
+    for i in range(passes):
+        proc.render_pass(budget)
+        d = monitor.update(proc.sum, proc.count, half=proc.half(),
+                           elapsed=None if elapsed is None else elapsed * (i + 1))
+        out.append(d)
+        if d.stop:
+            break
+        if d.next_budget is not None:
+            budget = d.next_budget
+    return out
+
+
+@pytest.fixture(scope="module")
+def world(jit_backend):
+    return scene()
+
+
+@pytest.mark.parametrize("policy", ["previous", "split", "reference"])
+def test_every_policy_stops_on_a_converging_render_below_the_threshold(world, policy):
+    truth, ids = world
+    for seed in (0, 1):
+        proc = NoiseRenderer(truth, seed=seed)
+        ds = run(make(policy, truth, ids, seed=seed, max_spp=4000), proc)
+        assert ds[-1].stop and ds[-1].reason == "converged"
+        # The image it stops on is below the threshold against the truth...
+        assert true_distance(truth, proc.image(), ids) < 2.5
+        # ...and it did not render far past the first pass where that held (oracle).
+        assert ds[-1].spp < 400
+        assert all(not d.stop for d in ds[:-1])
+
+
+@pytest.mark.parametrize("policy", ["previous", "split", "reference"])
+def test_no_policy_stops_when_the_noise_grows(world, policy):
+    truth, ids = world
+    proc = NoiseRenderer(truth, seed=3, grow=1.0)
+    ds = run(make(policy, truth, ids, max_spp=160), proc)
+    assert [d.reason for d in ds if d.stop] == ["max_spp"]
+    assert all(d.reason != "converged" for d in ds)
+    later = [d.distance for d in ds[2:]]
+    assert later[-1] > later[0] > 2.5  # diverging, and seen to diverge
+
+
+@pytest.mark.parametrize("policy", ["previous", "reference"])
+def test_previous_and_reference_do_not_stop_when_a_bias_grows(world, policy):
+    truth, ids = world
+    proc = NoiseRenderer(truth, k=1e4, seed=4, bias=0.2)  # nearly noiseless, drifting
+    ds = run(make(policy, truth, ids, max_spp=160), proc)
+    assert ds[-1].reason == "max_spp"
+    assert all(d.distance > 2.5 for d in ds[1:])
+
+
+def test_calibrated_distances_track_the_true_distance_and_the_raw_previous_one_does_not(world):
+    truth, ids = world
+    proc = NoiseRenderer(truth, seed=5)
+    mons = {
+        "lag1": make("previous", truth, ids, lag=1),
+        "half": make("previous", truth, ids),
+        "split": make("split", truth, ids),
+        "reference": make("reference", truth, ids),
+    }
+    for k in range(1, 25):
+        proc.render_pass(8)
+        ds = {name: m.update(proc.sum, proc.count, half=proc.half()) for name, m in mons.items()}
+        if k in (4, 12, 24):
+            true = true_distance(truth, proc.image(), ids, seed=7)
+            for name, d in ds.items():
+                assert abs(d.distance / true - 1) < 0.08, (name, k, d.distance, true)
+            # Successive accumulations share their samples: the raw previous-pass
+            # distance is about true / sqrt(k - 1), shrinking like 1/k, not 1/sqrt(k).
+            assert ds["lag1"].raw_distance * math.sqrt(k - 1) / true == pytest.approx(1.0, abs=0.1)
+
+
+def test_patience_is_consecutive_below_threshold_updates(world):
+    truth, ids = world
+    # A monitor that never stops gives the below/above sequence; decisions are
+    # a function of the seed, so patience only changes when the stop comes.
+    ref = run(make("previous", truth, ids, patience=10**6, max_spp=400), NoiseRenderer(truth, seed=6))
+    below = [math.isfinite(d.distance) and d.distance + 1.6448536269514722 * d.stderr < 2.5 for d in ref]
+    for patience in (1, 3):
+        ds = run(make("previous", truth, ids, patience=patience, max_spp=400), NoiseRenderer(truth, seed=6))
+        first = next(i for i in range(len(below)) if all(below[i - patience + 1:i + 1]) and i >= patience - 1)
+        assert len(ds) - 1 == first and ds[-1].reason == "converged"
+        assert ds[-1].streak == patience
+        assert [d.distance for d in ds[1:]] == [d.distance for d in ref[1:len(ds)]]
+        if patience == 3:
+            assert ds[-2].reason == "patience" and ds[-2].streak == 2
+    assert ref[0].reason == "warmup" and math.isnan(ref[0].distance)
+
+
+def test_min_spp_holds_a_converged_render_back(world):
+    truth, ids = world
+    ds = run(make("reference", truth, ids, min_spp=600, max_spp=2000), NoiseRenderer(truth, seed=7))
+    assert ds[-1].reason == "converged" and ds[-1].spp >= 600
+    assert ds[-2].spp < 600 and "min_spp" in [d.reason for d in ds]
+
+
+def test_max_spp_and_time_budget_stop_with_their_reason(world):
+    truth, ids = world
+    ds = run(make("reference", truth, ids, max_spp=100), NoiseRenderer(truth, seed=8, grow=1.0))
+    assert ds[-1].reason == "max_spp" and ds[-1].spp >= 100 > ds[-2].spp
+    ds = run(make("reference", truth, ids, time_budget=35.0), NoiseRenderer(truth, seed=8, grow=1.0), elapsed=10.0)
+    assert [d.reason for d in ds][-1] == "time_budget" and len(ds) == 4 and ds[-1].elapsed == 40.0
+    # Without `elapsed` the monitor's own clock counts from its construction.
+    m = make("reference", truth, ids, time_budget=1e-9)
+    proc = NoiseRenderer(truth)
+    proc.render_pass(4)
+    assert m.update(proc.sum, proc.count).reason == "time_budget"
+
+
+def test_same_seed_same_decisions_and_another_seed_other_draws(world):
+    truth, ids = world
+
+    def decisions(seed):
+        m = make("previous", truth, ids, seed=seed, max_spp=96, allocation=Allocator(seed=seed))
+        return run(m, NoiseRenderer(truth, seed=1))
+
+    a, b, c = decisions(0), decisions(0), decisions(1)
+    assert [record(d) for d in a] == [record(d) for d in b]
+    assert all(np.array_equal(x.next_budget, y.next_budget) for x, y in zip(a[:-1], b[:-1]))
+    assert a[3].distance != c[3].distance
+
+
+@pytest.mark.parametrize("policy,lag", [("previous", "half"), ("previous", 2), ("split", "half"), ("reference", "half")])
+def test_state_round_trip_resumes_with_identical_decisions(world, policy, lag):
+    truth, ids = world
+    kw = dict(seed=2, lag=lag, max_spp=400, allocation=Allocator(seed=3, spread=1))
+    m = make(policy, truth, ids, **kw)
+    proc = NoiseRenderer(truth, seed=9)
+    budget = 8
+    for _ in range(5):
+        proc.render_pass(budget)
+        budget = m.update(proc.sum, proc.count, half=proc.half()).next_budget
+    saved = json.loads(json.dumps(m.state()))
+    resumed = ConvergenceMonitor.from_state(saved, reference=truth if policy == "reference" else None, ids=ids)
+    assert resumed.params == m.params
+    for _ in range(6):
+        proc.render_pass(budget)
+        d1 = m.update(proc.sum, proc.count, half=proc.half(), elapsed=1.0)
+        d2 = resumed.update(proc.sum, proc.count, half=proc.half(), elapsed=1.0)
+        assert record(d1) == record(d2)
+        assert np.array_equal(d1.next_budget, d2.next_budget)
+        budget = d1.next_budget
+    assert d1.pass_index == 10
+
+
+def test_from_state_refuses_another_reference_or_a_foreign_state(world):
+    truth, ids = world
+    m = make("reference", truth, ids)
+    st = m.state()
+    with pytest.raises(ValueError, match="reference differs from the one the state was saved with"):
+        ConvergenceMonitor.from_state(st, reference=truth * 0.5, ids=ids)
+    with pytest.raises(ValueError, match="ids differs"):
+        ConvergenceMonitor.from_state(st, reference=truth, ids=None)
+    with pytest.raises(ValueError, match="not a monitor state of version 2"):
+        ConvergenceMonitor.from_state({"version": 99})
+
+
+def test_previous_keeps_snapshots_at_doubling_spp_and_compares_near_half(world):
+    truth, ids = world
+    m = make("previous", truth, ids)
+    proc = NoiseRenderer(truth)
+    used = []
+    for _ in range(16):
+        proc.render_pass(4)
+        spp = proc.count.mean()
+        snap = m._reference_snapshot(spp)
+        used.append(None if snap is None else snap[1].mean())
+        m.update(proc.sum, proc.count)
+        assert len(m._history) <= 3
+    assert used[0] is None
+    for k, s in enumerate(used[1:], start=2):
+        n = 4 * k
+        assert n / 4 < s <= n / 2  # the largest kept power-of-two spp not above half
+
+
+def test_factor_counts_match_a_plain_loop_over_each_focus(world):
+    truth, ids = world
+    cmp = Comparison(truth, truth, ids=ids, **VIEW)
+    a = np.random.default_rng(0).integers(0, 9, size=(H, W)).astype(float)
+    got = focus_sum(a, cmp)
+    for y, x in [(0, 0), (5, 17), (H - 1, W - 1), (20, 0)]:
+        y0, y1, x0, x1 = cmp.field.window(y, x)
+        assert got[y, x] == a[y0:y1 + 1, x0:x1 + 1].sum()
+
+
+def test_adaptive_budgets_follow_the_noise_and_keep_the_total(world):
+    truth, ids = world
+    k = np.where(np.arange(W)[None, :] < W // 2, 16.0, 1.0) * np.ones((H, 1))  # right half 4x noisier
+    proc = NoiseRenderer(truth, k=k, seed=10)
+    m = make("previous", truth, ids, max_spp=10**4, allocation=Allocator(spread=1), pass_spp=8)
+    ds = run(m, proc, passes=12)
+    assert all(int(d.next_budget.sum()) == 8 * H * W for d in ds if d.next_budget is not None)
+    left, right = proc.count[:, : W // 2 - 3].mean(), proc.count[:, W // 2 + 3:].mean()
+    assert right > 1.5 * left
+    assert proc.count.min() >= 8 + 11 * 2  # the floor: 0.25 x 8 spp in each of the 11 steered passes
+
+
+def test_decision_is_frozen_and_json_serialisable(world):
+    truth, ids = world
+    m = make("reference", truth, ids, allocation=Allocator())
+    proc = NoiseRenderer(truth)
+    proc.render_pass(4)
+    d = m.update(proc.sum, proc.count)
+    assert isinstance(d, Decision)
+    rec = json.loads(json.dumps(d.to_dict()))
+    assert rec["reason"] == "continue" and rec["next_budget"]["total"] == 4 * H * W
+    assert json.loads(json.dumps(d.params))["policy"] == "reference"
+    with pytest.raises(AttributeError):
+        d.stop = True
+    assert d.map.shape == (H, W) and d.next_budget.dtype == np.int32
+
+
+@pytest.mark.parametrize("kwargs,match", [
+    (dict(policy="oracle"), "policy must be one of previous, reference, split, got 'oracle'"),
+    (dict(policy="reference"), "give a reference image exactly when policy='reference'"),
+    (dict(reference=np.zeros((4, 4, 3))), "give a reference image exactly when policy='reference'"),
+    (dict(policy="reference", reference=np.zeros((4, 4))), r"reference must be an \(H, W, 3\) image"),
+    (dict(threshold=0), "threshold must be > 0, got 0"),
+    (dict(patience=0), "patience must be >= 1, got 0"),
+    (dict(patience=1.5), "patience must be an integer, got 1.5"),
+    (dict(min_spp=64, max_spp=32), r"max_spp \(32\) must not be below min_spp \(64\)"),
+    (dict(time_budget=-1), "time_budget must be > 0, got -1"),
+    (dict(n=0), "n must be >= 1, got 0"),
+    (dict(lag="quarter"), "lag must be 'half' or a positive number of passes, got 'quarter'"),
+    (dict(lag=0), "lag must be >= 1, got 0"),
+    (dict(scale=float("nan")), "scale must be a finite number, got nan"),
+    (dict(confidence=1.0), r"confidence must lie in \[0.5, 1\), got 1.0"),
+    (dict(confidence=0.2), "confidence must be >= 0.5, got 0.2"),
+    (dict(white_luminance=None), "white_luminance is required"),
+    (dict(ppd=30.0), "give exactly one of fov_x"),
+])
+def test_constructor_errors_are_one_line(kwargs, match):
+    base = dict(fov_x=40.0, white_luminance=1.0)
+    base.update(kwargs)
+    if "ppd" in kwargs:
+        base["fov_x"] = 40.0
+    with pytest.raises(ValueError, match=match) as e:
+        ConvergenceMonitor(**base)
+    assert "\n" not in str(e.value)
+
+
+def test_allocation_must_be_an_allocator():
+    with pytest.raises(TypeError, match="allocation must be a monitor.allocation.Allocator or None, got dict"):
+        ConvergenceMonitor(fov_x=40.0, white_luminance=1.0, allocation={"mode": "adaptive"})
+
+
+def test_update_errors_are_one_line(world):
+    truth, ids = world
+    proc = NoiseRenderer(truth)
+    proc.render_pass(4)
+    m = make("previous", truth, ids)
+    with pytest.raises(ValueError, match=r"accumulation sum must be an \(H, W, 3\) numeric array, got shape \(48, 48\)"):
+        m.update(proc.sum[..., 0], proc.count)
+    with pytest.raises(ValueError, match=r"accumulation count must be a number or an \(48, 48\) array, got shape \(4, 4\)"):
+        m.update(proc.sum, np.ones((4, 4)))
+    with pytest.raises(ValueError, match="count must hold finite non-negative sample counts"):
+        m.update(proc.sum, -proc.count)
+    m.update(proc.sum, proc.count)
+    with pytest.raises(ValueError, match="count decreased since an earlier update"):
+        m.update(proc.sum, proc.count - 1)
+    with pytest.raises(ValueError, match="policy='split' needs half="):
+        make("split", truth, ids).update(proc.sum, proc.count)
+    with pytest.raises(ValueError, match=r"reference has shape \(48, 48, 3\) but the accumulation has \(8, 8, 3\)"):
+        make("reference", truth, ids).update(np.ones((8, 8, 3)), 4)
+    with pytest.raises(ValueError, match="the next pass's mean budget must be positive"):
+        a = make("reference", truth, ids, allocation=Allocator())
+        a.update(proc.sum, proc.count)
+        a.update(proc.sum, proc.count)  # nothing rendered in between: no pass size to repeat
+    with pytest.raises(ValueError, match="elapsed must be >= 0"):
+        m.update(proc.sum, proc.count, elapsed=-1.0)
+
+
+def test_a_failed_update_leaves_the_monitor_unchanged(world):
+    truth, ids = world
+    proc = NoiseRenderer(truth)
+    m = make("previous", truth, ids)
+    proc.render_pass(4)
+    m.update(proc.sum, proc.count)
+    before = json.dumps(m.state(), sort_keys=True)
+    with pytest.raises(ValueError):
+        m.update(proc.sum + 1, proc.count + 4, ids=np.zeros((3, 3), np.uint32))
+    after = json.loads(json.dumps(m.state(), sort_keys=True))
+    b = json.loads(before)
+    b.pop("elapsed"), after.pop("elapsed")
+    assert b == after
+
+
+def test_the_hook_does_not_import_mitsuba():
+    code = "import sys, monitor.stopping, monitor.allocation; sys.exit(2 * ('mitsuba' in sys.modules))"
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    assert subprocess.run([sys.executable, "-c", code], cwd=root, env=env).returncode == 0
+
+
+# The README's example, verbatim: a loop that is not Mitsuba's.
+README_EXAMPLE = '''
+import numpy as np
+from monitor.allocation import Allocator
+from monitor.stopping import ConvergenceMonitor
+
+# A stand-in renderer: every sample is the true colour times Gamma(4, 1/4) noise
+# (mean 1, relative deviation 0.5). Any progressive loop drives the monitor alike.
+rng = np.random.default_rng(0)
+h, w = 48, 64
+yy, xx = np.mgrid[0:h, 0:w]
+truth = np.stack([0.2 + 0.5 * xx / w, 0.3 + 0.3 * yy / h, np.full((h, w), 0.25)], axis=-1)
+truth[:, w // 2:] = (0.6, 0.2, 0.1)           # a flat orange shape on the right
+ids = (xx >= w // 2).astype(np.uint32)         # each pixel's shape id
+
+monitor = ConvergenceMonitor(
+    policy="previous", threshold=2.5, patience=2, max_spp=4096,
+    fov_x=40.0, ids=ids, white_luminance=1.0,  # camera aperture; the white's input value
+    allocation=Allocator(floor=0.25, spread=2),
+)
+total, count = np.zeros((h, w, 3)), np.zeros((h, w))
+budget = np.full((h, w), 8)                    # the first pass: 8 spp everywhere
+while True:
+    total += rng.gamma(4.0 * budget[..., None], truth / 4.0)  # one pass
+    count += budget
+    decision = monitor.update(total, count)
+    print(f"{decision.spp:6.1f} spp  distance {decision.distance:5.2f} "
+          f"+- {decision.stderr:.2f}  {decision.reason}")
+    if decision.stop:
+        break
+    budget = decision.next_budget              # more samples where it is still visible
+image = total / count[..., None]
+'''
+
+
+def test_readme_example_runs_and_stops_below_the_threshold(jit_backend, capsys):
+    ns = {}
+    exec(compile(README_EXAMPLE, "README_EXAMPLE", "exec"), ns)
+    d = ns["decision"]
+    assert d.stop and d.reason == "converged"
+    assert "converged" in capsys.readouterr().out
+    true = Comparison(ns["truth"], ns["image"], ids=ns["ids"], **VIEW).global_distance(n=2000).mean
+    assert true < 2.5
