@@ -19,7 +19,6 @@ stats = pytest.importorskip("scipy.stats")
 
 from monitor import cli  # noqa: E402
 from monitor.colour import luminance  # noqa: E402
-from monitor.experiments import add_experiment  # noqa: E402
 from monitor.experiments.amb_diff_mc import PAIRS, POOLS, run  # noqa: E402
 
 # The bundled scene's numbers (scenes/cornell-box.xml), for independent checks.
@@ -278,13 +277,7 @@ def test_bad_input_fails_before_any_work(tmp_path, kwargs, match):
 # --------------------------------------------------------------------------- command line
 
 
-@pytest.fixture
-def with_experiment(monkeypatch):
-    if add_experiment not in cli.SUBCOMMANDS:
-        monkeypatch.setattr(cli, "SUBCOMMANDS", [*cli.SUBCOMMANDS, add_experiment])
-
-
-def test_cli_bad_input_is_one_line(with_experiment, tmp_path, capsys):
+def test_cli_bad_input_is_one_line(tmp_path, capsys):
     argv = ["experiment", "amb-diff-mc", "--out", str(tmp_path / "o"), "--spp-mc", "64", "--spp-reference", "32"]
     assert cli.main(argv) == 2
     err = capsys.readouterr().err
@@ -295,7 +288,7 @@ def test_cli_bad_input_is_one_line(with_experiment, tmp_path, capsys):
     assert "amb-diff-mc" in capsys.readouterr().err
 
 
-def test_cli_runs_the_experiment(with_experiment, tmp_path, capsys, jit_backend):
+def test_cli_runs_the_experiment(tmp_path, capsys, jit_backend):
     base = ["experiment", "amb-diff-mc", "--resolution", "16", "--spp-mc", "2", "--spp-reference", "8",
             "--spp-other", "8", "--n-seeds", "1"]
     assert cli.main([*base, "--out", str(tmp_path / "a")]) == 0
