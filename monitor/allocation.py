@@ -155,12 +155,16 @@ class Allocator:
     def _rng(self, step: int) -> np.random.Generator:
         return np.random.default_rng([self.seed, int(step)])
 
-    def distance_map(self, comparison, *, step: int = 0) -> np.ndarray:
-        """The (H, W) map of ``comparison`` named by ``source``, float64, NaN where undefined."""
+    def distance_map(self, comparison, *, step: int = 0, initial=None) -> np.ndarray:
+        """The (H, W) map of ``comparison`` named by ``source``, float64, NaN where undefined.
+
+        ``initial``: ``(centres, values)`` already evaluated (the global
+        distance's draws), reused by the quadtree instead of drawn again.
+        """
         if self.source == "full":
             return comparison.full_map().map.astype(np.float64)
         seed = int(self._rng(step).integers(0, 2**31))
-        return comparison.adaptive_map(**self.quadtree, seed=seed).map.astype(np.float64)
+        return comparison.adaptive_map(**self.quadtree, seed=seed, initial=initial).map.astype(np.float64)
 
     def budget(self, comparison_or_map, spp_per_pixel: float, shape=None, *, step: int = 0) -> np.ndarray:
         """(H, W) int32 samples for the next pass, ``spp_per_pixel`` on average.

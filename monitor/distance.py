@@ -199,6 +199,22 @@ class Comparison:
             luminance=self.luminance, chroma=self.chroma, with_background=with_background,
         )
 
+    def draw_centres(self, n: int, *, seed: int = 0, sampling: str = "uniform") -> np.ndarray:
+        """The flat indices of the pixels :meth:`global_distance` evaluates (same arguments)."""
+        if int(n) < 1:
+            raise ValueError(f"n must be a positive number of sampled pixels, got {n}")
+        llab.check_choice(sampling, ("uniform", "stratified"), "sampling")
+        rng = np.random.default_rng(seed)
+        H, W = self.shape
+        if sampling == "uniform":
+            return rng.integers(0, H * W, size=int(n), dtype=np.int64)
+        rows = max(1, min(H, round(math.sqrt(n * H / W))))
+        cols = max(1, min(W, math.ceil(n / rows)))
+        r, c = np.divmod(np.arange(rows * cols), cols)
+        ys = ((r + rng.random(r.size)) * (H / rows)).astype(np.int64).clip(0, H - 1)
+        xs = ((c + rng.random(c.size)) * (W / cols)).astype(np.int64).clip(0, W - 1)
+        return ys * W + xs
+
     def full_map(self, *, progress: Callable[[int, int], None] | None = None) -> DistanceMap:
         """dist(p) at every pixel (Section V-B). ``progress(done, total)`` is called per chunk."""
         t0 = time.perf_counter()
@@ -227,21 +243,8 @@ class Comparison:
         where the map is spatially smooth; its standard error is the
         conservative collapsed-strata estimate from pairs of neighbouring cells.
         """
-        if int(n) < 1:
-            raise ValueError(f"n must be a positive number of sampled pixels, got {n}")
-        llab.check_choice(sampling, ("uniform", "stratified"), "sampling")
         t0 = time.perf_counter()
-        rng = np.random.default_rng(seed)
-        H, W = self.shape
-        if sampling == "uniform":
-            centres = rng.integers(0, H * W, size=int(n), dtype=np.int64)
-        else:
-            rows = max(1, min(H, round(math.sqrt(n * H / W))))
-            cols = max(1, min(W, math.ceil(n / rows)))
-            r, c = np.divmod(np.arange(rows * cols), cols)
-            ys = ((r + rng.random(r.size)) * (H / rows)).astype(np.int64).clip(0, H - 1)
-            xs = ((c + rng.random(c.size)) * (W / cols)).astype(np.int64).clip(0, W - 1)
-            centres = ys * W + xs
+        centres = self.draw_centres(n, seed=seed, sampling=sampling)
         values = self.dist(centres)
         ok = np.isfinite(values)
         k = int(ok.sum())

@@ -90,7 +90,6 @@ threshold of Section V-B); issue 3, item 3.
 
 from __future__ import annotations
 
-import base64
 import hashlib
 import math
 import time
@@ -102,12 +101,20 @@ import numpy as np
 from . import llab
 from .allocation import Allocator
 from .distance import Comparison
+from .io import decode_array, encode_array
 
 POLICIES = ("previous", "reference", "split")
 REASONS = ("warmup", "continue", "patience", "min_spp", "converged", "max_spp", "time_budget")
-STATE_VERSION = 2  # 2: snapshots carry their spp (lag="half")
+STATE_VERSION = 3  # 2: snapshots carry their spp (lag="half"); 3: the allocation map
 #: Default imperceptibility threshold in Delta E_L units (Section V-B).
 THRESHOLD = 2.5
+#: Sequential sampling: centres per batch, and the margin (standard errors) that ends it.
+SEQUENTIAL_BATCH = 250
+SEQUENTIAL_Z = 4.0
+#: The allocation map is made anew when the mean spp has grown by this factor since
+#: the last one (the map of where error is visible changes slowly; the budgets
+#: follow it every pass).
+REFRESH = 2.0
 
 
 @dataclass(frozen=True)
@@ -145,15 +152,6 @@ class Decision:
         out["next_budget"] = None if b is None else {
             "total": int(b.sum()), "min": int(b.min()), "max": int(b.max())}
         return out
-
-
-def _encode(a: np.ndarray) -> dict:
-    a = np.ascontiguousarray(a)
-    return {"dtype": a.dtype.str, "shape": list(a.shape), "data": base64.b64encode(a.tobytes()).decode("ascii")}
-
-
-def _decode(d: dict) -> np.ndarray:
-    return np.frombuffer(base64.b64decode(d["data"]), dtype=np.dtype(d["dtype"])).reshape(d["shape"]).copy()
 
 
 def _digest(a) -> str | None:
@@ -255,6 +253,10 @@ class ConvergenceMonitor:
         ``None`` (the loop keeps its own, uniform, budget).
     pass_spp
         Mean budget of the next pass; ``None`` repeats the last pass's mean.
+    sequential
+        Evaluate the ``n`` centres in batches of 250 and stop once the decision
+        is clear (the mean more than 4 standard errors from the threshold); the
+        draws are the same as without it, so it only skips work.
     """
 
     def __init__(
@@ -266,6 +268,7 @@ class ConvergenceMonitor:
         colour_space: str = "srgb-linear", white_luminance: float | None = None,
         luminance: float = llab.L_PAPER, pool: str = "mean", surround: str = "smooth",
         chroma: str = "luo1996", allocation: Allocator | None = None, pass_spp: float | None = None,
+        sequential: bool = True,
     ):
         if policy not in POLICIES:
             raise ValueError(f"policy must be one of {', '.join(POLICIES)}, got {policy!r}")
@@ -295,6 +298,7 @@ class ConvergenceMonitor:
         if (fov_x is None) == (ppd is None):
             raise ValueError("give exactly one of fov_x (camera aperture, degrees) or ppd (pixels per degree)")
         self.policy, self.allocation = policy, allocation
+        self.sequential = bool(sequential)
         self.reference = None if reference is None else np.asarray(reference)
         if self.reference is not None and (self.reference.ndim != 3 or self.reference.shape[2] != 3):
             raise ValueError(f"reference must be an (H, W, 3) image, got shape {self.reference.shape}")
@@ -310,6 +314,7 @@ class ConvergenceMonitor:
         self.streak = 0
         self.last_spp = 0.0
         self._history: list = []  # (mean spp, sum, count) snapshots kept for `previous`
+        self._map = None  # (mean spp, calibrated allocation map) last made
         self._elapsed0 = 0.0
         self._t0 = time.monotonic()
 
@@ -321,7 +326,8 @@ class ConvergenceMonitor:
             "policy": self.policy, "threshold": self.threshold, "patience": self.patience,
             "min_spp": self.min_spp, "max_spp": self.max_spp, "time_budget": self.time_budget,
             "n": self.n, "seed": self.seed, "lag": self.lag, "scale": self.scale,
-            "confidence": self.confidence, "pass_spp": self.pass_spp, **self._metric,
+            "confidence": self.confidence, "pass_spp": self.pass_spp, "sequential": self.sequential,
+            **self._metric,
             "allocation": None if self.allocation is None else self.allocation.params,
             **self._digests,
         }
@@ -362,21 +368,26 @@ class ConvergenceMonitor:
                 )
         pair = self._pair(s, c, half)
         distance = stderr = raw = float("nan")
-        cal_map = None
+        cal_map = new_map = None
         if pair is not None:
             a, b, factor = pair
             cmp = Comparison(a, b, ids=ids, **self._metric)
-            g = cmp.global_distance(n=self.n, seed=self._seed("global"))
-            raw = g.mean
             f = factor(cmp) * self.scale
-            v = g.values.astype(np.float64) * f.ravel()[g.centres]
-            distance, stderr = self._mean_stderr(v[np.isfinite(v)], cmp)
+            centres, values, distance, stderr = self._global(cmp, f)
+            done = np.isfinite(values)
+            raw = float(values[done].mean()) if done.any() else float("nan")
             if self.allocation is not None and self.allocation.mode == "adaptive":
-                cal_map = self.allocation.distance_map(cmp, step=self._seed("allocation")) * f
+                if self._map is None or spp >= REFRESH * self._map[0]:
+                    known = (centres[: values.size], values)
+                    fresh = self.allocation.distance_map(cmp, step=self._seed("allocation"), initial=known) * f
+                    new_map = (spp, fresh)
+                cal_map = (new_map or self._map)[1]
         budget = None
         if self.allocation is not None:
             budget = self.allocation.budget(cal_map, float(budget_spp), c.shape, step=self._seed("allocation"))
         # Nothing above changed the monitor; from here on the update is committed.
+        if new_map is not None:
+            self._map = new_map
         if self.policy == "previous":
             self._remember(s, c)
         decision = self._decide(distance, stderr, raw, spp, elapsed)
@@ -386,6 +397,27 @@ class ConvergenceMonitor:
         self.pass_index += 1
         self.last_spp = spp
         return decision
+
+    def _global(self, cmp, f):
+        """Section V-D with calibration ``f``, evaluated in batches (sequential sampling).
+
+        The ``n`` centres are drawn up front from the pass's seed; with
+        ``sequential`` the batches stop as soon as the calibrated mean lies more
+        than ``SEQUENTIAL_Z`` standard errors from the threshold, where more
+        centres cannot change the decision (far from convergence, a few hundred
+        suffice). Returns the centres, the values evaluated (a prefix), mean, stderr.
+        """
+        centres = cmp.draw_centres(self.n, seed=self._seed("global"))
+        values = np.empty(0, dtype=np.float32)
+        distance = stderr = float("nan")
+        while values.size < centres.size:
+            stop = centres.size if not self.sequential else min(centres.size, values.size + SEQUENTIAL_BATCH)
+            values = np.concatenate([values, cmp.dist(centres[values.size:stop])])
+            v = values.astype(np.float64) * f.ravel()[centres[: values.size]]
+            distance, stderr = self._mean_stderr(v[np.isfinite(v)], cmp)
+            if abs(distance - self.threshold) > SEQUENTIAL_Z * stderr:
+                break
+        return centres, values, distance, stderr
 
     def _mean_stderr(self, v, cmp):
         """Mean of the calibrated centre values and its standard error (module docstring)."""
@@ -505,7 +537,8 @@ class ConvergenceMonitor:
             "version": STATE_VERSION, "params": self.params, "pass_index": self.pass_index,
             "streak": self.streak, "last_spp": self.last_spp,
             "elapsed": self._elapsed0 + time.monotonic() - self._t0,
-            "history": [{"spp": t, "sum": _encode(s), "count": _encode(c)} for t, s, c in self._history],
+            "history": [{"spp": t, "sum": encode_array(s), "count": encode_array(c)} for t, s, c in self._history],
+            "map": None if self._map is None else {"spp": self._map[0], "map": encode_array(self._map[1])},
         }
 
     @classmethod
@@ -523,5 +556,7 @@ class ConvergenceMonitor:
         m = cls(**p, reference=reference, ids=ids, allocation=None if alloc is None else Allocator(**alloc))
         m.pass_index, m.streak, m.last_spp = int(state["pass_index"]), int(state["streak"]), float(state["last_spp"])
         m._elapsed0 = float(state["elapsed"])
-        m._history = [(float(h["spp"]), _decode(h["sum"]), _decode(h["count"])) for h in state["history"]]
+        m._history = [(float(h["spp"]), decode_array(h["sum"]), decode_array(h["count"])) for h in state["history"]]
+        if state.get("map") is not None:
+            m._map = (float(state["map"]["spp"]), decode_array(state["map"]["map"]))
         return m

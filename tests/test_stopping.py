@@ -239,7 +239,7 @@ def test_from_state_refuses_another_reference_or_a_foreign_state(world):
         ConvergenceMonitor.from_state(st, reference=truth * 0.5, ids=ids)
     with pytest.raises(ValueError, match="ids differs"):
         ConvergenceMonitor.from_state(st, reference=truth, ids=None)
-    with pytest.raises(ValueError, match="not a monitor state of version 2"):
+    with pytest.raises(ValueError, match="not a monitor state of version 3"):
         ConvergenceMonitor.from_state({"version": 99})
 
 
