@@ -31,15 +31,11 @@ import math
 
 import numpy as np
 
+from .validation import check_choice
+
 MODES = ("adaptive", "uniform")
 SOURCES = ("quadtree", "full")
 QUADTREE_KEYS = ("alpha", "k", "min_size", "n")
-
-
-def _check_choice(value, choices, name):
-    if value not in choices:
-        raise ValueError(f"{name} must be one of {', '.join(choices)}, got {value!r}")
-    return value
 
 
 def _filter1d(a: np.ndarray, radius: int, axis: int, reduce) -> np.ndarray:
@@ -128,8 +124,8 @@ class Allocator:
 
     def __init__(self, *, mode: str = "adaptive", source: str = "quadtree", floor: float = 0.25,
                  spread: int = 2, seed: int = 0, quadtree: dict | None = None):
-        _check_choice(mode, MODES, "mode")
-        _check_choice(source, SOURCES, "source")
+        check_choice(mode, MODES, "mode")
+        check_choice(source, SOURCES, "source")
         if not (isinstance(floor, (int, float)) and 0.0 <= floor <= 1.0):
             raise ValueError(f"floor must be a fraction of the mean budget in [0, 1], got {floor}")
         if isinstance(spread, bool) or not isinstance(spread, (int, np.integer)) or spread < 0:

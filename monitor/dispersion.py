@@ -99,6 +99,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .validation import check_choice
+
 from monitor import colour as _colour
 
 __all__ = [
@@ -156,12 +158,6 @@ def _check_pair(reference, test) -> tuple[np.ndarray, np.ndarray]:
     if r.shape != t.shape:
         raise ValueError(f"reference and test must have the same shape, got {r.shape} and {t.shape}")
     return r, t
-
-
-def _check_choice(value, choices, name: str) -> str:
-    if value not in choices:
-        raise ValueError(f"{name} must be one of {', '.join(choices)}, got {value!r}")
-    return value
 
 
 def _check_epsilon(epsilon) -> float:
@@ -309,8 +305,8 @@ def _working(x: np.ndarray, space: str, colour_space: str, white_luminance: floa
 
 
 def _resolve_space(space, colour_space, white_luminance) -> tuple[str, str, float | None]:
-    _check_choice(space, SPACES, "space")
-    _check_choice(colour_space, _colour.SPACES, "colour_space")  # no colour-science import
+    check_choice(space, SPACES, "space")
+    check_choice(colour_space, _colour.SPACES, "colour_space")  # no colour-science import
     white = _check_white(white_luminance)
     if space != "rgb" and white is None:
         raise ValueError(
@@ -532,7 +528,7 @@ def _pair(
     space, colour_space, white = _resolve_space(space, colour_space, white_luminance)
     for value, name in ((fisher_axis, "fisher_axis"), (nmse_axis, "nmse_axis")):
         if value is not None or everything:
-            _check_choice(value, AXES, name)
+            check_choice(value, AXES, name)
     win = _Window.make(r.shape[:2], window, extents)
     x1, v1 = _working(r, space, colour_space, white)
     x2, v2 = _working(t, space, colour_space, white)
@@ -627,7 +623,7 @@ def fisher(
     images' principal features agree. ``axis`` is ``fisher_axis`` of the module notes;
     other parameters as :func:`dispersion_maps`.
     """
-    _check_choice(axis, AXES, "axis")
+    check_choice(axis, AXES, "axis")
     eps = _check_epsilon(epsilon)
     p = _pair(reference, test, window, extents, space, colour_space, white_luminance, fisher_axis=axis)
     return _fisher_map(_d_fisher(p, eps, axis), p.win)
@@ -650,7 +646,7 @@ def nmse(
     ``axis`` is ``nmse_axis`` of the module notes; other parameters as
     :func:`dispersion_maps`.
     """
-    _check_choice(axis, AXES, "axis")
+    check_choice(axis, AXES, "axis")
     p = _pair(reference, test, window, extents, space, colour_space, white_luminance, nmse_axis=axis)
     return _nmse_map(p)
 

@@ -29,6 +29,7 @@ import numpy as np
 
 from . import colour, kernels, llab
 from .field import VisualField
+from .validation import check_choice
 
 PERCENTILES = (50, 90, 95, 99)
 #: Centres per kernel launch for full maps (progress granularity, bounded memory).
@@ -148,9 +149,9 @@ class Comparison:
         h, w = ref.shape[:2]
         self.ids = _check_ids(ids, (h, w))
         colour.check_space(colour_space)
-        llab.check_choice(pool, ("mean", "median"), "pool")
-        llab.check_choice(surround, llab.SURROUNDS, "surround")
-        llab.check_choice(chroma, llab.CHROMAS, "chroma")
+        check_choice(pool, ("mean", "median"), "pool")
+        check_choice(surround, llab.SURROUNDS, "surround")
+        check_choice(chroma, llab.CHROMAS, "chroma")
         if white_luminance is None:
             raise ValueError(
                 "white_luminance is required: the input luminance of the reference white "
@@ -203,7 +204,7 @@ class Comparison:
         """The flat indices of the pixels :meth:`global_distance` evaluates (same arguments)."""
         if int(n) < 1:
             raise ValueError(f"n must be a positive number of sampled pixels, got {n}")
-        llab.check_choice(sampling, ("uniform", "stratified"), "sampling")
+        check_choice(sampling, ("uniform", "stratified"), "sampling")
         rng = np.random.default_rng(seed)
         H, W = self.shape
         if sampling == "uniform":

@@ -30,6 +30,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .validation import check_choice
+
 #: Reference white D65 (X_N, Y_N, Z_N), domain 100.
 XYZ_N = (95.05, 100.0, 108.88)
 #: Paper Section V-A: absolute luminance of the light source, cd/m^2.
@@ -65,12 +67,6 @@ class LLAB(NamedTuple):
     C: np.ndarray  #: sqrt(A^2 + B^2)
     C_L: np.ndarray  #: colourfulness
     h_L: np.ndarray  #: hue angle, degrees in [0, 360)
-
-
-def check_choice(value: str, choices: tuple[str, ...], name: str) -> str:
-    if value not in choices:
-        raise ValueError(f"{name} must be one of {', '.join(choices)}, got {value!r}")
-    return value
 
 
 def surround_factors(Y_b, *, surround: str = "smooth"):

@@ -3,6 +3,8 @@
 - :mod:`.amb_diff_mc`: the paper's Section VI comparison of Cornell_amb, Cornell_diff and
   Cornell_mc, with its figures and report.
 - :mod:`.judge`: NVIDIA FLIP as an independent judge, and Spearman rank agreement.
+- :mod:`.stopping`: the perceptual-stopping study (false stops, spp at stop over oracle spp,
+  adaptive against uniform, the calibration data), run by :mod:`.sweep` locally or on Ray.
 
 :func:`add_experiment` registers ``monitor experiment <name>``; each experiment adds its
 own sub-subcommand through a function in :data:`EXPERIMENTS`. Nothing heavy is imported
@@ -14,7 +16,8 @@ from __future__ import annotations
 import json
 import sys
 
-__all__ = ["EXPERIMENTS", "add_experiment", "add_amb_diff_mc", "run_amb_diff_mc"]
+__all__ = ["EXPERIMENTS", "add_experiment", "add_amb_diff_mc", "run_amb_diff_mc", "add_stopping",
+           "run_stopping"]
 
 
 def add_amb_diff_mc(subparsers) -> None:
@@ -90,14 +93,109 @@ def run_amb_diff_mc(args) -> int:
     return 0
 
 
+def _lag(text):
+    import argparse
+
+    if text == "half":
+        return text
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected 'half' or a positive number of passes, got {text!r}")
+    return value
+
+
+def add_stopping(subparsers) -> None:
+    """Register ``monitor experiment stopping``."""
+    from monitor.cli import _non_negative_int, _positive_float, _positive_int
+
+    p = subparsers.add_parser(
+        "stopping",
+        help="perceptual-stopping study: does the monitor stop when the image is done?",
+        description=(
+            "Render the bundled Cornell box over a grid (policy x threshold x pass size x allocation x "
+            "seed) and measure, after every pass, the true distance to a high-spp reference; report the "
+            "false-stop rate, spp at stop over oracle spp, adaptive against uniform samples, and the "
+            "calibration of the monitor's estimate (report.md / report.csv / report.json, "
+            "calibration.csv, PNGs). Runs are rows of DIR/runs.jsonl: run again to resume."
+        ),
+    )
+    p.add_argument("--out", required=True, metavar="DIR", help="folder for the reference, runs.jsonl and reports")
+    p.add_argument("--policies", nargs="+", choices=("previous", "split", "reference"),
+                   default=["previous", "split", "reference"], help="policies (default: all three)")
+    p.add_argument("--thresholds", nargs="+", type=_positive_float, default=[2.5], metavar="T",
+                   help="imperceptibility thresholds in Delta E_L (default: 2.5)")
+    p.add_argument("--pass-spp", nargs="+", type=_positive_int, default=[4], metavar="N",
+                   help="samples per pixel per pass (default: 4)")
+    p.add_argument("--allocations", nargs="+", choices=("adaptive", "uniform"), default=["adaptive", "uniform"],
+                   help="sample allocations (default: both)")
+    p.add_argument("--seeds", type=_positive_int, default=10, metavar="K", help="seeds 0..K-1 (default: 10)")
+    p.add_argument("--first-seed", type=_non_negative_int, default=0, metavar="S",
+                   help="first seed (default: 0)")
+    p.add_argument("--lags", nargs="+", type=_lag, default=["half"], metavar="LAG",
+                   help="what policy previous compares against: 'half' or passes back (default: half)")
+    p.add_argument("--scale", type=_positive_float, default=1.0, help="calibration multiplier (default: 1)")
+    p.add_argument("--patience", type=_positive_int, default=2, help="passes below the threshold to stop (default: 2)")
+    p.add_argument("--samples", type=_positive_int, default=2000, metavar="N",
+                   help="pixels of the monitor's global distance per pass (default: 2000)")
+    p.add_argument("--resolution", type=_positive_int, default=128, metavar="PX",
+                   help="square image side in pixels (default: 128)")
+    p.add_argument("--max-spp", type=_positive_int, default=1024, help="spp at which every run ends (default: 1024)")
+    p.add_argument("--reference-spp", type=_positive_int, default=4096,
+                   help="spp of the rendered reference (default: 4096)")
+    p.add_argument("--reference", metavar="FILE", help="reference EXR at --resolution instead of rendering one")
+    p.add_argument("--workers", type=_positive_int, metavar="K",
+                   help="local worker processes (default: the number of CPUs)")
+    p.add_argument("--ray", metavar="ADDRESS",
+                   help="run on Ray: a cluster address, 'auto' (the running cluster) or 'local' (start one); "
+                        "needs pip install 'monitor[ray]'")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object on stdout")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    p.set_defaults(run=run_stopping)
+
+
+def run_stopping(args) -> int:
+    """Carry out ``monitor experiment stopping``; returns the exit status."""
+    import shlex
+
+    from .stopping import Grid, describe, run, stop_lines
+    from .sweep import _import_ray, stderr_progress
+
+    if args.ray is not None:
+        _import_ray()  # the one-line error naming the extra, before any rendering
+    grid = Grid(
+        policies=tuple(args.policies), thresholds=tuple(args.thresholds), pass_spp=tuple(args.pass_spp),
+        allocations=tuple(args.allocations), seeds=tuple(range(args.first_seed, args.first_seed + args.seeds)),
+        lags=tuple(args.lags), resolution=args.resolution, max_spp=args.max_spp,
+        reference_spp=args.reference_spp, patience=args.patience, scale=args.scale, n=args.samples,
+    )
+    progress = None if args.quiet else stderr_progress(describe)
+    command = "monitor " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:] else None
+    study = run(args.out, grid, reference=args.reference, workers=args.workers, ray=args.ray,
+                progress=progress, command=command)
+    if args.json:
+        print(json.dumps(study.to_dict(), allow_nan=False))
+        return 0
+    lines = stop_lines(study.summary)
+    for a in study.summary["allocation"]:
+        ratio = a["ratio_of_medians"]
+        lines.append(f"adaptive / uniform oracle spp, {a['policy']} maps: "
+                     + ("n/a" if ratio is None else f"{ratio:.3f}") + " (target <= 0.5)")
+    lines.append(f"{len(study.rows)} runs; wrote {len(study.files)} files into {study.out_dir} (see report.md)")
+    print("\n".join(lines))
+    return 0
+
+
 #: One registering function per ``monitor experiment`` sub-subcommand; add yours here.
-EXPERIMENTS = [add_amb_diff_mc]
+EXPERIMENTS = [add_amb_diff_mc, add_stopping]
 
 
 def add_experiment(subparsers) -> None:
     """Register ``monitor experiment`` and every sub-subcommand of :data:`EXPERIMENTS`."""
     p = subparsers.add_parser(
-        "experiment", help="run a study (amb-diff-mc, ...)",
+        "experiment", help="run a study (amb-diff-mc, stopping)",
         description="Studies built on the metric and the renderer; each writes its figures and report.",
     )
     sub = p.add_subparsers(dest="experiment", metavar="EXPERIMENT")

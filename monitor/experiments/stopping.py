@@ -60,7 +60,7 @@ from typing import Callable
 
 import numpy as np
 
-from .sweep import ROWS, run_id, sweep
+from .sweep import ROWS, sweep
 
 __all__ = ["ALLOCATIONS", "Grid", "REFERENCE_SEED", "Study", "TARGET", "calibrate", "replay_stop",
            "reference_image", "run", "run_one", "summarise"]
@@ -374,7 +374,7 @@ def _groups(rows, keys=GROUP_KEYS) -> dict:
     out: dict = {}
     for r in rows:
         out.setdefault(tuple(r[k] for k in keys), []).append(r)
-    return dict(sorted(out.items(), key=lambda kv: tuple(str(v) for v in kv[0])))
+    return out  # in the rows' order: the grid's
 
 
 def _median(values):
@@ -477,13 +477,13 @@ def _calibration_table(rows) -> list[dict]:
 
 
 def replay_stop(trace, *, threshold: float, patience: int, confidence: float, max_spp: float,
-                factor: float = 1.0) -> int | None:
-    """Index into ``trace`` where the monitor would first stop with its calibration times ``factor``.
+                factor: float = 1.0) -> tuple[int | None, str | None]:
+    """``(index into trace, reason)`` of the monitor's first stop with its calibration times ``factor``.
 
     The stop rule of :class:`monitor.stopping.ConvergenceMonitor` (``min_spp``
-    0, no time budget): ``patience`` consecutive passes with ``factor *
-    (distance + z stderr) < threshold``, else ``max_spp``. None when the trace
-    ends first.
+    0, no time budget): ``converged`` after ``patience`` consecutive passes with
+    ``factor * (distance + z stderr) < threshold``, else ``max_spp``.
+    ``(None, None)`` when the trace ends first.
     """
     z = NormalDist().inv_cdf(confidence) if confidence > 0.5 else 0.0
     streak = 0
@@ -491,37 +491,49 @@ def replay_stop(trace, *, threshold: float, patience: int, confidence: float, ma
         d, se = t["distance"], t["stderr"]
         below = d is not None and se is not None and factor * (d + z * se) < threshold
         streak = streak + 1 if below else 0
-        if (below and streak >= patience) or t["spp"] >= max_spp:
-            return i
-    return None
+        if below and streak >= patience:
+            return i, "converged"
+        if t["spp"] >= max_spp:
+            return i, "max_spp"
+    return None, None
+
+
+def _replay(group, factor) -> dict:
+    """False-stop rate and spp at stop over oracle of ``group``'s runs replayed at ``factor``."""
+    conv, false, beyond, ratios = 0, 0, 0, []
+    for r in group:
+        i, reason = replay_stop(r["trace"], threshold=r["threshold"], patience=r["patience"],
+                                confidence=r["confidence"], max_spp=r["max_spp"], factor=factor)
+        if reason is None:  # later than the trace, which ends past the oracle: counted as good
+            conv, beyond = conv + 1, beyond + 1
+            continue
+        if reason == "converged":
+            conv += 1
+            true = r["trace"][i]["true_distance"]
+            false += not (true is not None and true < r["threshold"])
+        if r["oracle_spp"] is not None:
+            ratios.append(r["trace"][i]["spp"] / r["oracle_spp"])
+    return {"false_stop_rate": false / conv if conv else None, "converged_stops": conv, "beyond_trace": beyond,
+            "stop_over_oracle_median": _median(ratios)}
 
 
 def calibrate(rows, factors=REPLAY_FACTORS) -> list[dict]:
     """Per group, the smallest factor on the calibration whose replayed false-stop rate is within 1 - TARGET.
 
     A replayed stop beyond the end of a trace (which ends past the oracle) is
-    counted as a good stop and reported in ``beyond_trace``.
+    counted as a good stop and reported in ``beyond_trace``; its spp is left
+    out of the median spp at stop over oracle.
     """
     table = []
     for key, group in _groups(rows).items():
-        best = None
+        best = {"factor": None, "suggested_scale": None, "false_stop_rate": None, "converged_stops": None,
+                "beyond_trace": None, "stop_over_oracle_median": None}
         for f in factors:
-            stops = [(r, replay_stop(r["trace"], threshold=r["threshold"], patience=r["patience"],
-                                     confidence=r["confidence"], max_spp=r["max_spp"], factor=f)) for r in group]
-            conv = [(r, i) for r, i in stops if i is None or r["trace"][i]["spp"] < r["max_spp"]
-                    or r["trace"][i]["reason"] == "converged"]
-            false = [1 for r, i in conv if i is not None and not (r["trace"][i]["true_distance"] or math.inf) < r["threshold"]]
-            rate = len(false) / len(conv) if conv else None
-            if rate is not None and rate <= 1 - TARGET:
-                ratios = [r["trace"][i]["spp"] / r["oracle_spp"] for r, i in conv
-                          if i is not None and r["oracle_spp"] is not None]
-                best = {"factor": float(f), "scale": float(f) * group[0]["scale"], "false_stop_rate": rate,
-                        "converged_stops": len(conv), "beyond_trace": sum(i is None for _, i in conv),
-                        "stop_over_oracle_median": _median(ratios)}
+            result = _replay(group, float(f))
+            if result["false_stop_rate"] is not None and result["false_stop_rate"] <= 1 - TARGET:
+                best = {"factor": float(f), "suggested_scale": float(f) * group[0]["scale"], **result}
                 break
-        table.append({**dict(zip(GROUP_KEYS, key)), "runs": len(group),
-                      **(best or {"factor": None, "scale": None, "false_stop_rate": None, "converged_stops": None,
-                                  "beyond_trace": None, "stop_over_oracle_median": None})})
+        table.append({**dict(zip(GROUP_KEYS, key)), "runs": len(group), **best})
     return table
 
 
@@ -775,16 +787,14 @@ def _markdown(study: Study, command: str | None) -> str:
         "sqrt(S / M). Ratios are means over seeds of true / measured. All passes are in calibration.csv.",
         "",
     ]
-    cal = [c for c in s["calibration"] if c["policy"] == "previous"]
-    for c in cal:
-        c_spp = c["spp"]
-        c["_level"] = any(abs(c_spp - lv) < 1e-6 for lv in SPP_LEVELS)
+    cal = [c for c in s["calibration"] if c["policy"] == "previous"
+           and any(abs(c["spp"] - level) < 1e-6 for level in SPP_LEVELS)]
     lines += _table(
         ("setting", "allocation", "spp", "seeds", "raw", "calibrated", "lag 1 raw", "true", "true / raw",
          "true / calibrated", "true / lag 1 raw", "true / lag 1 calibrated"),
         [(_combo(c), c["allocation"], c["spp"], c["seeds"], c["raw"], c["estimate"], c["lag1_raw"], c["true"],
           c["true_over_raw"], c["true_over_estimate"], c["true_over_lag1_raw"], c["true_over_lag1_calibrated"])
-         for c in cal if c.pop("_level")])
+         for c in cal])
     lines += [
         "",
         "## Replayed calibration",
@@ -794,7 +804,7 @@ def _markdown(study: Study, command: str | None) -> str:
         "",
         *_table(("setting", "policy", "allocation", "runs", "factor", "scale", "false-stop rate",
                  "median spp at stop / oracle", "stops beyond the trace"),
-                [(_combo(r), _name(r), r["allocation"], r["runs"], r["factor"], r["scale"],
+                [(_combo(r), _name(r), r["allocation"], r["runs"], r["factor"], r["suggested_scale"],
                   "n/a" if r["false_stop_rate"] is None else f"{r['false_stop_rate']:.0%}",
                   r["stop_over_oracle_median"], r["beyond_trace"]) for r in s["replay"]]),
         "",
@@ -825,7 +835,7 @@ def _write_reports(out: Path, study: Study, markdown: str) -> list[str]:
 
     s = study.summary
     stop_cols = list(s["stops"][0]) if s["stops"] else list(GROUP_KEYS)
-    cal_cols = [k for k in (s["calibration"][0] if s["calibration"] else {}) if not k.startswith("_")]
+    cal_cols = list(s["calibration"][0]) if s["calibration"] else list(GROUP_KEYS)
     contents = {
         "report.md": markdown,
         "report.csv": _csv(s["stops"], stop_cols),
@@ -893,7 +903,3 @@ def run(out_dir, grid: Grid | None = None, *, reference=None, workers: int | Non
     files += _write_reports(out, dataclasses.replace(study, files=files), markdown)
     return dataclasses.replace(study, files=files, markdown=markdown)
 
-
-def ids_of(specs) -> list[str]:
-    """The run ids of ``specs`` (for checking a results file)."""
-    return [run_id(s) for s in specs]

@@ -37,7 +37,7 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 from typing import Callable
 
-__all__ = ["ROWS", "SweepError", "run_id", "read_rows", "append_row", "sweep"]
+__all__ = ["ROWS", "SweepError", "append_row", "read_rows", "run_id", "stderr_progress", "sweep"]
 
 #: The results file in the sweep's folder.
 ROWS = "runs.jsonl"
@@ -275,14 +275,14 @@ def sweep(
                 raise SweepError(f"the task returned {type(result).__name__} for run {key}, not a dict")
             row = {"run_id": key, **result}
             append_row(path, row)
-            rows[key] = read_rows_line(row)
+            rows[key] = _as_read(row)
             done += 1
             if progress is not None:
                 progress(done, total, rows[key])
     return [rows[run_id(spec)] for spec in specs]
 
 
-def read_rows_line(row: dict) -> dict:
+def _as_read(row: dict) -> dict:
     """``row`` as it reads back from the file (JSON round trip: tuples as lists, NaN as None)."""
     from monitor.cli import _jsonable
 
