@@ -492,6 +492,7 @@ def _render_options(p, *, demo: bool = False) -> None:
     p.add_argument("--face-ids", action="store_true", help="one shape id per box face")
     p.add_argument("--json", action="store_true", help="print the final record as one JSON object")
     p.add_argument("--quiet", action="store_true", help="no per-pass progress line")
+    p.add_argument("--force", action="store_true", help="replace a render already in --out")
 
 
 def add_render(subparsers) -> None:
@@ -547,7 +548,7 @@ def run_render(args) -> int:
             adaptive=args.adaptive, seed=args.seed, n=args.samples, max_depth=args.max_depth,
             face_ids=args.face_ids,
         )
-        result = render(settings, out_dir=args.out, progress=progress)
+        result = render(settings, out_dir=args.out, overwrite=args.force, progress=progress)
     final = result.final
     if args.json:
         print(json.dumps({"final": final, "settings": asdict(result.settings), "outputs": result.outputs},

@@ -137,14 +137,15 @@ def _settings_from(d: dict) -> RenderSettings:
 
 
 def render(
-    settings: RenderSettings | None = None, *, out_dir, resume: bool = False,
+    settings: RenderSettings | None = None, *, out_dir, resume: bool = False, overwrite: bool = False,
     progress: Callable[[dict], None] | None = None, **kwargs,
 ) -> RenderResult:
     """Render until perceptually converged (or a budget runs out); see the module docstring.
 
     ``settings`` or keyword arguments of :class:`RenderSettings`. With ``resume``
     the settings come from ``out_dir``'s checkpoint and giving others is an
-    error. ``progress(record)`` is called after every pass.
+    error. A render already in ``out_dir`` is an error unless ``overwrite`` (its files
+    are then replaced, each atomically). ``progress(record)`` is called after every pass.
     """
     from .render import load_checkpoint, save_checkpoint
     from .stopping import ConvergenceMonitor
@@ -170,8 +171,8 @@ def render(
         settings = settings if settings is not None else RenderSettings(**kwargs)
         if settings is not None and kwargs:
             settings = RenderSettings(**{**asdict(settings), **kwargs})
-        if ckpt.exists():
-            raise ValueError(f"{out} already holds a render; pass --resume to continue it or choose another --out")
+        if ckpt.exists() and not overwrite:
+            raise ValueError(f"{out} already holds a render; pass --resume to continue it, --force to replace it, or choose another --out")
         renderer, monitor, reference = _build(settings)
 
     last_map = None

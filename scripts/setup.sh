@@ -30,7 +30,6 @@ if ! msg=$(llvm_problem); then
 fi
 
 if [ "${MONITOR_SETUP_NO_RUN:-0}" != 1 ]; then
-  .venv/bin/monitor compare monitor/data/cornell-1024spp.exr monitor/data/cornell-16spp.exr \
-    --full --adaptive --out out/compare
-  echo "setup: done; pictures in out/compare/"
+  .venv/bin/monitor demo --force
+  echo "setup: done; pictures in out/demo/"
 fi
