@@ -38,18 +38,23 @@ def measure(name: str, seeds: int, n: int) -> dict:
     label, ref, test, ids, white = load_pair(name)
     cmp = Comparison(ref, test, ids=ids, fov_x=CORNELL_FOV_X, white_luminance=white)
     full = cmp.full_map()
-    g = [cmp.global_distance(n=n, seed=s) for s in range(seeds)]
-    means = np.array([x.mean for x in g])
-    errs = np.array([x.stderr for x in g])
-    rel = np.abs(means - full.mean) / full.mean
-    quad = cmp.adaptive_map()
     values = full.map[np.isfinite(full.map)]
+    out = {"pair": label, "full_mean": full.mean, "cv_of_dist": float(values.std() / values.mean()),
+           "seeds": seeds, "n": n,
+           "n_for_2pct_at_95": int(np.ceil((1.96 * values.std() / (0.02 * values.mean())) ** 2))}
+    for sampling in ("uniform", "stratified"):
+        g = [cmp.global_distance(n=n, seed=s, sampling=sampling) for s in range(seeds)]
+        means = np.array([x.mean for x in g])
+        errs = np.array([x.stderr for x in g])
+        rel = np.abs(means - full.mean) / full.mean
+        out[sampling] = {
+            "within_2pct": float(np.mean(rel <= 0.02)),
+            "within_1.96_stderr": float(np.mean(np.abs(means - full.mean) <= 1.96 * errs)),
+            "max_rel_error": float(rel.max()), "median_rel_error": float(np.median(rel)),
+        }
+    quad = cmp.adaptive_map()
     return {
-        "pair": label, "full_mean": full.mean, "cv_of_dist": float(values.std() / values.mean()),
-        "seeds": seeds, "n": n, "within_2pct": float(np.mean(rel <= 0.02)),
-        "within_1.96_stderr": float(np.mean(np.abs(means - full.mean) <= 1.96 * errs)),
-        "max_rel_error": float(rel.max()), "median_rel_error": float(np.median(rel)),
-        "n_for_2pct_at_95": int(np.ceil((1.96 * values.std() / (0.02 * values.mean())) ** 2)),
+        **out,
         "quadtree_mean": quad.mean, "quadtree_rel_error": abs(quad.mean - full.mean) / full.mean,
         "quadtree_leaves": len(quad.leaves), "quadtree_evaluated": quad.evaluated,
     }

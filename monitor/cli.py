@@ -123,6 +123,9 @@ def add_compare(subparsers) -> None:
                    help="centre pixels of the Monte Carlo global distance (default: 2000)")
     p.add_argument("--seed", type=_non_negative_int, default=0, metavar="S",
                    help="seed of every random draw (default: 0)")
+    p.add_argument("--sampling", choices=("uniform", "stratified"), default="uniform",
+                   help="global distance draws: uniform with replacement (the paper) or one per cell "
+                        "of a jittered grid (default: %(default)s)")
     p.add_argument("--full", action="store_true", help="compute the full distance map")
     p.add_argument("--adaptive", action="store_true", help="compute the adaptive quadtree map")
     p.add_argument("--alpha", type=_non_negative_float,
@@ -392,7 +395,7 @@ def run_compare(args) -> int:
     comparison = Comparison(ref.rgb, test.rgb, **kwargs)
     seconds = {"setup": time.perf_counter() - t_start}
 
-    glob = comparison.global_distance(n=args.samples, seed=args.seed)
+    glob = comparison.global_distance(n=args.samples, seed=args.seed, sampling=args.sampling)
     seconds["global"] = glob.seconds
     full = adaptive = None
     if full_wanted:
@@ -419,7 +422,7 @@ def run_compare(args) -> int:
     params = _jsonable({
         **comparison.params,
         "reference": str(ref.path), "test": str(test.path), "ids": ids_source,
-        "samples": args.samples, "seed": args.seed,
+        "samples": args.samples, "seed": args.seed, "sampling": args.sampling,
         **({"adaptive": {k: v for k, v in adaptive.params.items() if k in ("alpha", "k", "min_size", "n")}}
            if adaptive is not None else {}),
     })

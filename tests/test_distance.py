@@ -178,3 +178,26 @@ def test_adaptive_mean_tracks_full_mean():
     assert quad.evaluated < 0.5 * ref.rgb.shape[0] * ref.rgb.shape[1]
     painted = np.isfinite(quad.map)
     assert painted.all()
+
+
+def test_paper_claim_on_the_bundled_pair():
+    """Section V-D over 100 seeds on the bundled 128x128 pair (16 vs 1024 spp).
+
+    Uniform draws are unbiased and their standard error is right (about 95% of
+    the seeds within 1.96 stderr); on this noise-dominated pair n = 2000 uniform
+    draws are within 2% of the full mean in about 85% of the seeds, not 95%
+    (the spread of dist is large, CV 0.58); stratified draws are within 2% in all.
+    """
+    from pathlib import Path
+
+    from monitor.io import read_exr
+
+    data = Path(__file__).resolve().parents[1] / "monitor" / "data"
+    ref, test = read_exr(data / "cornell-1024spp.exr"), read_exr(data / "cornell-16spp.exr")
+    cmp = Comparison(ref.rgb, test.rgb, ids=ref.shape_ids, fov_x=ref.fov_x, white_luminance=ref.white_luminance)
+    full = cmp.full_map().mean
+    uni = [cmp.global_distance(n=2000, seed=s) for s in range(100)]
+    covered = np.mean([abs(g.mean - full) <= 1.96 * g.stderr for g in uni])
+    assert 0.88 <= covered <= 0.99
+    strat = np.array([cmp.global_distance(n=2000, seed=s, sampling="stratified").mean for s in range(100)])
+    assert np.mean(np.abs(strat - full) / full <= 0.02) >= 0.95
