@@ -265,7 +265,11 @@ def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, 
     ``with_background`` also the two images' ``Y_b`` (percent) at each centre.
     """
     m = jit()
-    c = m.UInt32(np.ascontiguousarray(centres, dtype=np.uint32))
+    centres = np.asarray(centres)
+    # Sorted centres walk memory in order (neighbouring lanes share cache lines);
+    # random draws evaluated as drawn are about 2-3x slower per centre.
+    order = np.argsort(centres, kind="stable")
+    c = m.UInt32(np.ascontiguousarray(centres[order], dtype=np.uint32))
     scratch = None
     if pool == "median":
         if F.max_focus > MEDIAN_MAX_FOCUS:
@@ -286,6 +290,8 @@ def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, 
     else:
         dr.eval(d, yb1, yb2)
         out = d.numpy()
+    unsort = np.empty_like(order)
+    unsort[order] = np.arange(order.size)
     if with_background:
-        return out, yb1.numpy(), yb2.numpy()
-    return out
+        return out[unsort], yb1.numpy()[unsort], yb2.numpy()[unsort]
+    return out[unsort]

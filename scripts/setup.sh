@@ -11,7 +11,7 @@ if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv
 fi
 .venv/bin/python -m pip install -q --upgrade pip
-.venv/bin/python -m pip install -q -e '.[test]'
+.venv/bin/python -m pip install -q -e '.[test,ray]'
 
 llvm_problem() {
   .venv/bin/python -c 'import sys; from monitor.backend import llvm_error; e = llvm_error(); print(e or ""); sys.exit(1 if e else 0)'

@@ -26,7 +26,7 @@ pytestmark = pytest.mark.usefixtures("jit_backend")
 ROOT = Path(__file__).resolve().parents[1]
 RES, THRESHOLD, PASS, MAX = 32, 4.0, 4, 32
 GRID = dict(resolution=RES, seeds=(0, 1), max_spp=MAX, pass_spp=(PASS,), reference_spp=256,
-            thresholds=(THRESHOLD,), scale=0.9)
+            thresholds=(THRESHOLD,), scale=0.9, tail=1.25)
 SPEC_FIELDS = {"policy", "allocation", "threshold", "pass_spp", "lag", "seed", "resolution", "max_spp",
                "patience", "scale", "n", "reference_spp", "reference_sha256"}
 RESULT_FIELDS = {"run_id", "stop_spp", "stop_reason", "stop_true", "stop_p95", "stop_full_mean", "oracle_spp",
@@ -59,8 +59,9 @@ def test_rows_have_the_settings_results_and_trace(study):
         assert stops and stops[0]["spp"] == r["stop_spp"] and stops[0]["reason"] == r["stop_reason"]
         below = [t["spp"] for t in trace if t["true_distance"] < THRESHOLD]
         assert r["oracle_spp"] == (below[0] if below else None)
-        # the run ends once it has both the stop and the oracle, or at max_spp
-        assert r["final_spp"] == (max(r["stop_spp"], r["oracle_spp"]) if below else MAX)
+        # the run ends at tail x the later of stop and oracle, or at max_spp
+        end = min(MAX, PASS * math.ceil(r["tail"] * max(r["stop_spp"], r["oracle_spp"]) / PASS)) if below else MAX
+        assert r["final_spp"] == end
         assert r["false_stop"] == (r["stop_reason"] == "converged" and not r["stop_true"] < THRESHOLD)
     assert any(r["false_stop"] for r in study.rows) and any(not r["false_stop"] for r in study.rows)
 
@@ -114,6 +115,18 @@ def test_summary_matches_the_rows(study):
         assert a["ratio_of_medians"] == pytest.approx(np.median(oracle["adaptive"]) / np.median(oracle["uniform"]))
         paired = [x / y for x, y in zip(oracle["adaptive"], oracle["uniform"])]
         assert a["paired_ratio_median"] == pytest.approx(float(np.median(paired)))
+        smooth = {al: [_crossing(r) for r in _by(study.rows, a["policy"], al)] for al in ("adaptive", "uniform")}
+        assert a["interpolated_ratio_of_medians"] == pytest.approx(
+            np.median(smooth["adaptive"]) / np.median(smooth["uniform"]))
+
+
+def _crossing(row):
+    """spp where the true distance crosses the threshold, by log-log interpolation with numpy."""
+    t = row["trace"]
+    k = next(i for i, x in enumerate(t) if x["true_distance"] < THRESHOLD)
+    assert k > 0
+    d = np.log([t[k]["true_distance"], t[k - 1]["true_distance"]])
+    return float(np.exp(np.interp(np.log(THRESHOLD), d, np.log([t[k]["spp"], t[k - 1]["spp"]]))))
 
 
 def test_calibration_table_is_the_mean_over_seeds(study):
@@ -170,10 +183,24 @@ def test_a_cached_reference_of_other_settings_is_refused(study):
     ({"lags": (0,)}, "lags must be 'half' or positive numbers of passes"),
     ({"thresholds": ()}, "thresholds must be one or more positive numbers"),
     ({"pass_spp": (64,)}, "pass_spp 64 exceeds max_spp 32"),
+    ({"tail": 0.5}, "tail must be a factor of at least 1 on the spp, got 0.5"),
 ])
 def test_bad_grids_are_one_line_errors(change, message):
     with pytest.raises(ValueError, match=message):
         Grid(**{**GRID, **change})
+
+
+def test_the_reported_command_runs_the_same_grid(tmp_path):
+    import shlex
+
+    from monitor.cli import build_parser
+    from monitor.experiments import stopping_grid
+
+    grid = Grid(**{**GRID, "lags": ("half", 2), "policies": ("split", "previous"), "seeds": (3, 4, 5), "tail": 1.5})
+    words = shlex.split(grid.command(tmp_path / "a b", reference="ref.exr"))
+    args = build_parser().parse_args(words[1:])
+    assert stopping_grid(args) == grid and args.out == str(tmp_path / "a b") and args.reference == "ref.exr"
+    assert Grid(**{**GRID, "seeds": (0, 2)}).command(tmp_path) is None
 
 
 def test_cli_rejects_a_bad_lag(tmp_path):

@@ -26,6 +26,12 @@ def refuse(spec, shared):
     raise AssertionError(f"run {spec} was done again")
 
 
+def fail_on_two(spec, shared):
+    if spec["x"] == 2:
+        raise ValueError("run 2 failed")
+    return square(spec, shared)
+
+
 def _lines(path):
     return Path(path).read_bytes().splitlines()
 
@@ -66,6 +72,19 @@ def test_a_truncated_last_line_is_ignored_and_redone(tmp_path):
     assert len(lines) == 3 and [json.loads(line)["x"] for line in lines] == [0, 1, 2]
 
 
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_failing_run_stops_the_sweep_and_keeps_the_finished_ones(tmp_path, workers):
+    specs = [{"x": x} for x in range(4)]
+    with pytest.raises(ValueError, match="run 2 failed"):
+        sweep(fail_on_two, specs, tmp_path, shared=0, workers=workers)
+    kept = read_rows(tmp_path / ROWS)
+    assert run_id(specs[2]) not in kept
+    if workers == 1:  # in order: the runs before the failure are on disk
+        assert set(kept) == {run_id(specs[0]), run_id(specs[1])}
+    rows = sweep(square, specs, tmp_path, shared=0, workers=workers)
+    assert [r["value"] for r in rows] == [0, 1, 4, 9] and len(_lines(tmp_path / ROWS)) == 4
+
+
 def test_append_row_writes_one_whole_line(tmp_path):
     path = tmp_path / "rows.jsonl"
     append_row(path, {"run_id": "a", "v": float("inf"), "t": (1, 2)})
@@ -77,6 +96,17 @@ def test_a_corrupt_line_is_an_error(tmp_path):
     (tmp_path / ROWS).write_text('{"run_id": "a"}\nnot json\n{"run_id": "b"}\n')
     with pytest.raises(SweepError, match=r"runs.jsonl line 2 is not a run row; move the file away"):
         sweep(square, [{"x": 1}], tmp_path)
+
+
+def test_a_second_sweep_on_the_same_folder_is_refused(tmp_path):
+    import fcntl
+
+    sweep(square, [{"x": 1}], tmp_path, shared=0, workers=1)
+    with open(tmp_path / (ROWS + ".lock"), "w") as held:  # as a running sweep holds it
+        fcntl.flock(held, fcntl.LOCK_EX)
+        with pytest.raises(SweepError, match="another sweep is writing .*runs.jsonl; wait for it to end"):
+            sweep(square, [{"x": 2}], tmp_path, shared=0, workers=1)
+    assert [r["value"] for r in sweep(square, [{"x": 2}], tmp_path, shared=0, workers=1)] == [4]
 
 
 @pytest.mark.parametrize("kwargs, message", [

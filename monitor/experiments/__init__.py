@@ -17,7 +17,7 @@ import json
 import sys
 
 __all__ = ["EXPERIMENTS", "add_experiment", "add_amb_diff_mc", "run_amb_diff_mc", "add_stopping",
-           "run_stopping"]
+           "run_stopping", "stopping_grid"]
 
 
 def add_amb_diff_mc(subparsers) -> None:
@@ -146,6 +146,9 @@ def add_stopping(subparsers) -> None:
     p.add_argument("--reference-spp", type=_positive_int, default=4096,
                    help="spp of the rendered reference (default: 4096)")
     p.add_argument("--reference", metavar="FILE", help="reference EXR at --resolution instead of rendering one")
+    p.add_argument("--tail", type=_positive_float, default=2.0, metavar="F",
+                   help="runs go on to F times the later of the monitor's stop and the oracle spp, for the "
+                        "replayed calibration (default: 2; 1 ends at the later of the two)")
     p.add_argument("--workers", type=_positive_int, metavar="K",
                    help="local worker processes (default: the number of CPUs)")
     p.add_argument("--ray", metavar="ADDRESS",
@@ -156,25 +159,30 @@ def add_stopping(subparsers) -> None:
     p.set_defaults(run=run_stopping)
 
 
-def run_stopping(args) -> int:
-    """Carry out ``monitor experiment stopping``; returns the exit status."""
-    import shlex
+def stopping_grid(args):
+    """The :class:`~monitor.experiments.stopping.Grid` of parsed ``monitor experiment stopping`` arguments."""
+    from .stopping import Grid
 
-    from .stopping import Grid, describe, run, stop_lines
-    from .sweep import _import_ray, stderr_progress
-
-    if args.ray is not None:
-        _import_ray()  # the one-line error naming the extra, before any rendering
-    grid = Grid(
+    return Grid(
         policies=tuple(args.policies), thresholds=tuple(args.thresholds), pass_spp=tuple(args.pass_spp),
         allocations=tuple(args.allocations), seeds=tuple(range(args.first_seed, args.first_seed + args.seeds)),
         lags=tuple(args.lags), resolution=args.resolution, max_spp=args.max_spp,
         reference_spp=args.reference_spp, patience=args.patience, scale=args.scale, n=args.samples,
+        tail=args.tail,
     )
+
+
+def run_stopping(args) -> int:
+    """Carry out ``monitor experiment stopping``; returns the exit status."""
+    from .stopping import describe, run, stop_lines
+    from .sweep import _import_ray, stderr_progress
+
+    if args.ray is not None:
+        _import_ray()  # the one-line error naming the extra, before any rendering
+    grid = stopping_grid(args)
     progress = None if args.quiet else stderr_progress(describe)
-    command = "monitor " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:] else None
     study = run(args.out, grid, reference=args.reference, workers=args.workers, ray=args.ray,
-                progress=progress, command=command)
+                progress=progress)
     if args.json:
         print(json.dumps(study.to_dict(), allow_nan=False))
         return 0

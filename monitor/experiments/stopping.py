@@ -7,9 +7,11 @@ render`` uses, and after every pass also measures the *true* distance: the
 global distance (n = 2000, centres drawn with a seed fixed per pass index, the
 same for every run) of the current image to a high-spp reference rendered with
 a seed no run uses. Each run goes on past the monitor's first stop, until the
-true distance is below the threshold (the *oracle* spp) or ``max_spp``; an
-adaptive run keeps allocating from the monitor's last map after it stops, so
-its oracle spp measures adaptive sampling throughout. The runs are carried out
+true distance is below the threshold (the *oracle* spp), and then on to
+``tail`` times the later of the stop and the oracle (so that a replay of the
+stop rule under a more cautious calibration finds its stop in the trace), or to
+``max_spp``; an adaptive run keeps allocating from the monitor's last map after
+it stops, so its oracle spp measures adaptive sampling throughout. The runs are carried out
 by :func:`monitor.experiments.sweep.sweep` (local processes or Ray, resumable);
 each gives one row of ``runs.jsonl`` with its settings, the per-pass trace and:
 
@@ -62,8 +64,8 @@ import numpy as np
 
 from .sweep import ROWS, sweep
 
-__all__ = ["ALLOCATIONS", "Grid", "REFERENCE_SEED", "Study", "TARGET", "calibrate", "replay_stop",
-           "reference_image", "run", "run_one", "summarise"]
+__all__ = ["ALLOCATIONS", "Grid", "REFERENCE_SEED", "Study", "TARGET", "calibrate", "interpolated_oracle",
+           "replay_stop", "reference_image", "run", "run_one", "summarise"]
 
 POLICIES = ("previous", "split", "reference")
 ALLOCATIONS = ("adaptive", "uniform")
@@ -101,7 +103,9 @@ class Grid:
     """The study's runs: every combination of the tuples, at one resolution.
 
     ``lags`` applies to the ``previous`` policy only (the others have none);
-    ``scale`` is the monitor's calibration multiplier for every run.
+    ``scale`` is the monitor's calibration multiplier for every run; ``tail``
+    how far past the later of stop and oracle a run goes on (a factor on spp, 1
+    or more).
     """
 
     policies: tuple = POLICIES
@@ -116,6 +120,7 @@ class Grid:
     patience: int = 2
     scale: float = 1.0
     n: int = 2000
+    tail: float = 2.0
 
     def __post_init__(self):
         def set_(name, value):
@@ -157,6 +162,26 @@ class Grid:
         if not (isinstance(self.scale, (int, float)) and math.isfinite(self.scale) and self.scale > 0):
             raise ValueError(f"scale must be a positive number, got {self.scale!r}")
         set_("scale", float(self.scale))
+        if not (isinstance(self.tail, (int, float)) and math.isfinite(self.tail) and self.tail >= 1):
+            raise ValueError(f"tail must be a factor of at least 1 on the spp, got {self.tail!r}")
+        set_("tail", float(self.tail))
+
+    def command(self, out_dir, *, reference=None) -> str | None:
+        """The ``monitor experiment stopping`` line that runs this grid (None if the seeds have gaps)."""
+        import shlex
+
+        first = self.seeds[0]
+        if self.seeds != tuple(range(first, first + len(self.seeds))):
+            return None
+        words = ["monitor", "experiment", "stopping", "--out", str(out_dir), "--policies", *self.policies,
+                 "--thresholds", *(f"{t:g}" for t in self.thresholds), "--pass-spp", *map(str, self.pass_spp),
+                 "--allocations", *self.allocations, "--seeds", str(len(self.seeds)), "--first-seed", str(first),
+                 "--lags", *map(str, self.lags), "--scale", f"{self.scale:g}", "--patience", str(self.patience),
+                 "--samples", str(self.n), "--resolution", str(self.resolution), "--max-spp", str(self.max_spp),
+                 "--reference-spp", str(self.reference_spp), "--tail", f"{self.tail:g}"]
+        if reference is not None:
+            words += ["--reference", str(reference)]
+        return " ".join(shlex.quote(w) for w in words)
 
     def specs(self, reference_sha256: str) -> list[dict]:
         """One JSON-able spec per run; its hash is the run's id."""
@@ -171,7 +196,7 @@ class Grid:
                                     "study": "stopping", "version": STUDY_VERSION, "policy": policy,
                                     "allocation": allocation, "threshold": threshold, "pass_spp": pass_spp,
                                     "lag": lag, "seed": seed, "resolution": self.resolution,
-                                    "max_spp": self.max_spp, "patience": self.patience, "scale": self.scale,
+                                    "max_spp": self.max_spp, "tail": self.tail, "patience": self.patience, "scale": self.scale,
                                     "n": self.n, "true_n": TRUE_N, "reference_spp": self.reference_spp,
                                     "reference_sha256": reference_sha256,
                                 })
@@ -294,6 +319,25 @@ def _number(x):
     return None if x is None or not math.isfinite(x) else float(x)
 
 
+def interpolated_oracle(row) -> float | None:
+    """spp where the true distance crosses the threshold, interpolated in log-log between passes.
+
+    Removes the pass size's granularity from the oracle spp (distance falls
+    about like a power of spp); the oracle pass itself when it is the first.
+    """
+    k = row["oracle_pass"]
+    if k is None:
+        return None
+    if k == 0:
+        return float(row["trace"][0]["spp"])
+    threshold = row["threshold"]
+    (s0, d0), (s1, d1) = ((t["spp"], t["true_distance"]) for t in row["trace"][k - 1:k + 1])
+    if not d0 > d1 > 0:
+        return float(s1)
+    w = (math.log(d0) - math.log(threshold)) / (math.log(d0) - math.log(d1))
+    return float(math.exp(math.log(s0) + w * (math.log(s1) - math.log(s0))))
+
+
 def run_one(spec: dict, reference: np.ndarray) -> dict:
     """Carry out one run of the study (a :func:`~monitor.experiments.sweep.sweep` task); see the module docstring.
 
@@ -337,7 +381,8 @@ def run_one(spec: dict, reference: np.ndarray) -> dict:
             oracle = {"oracle_pass": k, "oracle_spp": record["spp"], "oracle_true": _number(g.mean)}
         seconds["truth"] += time.perf_counter() - t0
         previous = (record["spp"], image)
-        if (stop is not None and oracle is not None) or record["spp"] >= max_spp:
+        if record["spp"] >= max_spp or (stop is not None and oracle is not None and record["spp"]
+                                        >= spec["tail"] * max(stop["stop_spp"], oracle["oracle_spp"])):
             break
     oracle = oracle or {"oracle_pass": None, "oracle_spp": None, "oracle_true": None}
     converged = stop["stop_reason"] == "converged"
@@ -424,6 +469,8 @@ def _allocation_table(rows) -> list[dict]:
     table = []
     for key, group in _groups(rows, keys).items():
         by = {a: {r["seed"]: r["oracle_spp"] for r in group if r["allocation"] == a} for a in ALLOCATIONS}
+        smooth = {a: {r["seed"]: interpolated_oracle(r) for r in group if r["allocation"] == a}
+                  for a in ALLOCATIONS}
         if not (by["adaptive"] and by["uniform"]):
             continue
         seeds = sorted(set(by["adaptive"]) & set(by["uniform"]))
@@ -436,6 +483,8 @@ def _allocation_table(rows) -> list[dict]:
             "adaptive_oracle_median": med_a, "uniform_oracle_median": med_u,
             "ratio_of_medians": None if not both else med_a / med_u,
             "paired_ratio_median": _median(paired), "paired_ratio_mean": _mean(paired),
+            "interpolated_ratio_of_medians": _ratio(_median([smooth["adaptive"][s] for s in both]),
+                                                    _median([smooth["uniform"][s] for s in both])),
             "adaptive_missing": sum(by["adaptive"][s] is None for s in seeds),
             "uniform_missing": sum(by["uniform"][s] is None for s in seeds),
         })
@@ -608,25 +657,34 @@ def plot_traces(rows, path, threshold) -> str:
 
 
 def plot_stop_vs_oracle(rows, path) -> str:
+    """spp at stop against oracle spp; each policy x allocation nudged sideways (spp are discrete)."""
     fig, (ax,) = _figure(5.5, 5.0)
     markers = {"previous": "o", "split": "s", "reference": "^"}
-    for r in rows:
-        if r["oracle_spp"] is None:
-            continue
-        c = f"C{ALLOCATIONS.index(r['allocation'])}"
-        ax.scatter(r["oracle_spp"], r["stop_spp"], marker=markers[r["policy"]], color=c, alpha=0.6, s=18,
-                   edgecolors="red" if r["false_stop"] else "none")
-    lo = min([r["stop_spp"] for r in rows] + [r["oracle_spp"] for r in rows if r["oracle_spp"]])
-    hi = max([r["stop_spp"] for r in rows] + [r["oracle_spp"] for r in rows if r["oracle_spp"]])
+    kinds = [(p, a) for p in markers for a in ALLOCATIONS]
+    done = [r for r in rows if r["oracle_spp"] is not None]
+    values = [r["stop_spp"] for r in rows] + [r["oracle_spp"] for r in done]
+    lo, hi = min(values), max(values)
+    nudge = 0.006 * (hi - lo + 4 * rows[0]["pass_spp"])
+    points: dict = {}  # runs at the same point are drawn once, the marker's area counting them
+    for r in done:
+        key = (r["policy"], r["allocation"], r["oracle_spp"], r["stop_spp"])
+        count, false = points.get(key, (0, 0))
+        points[key] = (count + 1, false + r["false_stop"])
+    for (policy, allocation, oracle, stop), (count, false) in points.items():
+        i = kinds.index((policy, allocation))
+        ax.scatter(oracle + nudge * (i - 2.5), stop, marker=markers[policy], s=16 * count, alpha=0.6,
+                   color=f"C{ALLOCATIONS.index(allocation)}", edgecolors="red" if false else "none")
     ax.plot([lo, hi], [lo, hi], color="0.3", lw=1.0, label="stop = oracle")
     for p, m in markers.items():
         ax.scatter([], [], marker=m, color="0.5", label=p)
     for a in ALLOCATIONS:
         ax.scatter([], [], marker="o", color=f"C{ALLOCATIONS.index(a)}", label=a)
     ax.scatter([], [], marker="o", color="white", edgecolors="red", label="false stop")
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel("oracle spp (true distance first below the threshold)")
+    if hi > 8 * lo:
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+    ax.set_xlabel("oracle spp (true distance first below the threshold; nudged per kind)")
+    ax.set_title("marker area: number of runs; red edge: false stops among them", fontsize="small")
     ax.set_ylabel("spp at the monitor's stop")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize="x-small")
@@ -649,7 +707,7 @@ def plot_adaptive_vs_uniform(rows, path, threshold) -> str:
             ax.plot(x, y, color="C0", lw=1.5, ls=("-", "--", ":")[i % 3], label=f"adaptive ({policy} maps)")
     _log_axes(ax, threshold)
     ax.set_yscale("log")
-    ax.set_ylabel(r"true distance to the reference ($\Delta E_L$, mean over seeds)")
+    ax.set_ylabel(r"true distance ($\Delta E_L$, mean over seeds)")
     ax.legend(fontsize="small")
     return _save(fig, Path(path))
 
@@ -753,7 +811,7 @@ def _markdown(study: Study, command: str | None) -> str:
         f"thresholds {', '.join(f'{t:g}' for t in g.thresholds)}; passes of {', '.join(map(str, g.pass_spp))} spp; "
         f"{' and '.join(g.allocations)} allocation; {len(g.seeds)} seeds ({g.seeds[0]}..{g.seeds[-1]}); "
         f"patience {g.patience}; lag {', '.join(map(str, g.lags))} (policy previous); scale {g.scale:g}; "
-        f"max {g.max_spp} spp. True distance: global distance (n = {TRUE_N}, centres fixed per pass) to the "
+        f"max {g.max_spp} spp; runs go on to {g.tail:g} x the later of stop and oracle. True distance: global distance (n = {TRUE_N}, centres fixed per pass) to the "
         f"reference {study.reference} ({g.reference_spp} spp, seed {REFERENCE_SEED}). {len(study.rows)} runs.",
         "",
     ]
@@ -771,12 +829,15 @@ def _markdown(study: Study, command: str | None) -> str:
         "## Adaptive against uniform allocation",
         "",
         "Samples per pixel to bring the true distance below the threshold (the oracle spp), medians over "
-        "the seeds where both reached it; the target is a ratio of at most 0.5.",
+        "the seeds where both reached it; the target is a ratio of at most 0.5. The interpolated oracle is "
+        "the spp where the true distance crosses the threshold, interpolated in log-log between passes "
+        "(free of the pass size's granularity).",
         "",
         *_table(("setting", "policy (maps)", "seeds", "adaptive oracle spp", "uniform oracle spp",
-                 "ratio of medians", "median paired ratio", "not reached (adaptive, uniform)"),
+                 "ratio of medians", "median paired ratio", "ratio, interpolated oracles",
+                 "not reached (adaptive, uniform)"),
                 [(_combo(a), _name(a), a["paired"], a["adaptive_oracle_median"], a["uniform_oracle_median"],
-                  a["ratio_of_medians"], a["paired_ratio_median"],
+                  a["ratio_of_medians"], a["paired_ratio_median"], a["interpolated_ratio_of_medians"],
                   f"{a['adaptive_missing']}, {a['uniform_missing']}") for a in s["allocation"]]),
         "",
         "## Calibration (issue 3): measured distance against the true distance",
@@ -800,7 +861,8 @@ def _markdown(study: Study, command: str | None) -> str:
         "## Replayed calibration",
         "",
         f"The smallest factor on the calibration (``scale``) at which at most {1 - TARGET:.0%} of the replayed "
-        "converged stops have a true distance not below the threshold, from the recorded traces.",
+        "converged stops have a true distance not below the threshold, from the recorded traces. A replayed "
+        "stop beyond a trace's end is counted as good (the trace ends past the oracle).",
         "",
         *_table(("setting", "policy", "allocation", "runs", "factor", "scale", "false-stop rate",
                  "median spp at stop / oracle", "stops beyond the trace"),
@@ -870,7 +932,7 @@ def _figures(out: Path, rows) -> list[str]:
 
 
 def run(out_dir, grid: Grid | None = None, *, reference=None, workers: int | None = None, ray: str | None = None,
-        progress: Progress | None = None, command: str | None = None) -> Study:
+        progress: Progress | None = None) -> Study:
     """Run (or resume) the study in ``out_dir`` and write its summary and figures.
 
     Parameters
@@ -886,8 +948,8 @@ def run(out_dir, grid: Grid | None = None, *, reference=None, workers: int | Non
         As :func:`monitor.experiments.sweep.sweep`.
     progress : callable(done, total, row), optional
         After the reference's passes and after every run (see :func:`describe`).
-    command : str, optional
-        The command line, quoted in the report.
+
+    The report quotes the command line that runs the same grid (:meth:`Grid.command`).
     """
     t0 = time.perf_counter()
     grid = grid or Grid()
@@ -899,7 +961,7 @@ def run(out_dir, grid: Grid | None = None, *, reference=None, workers: int | Non
     study = Study(out_dir=out, grid=grid, reference=str(ref_path), rows=rows, summary=summarise(rows),
                   seconds=time.perf_counter() - t0)
     files = [str(ref_path), str(out / ROWS), *_figures(out, rows)]
-    markdown = _markdown(study, command)
+    markdown = _markdown(study, grid.command(out, reference=reference))
     files += _write_reports(out, dataclasses.replace(study, files=files), markdown)
     return dataclasses.replace(study, files=files, markdown=markdown)
 

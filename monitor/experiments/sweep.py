@@ -6,7 +6,9 @@ spec), to ``runs.jsonl``. Only the calling process writes that file, one
 complete line per ``os.write`` on a file opened ``O_APPEND``, as results
 arrive; so a sweep killed at any point leaves every finished run on disk and at
 most a truncated last line, which :func:`read_rows` drops (and :func:`sweep`
-cuts off, atomically) so that its run is done again. Started again on the same
+cuts off, atomically) so that its run is done again. An advisory lock
+(``runs.jsonl.lock``, released by the kernel when a sweep dies) keeps a second
+sweep from writing the same file at the same time. Started again on the same
 file, :func:`sweep` skips the runs already there: an interrupted sweep resumes
 without redoing finished runs, and ends with every run exactly once.
 
@@ -29,6 +31,7 @@ Executors
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -258,6 +261,34 @@ def sweep(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     path = out / ROWS
+    with _exclusive(path):
+        return _sweep(task, specs, unique, path, shared, workers, ray, gpus, progress)
+
+
+@contextlib.contextmanager
+def _exclusive(path: Path):
+    """Hold an advisory lock beside ``path``: one sweep writes a results file at a time.
+
+    The kernel drops the lock when the process dies, so a killed sweep never
+    blocks the one that resumes it.
+    """
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: no lock
+        yield
+        return
+    fd = os.open(path.with_name(path.name + ".lock"), os.O_WRONLY | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise SweepError(f"another sweep is writing {path}; wait for it to end or choose another --out") from None
+        yield
+    finally:
+        os.close(fd)
+
+
+def _sweep(task, specs, unique, path, shared, workers, ray, gpus, progress):
     _repair(path)
     rows = read_rows(path)
     todo = [spec for key, spec in unique.items() if key not in rows]
@@ -269,16 +300,17 @@ def sweep(
             results = _on_ray(task, todo, shared, ray, _gpus_per_run() if gpus is None else int(gpus))
         else:
             results = _local(task, todo, shared, workers or os.cpu_count() or 1)
-        for spec, result in results:
-            key = run_id(spec)
-            if not isinstance(result, dict):
-                raise SweepError(f"the task returned {type(result).__name__} for run {key}, not a dict")
-            row = {"run_id": key, **result}
-            append_row(path, row)
-            rows[key] = _as_read(row)
-            done += 1
-            if progress is not None:
-                progress(done, total, rows[key])
+        with contextlib.closing(results):  # an error here stops the workers at once
+            for spec, result in results:
+                key = run_id(spec)
+                if not isinstance(result, dict):
+                    raise SweepError(f"the task returned {type(result).__name__} for run {key}, not a dict")
+                row = {"run_id": key, **result}
+                append_row(path, row)
+                rows[key] = _as_read(row)
+                done += 1
+                if progress is not None:
+                    progress(done, total, rows[key])
     return [rows[run_id(spec)] for spec in specs]
 
 
