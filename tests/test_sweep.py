@@ -128,6 +128,7 @@ def test_ray_missing_names_the_extra(tmp_path):
     assert not (tmp_path / "reference.exr").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.usefixtures("jit_backend")
 def test_an_interrupted_study_resumes_with_every_run_exactly_once(tmp_path):
     args = [sys.executable, "-m", "monitor.cli", "experiment", "stopping", "--out", str(tmp_path), *SMALL,
@@ -160,6 +161,7 @@ def test_an_interrupted_study_resumes_with_every_run_exactly_once(tmp_path):
     assert len(progress) == 1 + 8 - len(before)
 
 
+@pytest.mark.slow
 @pytest.mark.usefixtures("jit_backend")
 def test_ray_gives_the_rows_of_the_local_processes(tmp_path):
     ray = pytest.importorskip("ray", reason="Ray is an optional extra: pip install 'monitor[ray]'")

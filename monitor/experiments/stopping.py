@@ -11,9 +11,10 @@ true distance is below the threshold (the *oracle* spp), and then on to
 ``tail`` times the later of the stop and the oracle (so that a replay of the
 stop rule under a more cautious calibration finds its stop in the trace), or to
 ``max_spp``; an adaptive run keeps allocating from the monitor's last map after
-it stops, so its oracle spp measures adaptive sampling throughout. The runs are carried out
-by :func:`monitor.experiments.sweep.sweep` (local processes or Ray, resumable);
-each gives one row of ``runs.jsonl`` with its settings, the per-pass trace and:
+it stops, so its oracle spp measures adaptive sampling throughout. The runs are
+carried out by :func:`monitor.experiments.sweep.sweep` (local processes or Ray,
+resumable); each gives one row of ``runs.jsonl`` with its settings, the
+per-pass trace and:
 
 - at the monitor's first stop: spp, reason, the true global distance, the full
   map's mean and 95th percentile against the reference;
@@ -32,7 +33,10 @@ true / calibrated. A replay of the recorded traces gives the factor on the
 calibration (``scale``) that would have kept the false-stop rate within 5 %:
 the estimate and its standard error are both proportional to ``scale``, and
 the allocation's weights are scale-free, so the stop under another scale
-follows from the trace alone (``replay_stop``).
+follows from the trace alone (:func:`replay_stop`). It is exact at factor 1
+and close otherwise: the monitor's sequential sampling stops evaluating
+centres once its decision is clear, so another scale would have drawn a few
+more or fewer of the same centres.
 
 Figures: ``traces.png`` (estimate and true distance against spp, threshold
 drawn), ``stop_vs_oracle.png`` (spp at stop against oracle spp),
@@ -64,8 +68,8 @@ import numpy as np
 
 from .sweep import ROWS, sweep
 
-__all__ = ["ALLOCATIONS", "Grid", "REFERENCE_SEED", "Study", "TARGET", "calibrate", "interpolated_oracle",
-           "replay_stop", "reference_image", "run", "run_one", "summarise"]
+__all__ = ["ALLOCATIONS", "Grid", "REFERENCE_SEED", "Study", "TARGET", "calibrate", "describe",
+           "interpolated_oracle", "replay_stop", "reference_image", "run", "run_one", "stop_lines", "summarise"]
 
 POLICIES = ("previous", "split", "reference")
 ALLOCATIONS = ("adaptive", "uniform")
@@ -196,9 +200,9 @@ class Grid:
                                     "study": "stopping", "version": STUDY_VERSION, "policy": policy,
                                     "allocation": allocation, "threshold": threshold, "pass_spp": pass_spp,
                                     "lag": lag, "seed": seed, "resolution": self.resolution,
-                                    "max_spp": self.max_spp, "tail": self.tail, "patience": self.patience, "scale": self.scale,
-                                    "n": self.n, "true_n": TRUE_N, "reference_spp": self.reference_spp,
-                                    "reference_sha256": reference_sha256,
+                                    "max_spp": self.max_spp, "tail": self.tail, "patience": self.patience,
+                                    "scale": self.scale, "n": self.n, "true_n": TRUE_N,
+                                    "reference_spp": self.reference_spp, "reference_sha256": reference_sha256,
                                 })
         return out
 
@@ -811,7 +815,8 @@ def _markdown(study: Study, command: str | None) -> str:
         f"thresholds {', '.join(f'{t:g}' for t in g.thresholds)}; passes of {', '.join(map(str, g.pass_spp))} spp; "
         f"{' and '.join(g.allocations)} allocation; {len(g.seeds)} seeds ({g.seeds[0]}..{g.seeds[-1]}); "
         f"patience {g.patience}; lag {', '.join(map(str, g.lags))} (policy previous); scale {g.scale:g}; "
-        f"max {g.max_spp} spp; runs go on to {g.tail:g} x the later of stop and oracle. True distance: global distance (n = {TRUE_N}, centres fixed per pass) to the "
+        f"max {g.max_spp} spp; runs go on to {g.tail:g} x the later of stop and oracle. True distance: global "
+        f"distance (n = {TRUE_N}, centres fixed per pass) to the "
         f"reference {study.reference} ({g.reference_spp} spp, seed {REFERENCE_SEED}). {len(study.rows)} runs.",
         "",
     ]
