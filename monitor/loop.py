@@ -51,7 +51,7 @@ class RenderSettings:
     seed: int = 0
     n: int = 2000
     lag: int | str = "half"
-    scale: float = 1.0
+    scale: float | None = None  #: None: the monitor's default for the policy
     max_depth: int | None = None
     face_ids: bool = False
     floor: float = 0.25

@@ -108,6 +108,12 @@ REASONS = ("warmup", "continue", "patience", "min_spp", "converged", "max_spp", 
 STATE_VERSION = 3  # 2: snapshots carry their spp (lag="half"); 3: the allocation map
 #: Default imperceptibility threshold in Delta E_L units (Section V-B).
 THRESHOLD = 2.5
+#: Default calibration multiplier. The first-order corrections below read 2-5 %
+#: low on the Mitsuba Cornell box (12 % at 8 spp; `monitor experiment stopping`,
+#: 30 seeds): with 1.0, 13 % of uniform-allocation stops were marginally early
+#: (true distance up to 2.52 at threshold 2.5); 1.05 stopped every tested setup in time.
+#: ``previous`` and ``split`` use it by default; ``reference`` needs none (1.0).
+DEFAULT_SCALE = 1.05
 #: Sequential sampling: centres per batch, and the margin (standard errors) that ends it.
 SEQUENTIAL_BATCH = 250
 SEQUENTIAL_Z = 4.0
@@ -263,7 +269,7 @@ class ConvergenceMonitor:
         self, *, policy: str = "previous", reference=None, threshold: float = THRESHOLD,
         patience: int = 2, min_spp: float = 0, max_spp: float | None = None,
         time_budget: float | None = None, n: int = 2000, seed: int = 0, lag: int | str = "half",
-        scale: float = 1.0, confidence: float = 0.95, fov_x: float | None = None,
+        scale: float | None = None, confidence: float = 0.95, fov_x: float | None = None,
         fov_y: float | None = None, ppd: float | None = None, ids=None,
         colour_space: str = "srgb-linear", white_luminance: float | None = None,
         luminance: float = llab.L_PAPER, pool: str = "mean", surround: str = "smooth",
@@ -286,6 +292,8 @@ class ConvergenceMonitor:
         if isinstance(lag, str) and lag != "half":
             raise ValueError(f"lag must be 'half' or a positive number of passes, got {lag!r}")
         self.lag = lag if lag == "half" else _check_number("lag", lag, low=1, integer=True)
+        if scale is None:  # `reference` measures the distance itself: no margin needed
+            scale = 1.0 if policy == "reference" else DEFAULT_SCALE
         self.scale = _check_number("scale", scale, low=0, low_inclusive=False)
         self.confidence = _check_number("confidence", confidence, low=0.5)
         if self.confidence >= 1:

@@ -140,11 +140,12 @@ def test_previous_and_reference_do_not_stop_when_a_bias_grows(world, policy):
 def test_calibrated_distances_track_the_true_distance_and_the_raw_previous_one_does_not(world):
     truth, ids = world
     proc = NoiseRenderer(truth, seed=5)
+    # The first-order corrections alone (scale 1; DEFAULT_SCALE adds the Mitsuba margin).
     mons = {
-        "lag1": make("previous", truth, ids, lag=1),
-        "half": make("previous", truth, ids),
-        "split": make("split", truth, ids),
-        "reference": make("reference", truth, ids),
+        "lag1": make("previous", truth, ids, lag=1, scale=1.0),
+        "half": make("previous", truth, ids, scale=1.0),
+        "split": make("split", truth, ids, scale=1.0),
+        "reference": make("reference", truth, ids, scale=1.0),
     }
     for k in range(1, 25):
         proc.render_pass(8)

@@ -136,7 +136,8 @@ def add_stopping(subparsers) -> None:
                    help="first seed (default: 0)")
     p.add_argument("--lags", nargs="+", type=_lag, default=["half"], metavar="LAG",
                    help="what policy previous compares against: 'half' or passes back (default: half)")
-    p.add_argument("--scale", type=_positive_float, default=1.0, help="calibration multiplier (default: 1)")
+    p.add_argument("--scale", type=_positive_float,
+                   help="calibration multiplier (default: 1.05 for previous and split, 1 for reference)")
     p.add_argument("--patience", type=_positive_int, default=2, help="passes below the threshold to stop (default: 2)")
     p.add_argument("--samples", type=_positive_int, default=2000, metavar="N",
                    help="pixels of the monitor's global distance per pass (default: 2000)")

@@ -66,6 +66,7 @@ from typing import Callable
 
 import numpy as np
 
+from ..stopping import DEFAULT_SCALE
 from .sweep import ROWS, sweep
 
 __all__ = ["ALLOCATIONS", "Grid", "REFERENCE_SEED", "Study", "TARGET", "calibrate", "describe",
@@ -122,7 +123,7 @@ class Grid:
     max_spp: int = 1024
     reference_spp: int = 4096
     patience: int = 2
-    scale: float = 1.0
+    scale: float | None = None  #: None: the monitor's default for the policy
     n: int = 2000
     tail: float = 2.0
 
@@ -163,9 +164,10 @@ class Grid:
             )
         if max(self.pass_spp) > self.max_spp:
             raise ValueError(f"pass_spp {max(self.pass_spp)} exceeds max_spp {self.max_spp}")
-        if not (isinstance(self.scale, (int, float)) and math.isfinite(self.scale) and self.scale > 0):
-            raise ValueError(f"scale must be a positive number, got {self.scale!r}")
-        set_("scale", float(self.scale))
+        if self.scale is not None:
+            if not (isinstance(self.scale, (int, float)) and math.isfinite(self.scale) and self.scale > 0):
+                raise ValueError(f"scale must be a positive number, got {self.scale!r}")
+            set_("scale", float(self.scale))
         if not (isinstance(self.tail, (int, float)) and math.isfinite(self.tail) and self.tail >= 1):
             raise ValueError(f"tail must be a factor of at least 1 on the spp, got {self.tail!r}")
         set_("tail", float(self.tail))
@@ -180,12 +182,19 @@ class Grid:
         words = ["monitor", "experiment", "stopping", "--out", str(out_dir), "--policies", *self.policies,
                  "--thresholds", *(f"{t:g}" for t in self.thresholds), "--pass-spp", *map(str, self.pass_spp),
                  "--allocations", *self.allocations, "--seeds", str(len(self.seeds)), "--first-seed", str(first),
-                 "--lags", *map(str, self.lags), "--scale", f"{self.scale:g}", "--patience", str(self.patience),
+                 "--lags", *map(str, self.lags), *(() if self.scale is None else ("--scale", f"{self.scale:g}")),
+                 "--patience", str(self.patience),
                  "--samples", str(self.n), "--resolution", str(self.resolution), "--max-spp", str(self.max_spp),
                  "--reference-spp", str(self.reference_spp), "--tail", f"{self.tail:g}"]
         if reference is not None:
             words += ["--reference", str(reference)]
         return " ".join(shlex.quote(w) for w in words)
+
+    def scale_for(self, policy: str) -> float:
+        """The calibration multiplier of ``policy``'s runs: ``scale``, or the monitor's default."""
+        if self.scale is not None:
+            return self.scale
+        return 1.0 if policy == "reference" else DEFAULT_SCALE
 
     def specs(self, reference_sha256: str) -> list[dict]:
         """One JSON-able spec per run; its hash is the run's id."""
@@ -201,7 +210,7 @@ class Grid:
                                     "allocation": allocation, "threshold": threshold, "pass_spp": pass_spp,
                                     "lag": lag, "seed": seed, "resolution": self.resolution,
                                     "max_spp": self.max_spp, "tail": self.tail, "patience": self.patience,
-                                    "scale": self.scale, "n": self.n, "true_n": TRUE_N,
+                                    "scale": self.scale_for(policy), "n": self.n, "true_n": TRUE_N,
                                     "reference_spp": self.reference_spp, "reference_sha256": reference_sha256,
                                 })
         return out
@@ -814,7 +823,7 @@ def _markdown(study: Study, command: str | None) -> str:
         f"Bundled Cornell box at {g.resolution} x {g.resolution} px; policies {', '.join(g.policies)}; "
         f"thresholds {', '.join(f'{t:g}' for t in g.thresholds)}; passes of {', '.join(map(str, g.pass_spp))} spp; "
         f"{' and '.join(g.allocations)} allocation; {len(g.seeds)} seeds ({g.seeds[0]}..{g.seeds[-1]}); "
-        f"patience {g.patience}; lag {', '.join(map(str, g.lags))} (policy previous); scale {g.scale:g}; "
+        f"patience {g.patience}; lag {', '.join(map(str, g.lags))} (policy previous); scale {'default' if g.scale is None else format(g.scale, 'g')}; "
         f"max {g.max_spp} spp; runs go on to {g.tail:g} x the later of stop and oracle. True distance: global "
         f"distance (n = {TRUE_N}, centres fixed per pass) to the "
         f"reference {study.reference} ({g.reference_spp} spp, seed {REFERENCE_SEED}). {len(study.rows)} runs.",
@@ -918,10 +927,11 @@ def _write_reports(out: Path, study: Study, markdown: str) -> list[str]:
 
 
 def _figures(out: Path, rows) -> list[str]:
-    combos = _groups(rows, ("threshold", "pass_spp", "scale"))
+    # Policies differ in their default scale, so a figure holds every scale of a threshold and pass.
+    combos = _groups(rows, ("threshold", "pass_spp"))
     files = []
-    for (threshold, pass_spp, scale), group in combos.items():
-        suffix = "" if len(combos) == 1 else f"-t{threshold:g}-p{pass_spp}-s{scale:g}"
+    for (threshold, pass_spp), group in combos.items():
+        suffix = "" if len(combos) == 1 else f"-t{threshold:g}-p{pass_spp}"
         lags = list(dict.fromkeys(r["lag"] for r in group if r["lag"] is not None))
         main = [r for r in group if r["lag"] in (None, lags[0] if lags else None)]
         files.append(plot_traces(main, out / f"traces{suffix}.png", threshold))
