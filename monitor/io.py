@@ -168,6 +168,14 @@ def atomic_path(path):
         tmp.unlink(missing_ok=True)
 
 
+def write_text(path, text: str) -> Path:
+    """Write ``text`` to ``path`` atomically (see :func:`atomic_path`)."""
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        Path(tmp).write_text(text)
+    return path
+
+
 def encode_array(a) -> dict:
     """An array as a JSON-able dict, exactly (dtype, shape, base64 bytes); see :func:`decode_array`."""
     import base64

@@ -216,7 +216,7 @@ def passes(renderer, monitor, settings: RenderSettings, *, next_budget=None, ela
 
 def _finish(settings, renderer, records, out: Path, monitor_map) -> RenderResult:
     from .display import false_grey, plot_convergence, tonemap, write_png, colour_mapped
-    from .io import write_exr
+    from .io import write_exr, write_text
 
     image = renderer.image().astype(np.float32)
     count = renderer.count
@@ -242,9 +242,5 @@ def _finish(settings, renderer, records, out: Path, monitor_map) -> RenderResult
             title=f"policy {settings.policy}, {'adaptive' if settings.adaptive else 'uniform'} sampling",
         ))
     log = {"settings": asdict(settings), "records": records}
-    from .io import atomic_path
-
-    with atomic_path(out / "log.json") as tmp:
-        Path(tmp).write_text(json.dumps(log, indent=1) + "\n")
-    outputs.append(out / "log.json")
+    outputs.append(write_text(out / "log.json", json.dumps(log, indent=1) + "\n"))
     return RenderResult(settings, records, image, count, [str(p) for p in outputs], monitor_map)

@@ -458,7 +458,7 @@ def _write_images(out: Path, renders, maps, renderer, judgement, ladder) -> list
 
 
 def _write_reports(out: Path, report: Report, markdown: str) -> list[str]:
-    from monitor.io import atomic_path
+    from monitor.io import write_text
 
     buf = io.StringIO()
     columns = ("quantity", "test", "reference", "pool", "ours", "paper", "unit")
@@ -478,12 +478,7 @@ def _write_reports(out: Path, report: Report, markdown: str) -> list[str]:
                              "pool": "mean", "ours": rho, "paper": "", "unit": "rho"})
     contents = {"report.md": markdown, "report.csv": buf.getvalue(),
                 "report.json": json.dumps(report.to_dict(), indent=1, allow_nan=False) + "\n"}
-    written = []
-    for name, text in contents.items():
-        with atomic_path(out / name) as tmp:
-            tmp.write_text(text)
-        written.append(str(out / name))
-    return written
+    return [str(write_text(out / name, text)) for name, text in contents.items()]
 
 
 # --------------------------------------------------------------------------- report.md

@@ -907,7 +907,7 @@ def _csv(rows, columns) -> str:
 
 
 def _write_reports(out: Path, study: Study, markdown: str) -> list[str]:
-    from monitor.io import atomic_path
+    from monitor.io import write_text
 
     s = study.summary
     stop_cols = list(s["stops"][0]) if s["stops"] else list(GROUP_KEYS)
@@ -918,12 +918,7 @@ def _write_reports(out: Path, study: Study, markdown: str) -> list[str]:
         "calibration.csv": _csv(s["calibration"], cal_cols),
         "report.json": json.dumps(study.to_dict(), indent=1, allow_nan=False) + "\n",
     }
-    files = []
-    for name, text in contents.items():
-        with atomic_path(out / name) as tmp:
-            tmp.write_text(text)
-        files.append(str(out / name))
-    return files
+    return [str(write_text(out / name, text)) for name, text in contents.items()]
 
 
 def _figures(out: Path, rows) -> list[str]:
