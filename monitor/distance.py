@@ -169,12 +169,17 @@ class Comparison:
             self.field = VisualField.from_ppd(w, h, ppd=float(ppd))
 
         t0 = time.perf_counter()
-        with np.errstate(invalid="ignore"):
-            valid = np.isfinite(ref).all(-1) & np.isfinite(tst).all(-1) & (ref >= 0).all(-1) & (tst >= 0).all(-1)
+        with np.errstate(invalid="ignore", over="ignore"):
+            # NaN fails ">= 0" and an infinity makes the sum non-finite: two reductions, not four.
+            # (channel by channel: reductions over a last axis of 3 are slow in numpy)
+            low = np.minimum(np.minimum(np.minimum(ref[..., 0], ref[..., 1]), np.minimum(ref[..., 2], tst[..., 0])),
+                             np.minimum(tst[..., 1], tst[..., 2]))
+            total = ref[..., 0] + ref[..., 1] + ref[..., 2] + tst[..., 0] + tst[..., 1] + tst[..., 2]
+            valid = (low >= 0) & np.isfinite(total)
         self.invalid = int(valid.size - valid.sum())
         self.shape = (h, w)
         self.pool, self.surround, self.chroma, self.luminance = pool, surround, chroma, float(luminance)
-        clean = lambda a: np.where(valid[..., None], a, 0.0)  # noqa: E731
+        clean = (lambda a: a) if self.invalid == 0 else (lambda a: np.where(valid[..., None], a, 0.0))  # noqa: E731
         xyz1 = colour.to_xyz(clean(ref), colour_space=colour_space, white_luminance=white_luminance)
         xyz2 = colour.to_xyz(clean(tst), colour_space=colour_space, white_luminance=white_luminance)
         self._F = kernels.upload_field(self.field, self.ids, valid)

@@ -60,10 +60,11 @@ def _row_prefix(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def upload_image(xyz: np.ndarray, valid: np.ndarray) -> DeviceImage:
     """Move one XYZ image (H, W, 3, domain 100) to the device; invalid pixels become 0."""
     m = jit()
-    xyz = np.where(valid[..., None], xyz, 0.0)
-    rel = xyz / np.asarray(llab.XYZ_N)
+    if not valid.all():
+        xyz = np.where(valid[..., None], xyz, 0.0)
+    rel = (xyz / np.asarray(llab.XYZ_N)).astype(np.float32)
     p0, p1 = _row_prefix(xyz[..., 1])
-    rel_d = tuple(m.Float(np.ascontiguousarray(rel[..., k], dtype=np.float32).ravel()) for k in range(3))
+    rel_d = tuple(m.Float(np.ascontiguousarray(rel[..., k]).ravel()) for k in range(3))
     log_d = tuple(dr.log(r) for r in rel_d)
     dr.eval(*log_d)
     return DeviceImage(

@@ -207,17 +207,22 @@ def _estimate(s, c) -> np.ndarray:
 
 
 def focus_sum(a: np.ndarray, comparison: Comparison) -> np.ndarray:
-    """Sum of the (H, W) array ``a`` over each pixel's focus window (Section IV-A), clipped."""
+    """Sum of the (H, W) array ``a`` over each pixel's focus window (Section IV-A), clipped.
+
+    Separable: the window's columns depend on the column only and its rows on the
+    row only, so a row pass and a column pass of prefix sums give every window.
+    """
     f = comparison.field
     h, w = a.shape
-    sat = np.zeros((h + 1, w + 1))
-    sat[1:, 1:] = np.cumsum(np.cumsum(a, axis=0), axis=1)
     ys, xs = np.arange(h), np.arange(w)
-    y0 = np.maximum(ys - f.focus_y[0], 0)[:, None]
-    y1 = np.minimum(ys + f.focus_y[1], h - 1)[:, None] + 1
-    x0 = np.maximum(xs - f.focus_x[0], 0)[None, :]
-    x1 = np.minimum(xs + f.focus_x[1], w - 1)[None, :] + 1
-    return sat[y1, x1] - sat[y0, x1] - sat[y1, x0] + sat[y0, x0]
+    y0, y1 = np.maximum(ys - f.focus_y[0], 0), np.minimum(ys + f.focus_y[1], h - 1) + 1
+    x0, x1 = np.maximum(xs - f.focus_x[0], 0), np.minimum(xs + f.focus_x[1], w - 1) + 1
+    cx = np.zeros((h, w + 1))
+    np.cumsum(a, axis=1, out=cx[:, 1:])
+    rows = cx[:, x1] - cx[:, x0]
+    cy = np.zeros((h + 1, w))
+    np.cumsum(rows, axis=0, out=cy[1:])
+    return cy[y1] - cy[y0]
 
 
 class ConvergenceMonitor:
@@ -323,6 +328,7 @@ class ConvergenceMonitor:
         self.last_spp = 0.0
         self._history: list = []  # (mean spp, sum, count) snapshots kept for `previous`
         self._map = None  # (mean spp, calibrated allocation map) last made
+        self._area = None  # (viewing key, mean focus area)
         self._elapsed0 = 0.0
         self._t0 = time.monotonic()
 
@@ -438,9 +444,15 @@ class ConvergenceMonitor:
         se2 = var / v.size
         if self.policy != "reference":
             pixels = cmp.shape[0] * cmp.shape[1] - cmp.invalid
-            area = float(focus_sum(np.ones(cmp.shape), cmp).mean())
-            se2 += 2.0 * min(var * area, mean * mean) / max(pixels, 1)
+            se2 += 2.0 * min(var * self._focus_area(cmp), mean * mean) / max(pixels, 1)
         return mean, math.sqrt(se2)
+
+    def _focus_area(self, cmp) -> float:
+        """Mean focus area (pixels) of the image; it depends on the viewing only, so it is kept."""
+        key = (cmp.shape, tuple(sorted(cmp.field.params.items())))
+        if self._area is None or self._area[0] != key:
+            self._area = (key, float(focus_sum(np.ones(cmp.shape), cmp).mean()))
+        return self._area[1]
 
     def _seed(self, what: str) -> int:
         """A seed for this pass's draws of ``what``: a function of (seed, pass, what) only."""
