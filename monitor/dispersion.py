@@ -85,7 +85,7 @@ References
 Albin, S., Rougeron, G., Peroche, B., Tremeau, A. (2002). Quality Image Metrics for
 Synthetic Images Based on Perceptual Color Differences. IEEE TIP 11(9), Section V-C
 (definitions) and Section VI-B-1 (Figures 9 and 10). Project readings:
-shared/notes/reading-the-paper.md, section 11. Smith, O. K. (1961). Eigenvalues of a
+docs/reading-the-paper.md, section 11. Smith, O. K. (1961). Eigenvalues of a
 symmetric 3 x 3 matrix. Commun. ACM 4(4), 168.
 """
 

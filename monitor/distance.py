@@ -15,7 +15,7 @@ target holds no valid pixel, and means skip those centres (``undefined``).
 
 References
 ----------
-Albin et al. 2002, Sections IV-V; shared/notes/reading-the-paper.md.
+Albin et al. 2002, Sections IV-V; docs/reading-the-paper.md.
 """
 
 from __future__ import annotations

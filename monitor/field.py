@@ -26,7 +26,7 @@ gives every pixel the same extents ``round(ppd * alpha_p / 2)``.
 References
 ----------
 Albin et al. 2002, Section IV-A, equation (1) and Fig. 4;
-shared/notes/reading-the-paper.md sections 1-2.
+docs/reading-the-paper.md sections 1-2.
 """
 
 from __future__ import annotations

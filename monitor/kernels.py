@@ -15,8 +15,8 @@ with the centre's viewing conditions.
 
 References
 ----------
-Albin et al. 2002, Sections IV-A, IV-C and V-B; shared/notes/reading-the-paper.md
-sections 1-7; shared/notes/architecture-sketch.md (notes for speed).
+Albin et al. 2002, Sections IV-A, IV-C and V-B; docs/reading-the-paper.md
+sections 1-7.
 """
 
 from __future__ import annotations

@@ -19,7 +19,7 @@ References
 Albin et al. 2002, Section IV-B, Table I and equation (2); Section VI-B-1 for the
 smoothed F_S. Luo, Lo and Kuo, "The LLAB(l:c) colour model", Color Res. Appl.
 21 (1996). Fairchild, "Color Appearance Models", 3rd ed. (2013), Ch. 13.
-Project readings: shared/notes/reading-the-paper.md, sections 4 and 5.
+Project readings: docs/reading-the-paper.md, sections 4 and 5.
 """
 
 from __future__ import annotations

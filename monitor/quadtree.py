@@ -1,6 +1,6 @@
 """Adaptive distance map by recursive subdivision (paper Section V-E).
 
-Reading of the printed (inverted) condition, shared/notes/reading-the-paper.md
+Reading of the printed (inverted) condition, docs/reading-the-paper.md
 section 9: a region's value ``d`` is the Monte Carlo mean of dist over pixels
 drawn in it; if at least ``alpha`` percent of the drawn values lie within
 ``[d - k, d + k]`` the region is a leaf with value ``d``, otherwise it is split

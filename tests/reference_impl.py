@@ -1,7 +1,7 @@
 """A plain, obviously-correct per-pixel implementation of Section V-B, for tests only.
 
 Loops over every pixel of every window with the definitions of
-shared/notes/reading-the-paper.md, sections 1-7; no prefix sums, no kernels.
+docs/reading-the-paper.md, sections 1-7; no prefix sums, no kernels.
 """
 
 from __future__ import annotations
