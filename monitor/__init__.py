@@ -27,6 +27,12 @@ _LAZY = {
     "to_xyz": "colour",
     "VisualField": "field",
     "BackendError": "backend",
+    "dispersion_maps": "dispersion",
+    "ConvergenceMonitor": "stopping",
+    "Decision": "stopping",
+    "Allocator": "allocation",
+    "RenderSettings": "loop",
+    "render": "loop",
 }
 
 __all__ = sorted(_LAZY) + ["__version__"]

@@ -1,5 +1,7 @@
 """The distance kernel against the plain loop, the three outputs, and bad input."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -201,3 +203,13 @@ def test_paper_claim_on_the_bundled_pair():
     assert 0.88 <= covered <= 0.99
     strat = np.array([cmp.global_distance(n=2000, seed=s, sampling="stratified").mean for s in range(100)])
     assert np.mean(np.abs(strat - full) / full <= 0.02) >= 0.95
+
+
+def test_package_exports_load_lazily():
+    import subprocess
+    import sys
+
+    code = ("import sys, monitor; assert 'drjit' not in sys.modules and 'mitsuba' not in sys.modules; "
+            "monitor.ConvergenceMonitor, monitor.Allocator, monitor.dispersion_maps, monitor.render; "
+            "assert 'mitsuba' not in sys.modules")
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=Path(__file__).resolve().parents[1])
