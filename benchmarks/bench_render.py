@@ -6,7 +6,11 @@
    same spp, box filter, same scene: throughput ratio (target >= 0.9).
 2. The monitor's cost per pass (Monte Carlo global distance plus the allocation
    map, i.e. one ``ConvergenceMonitor.update``) against the render time of one
-   4-spp pass (target <= 2%).
+   4-spp pass (target <= 2%), on the first passes (far from the threshold).
+3. ``--whole-render``: one whole default render (``monitor.loop.render``: policy
+   previous, adaptive allocation, 4-spp passes) at the same resolution, and the
+   monitor's cost over every pass of it, from its log: median, 90th percentile and
+   largest ratio to that pass's render time, and the total.
 Medians of ``--repeats`` runs, measured side by side in one process.
 """
 
@@ -27,6 +31,7 @@ def main() -> int:
     ap.add_argument("--resolution", type=int, default=512)
     ap.add_argument("--spp", type=int, default=16)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--whole-render", action="store_true")
     args = ap.parse_args()
 
     import mitsuba as mi
@@ -77,7 +82,33 @@ def main() -> int:
           f"{rows['global only']:.3f} s | {rows['global + quadtree allocation']:.3f} s | "
           f"{rows['global only'] / t_pass4:.1%} / {rows['global + quadtree allocation'] / t_pass4:.1%} |")
     print(json.dumps(out))
+    if args.whole_render:
+        print(json.dumps(whole_render(args.resolution)))
     return 0
+
+
+def whole_render(resolution: int) -> dict:
+    """The monitor's share of every pass of one default render (from its log)."""
+    import tempfile
+
+    from monitor.loop import render
+
+    with tempfile.TemporaryDirectory() as tmp:
+        res = render(out_dir=tmp, resolution=resolution, seed=3)
+    recs = res.records
+    ratio = np.array([r["monitor_seconds"] / r["render_seconds"] for r in recs])
+    mon = np.array([r["monitor_seconds"] for r in recs])
+    ren = np.array([r["render_seconds"] for r in recs])
+    out = {
+        "resolution": resolution, "passes": len(recs), "stop_spp": recs[-1]["spp"], "reason": recs[-1]["reason"],
+        "monitor_over_pass_median": float(np.median(ratio)), "monitor_over_pass_p90": float(np.percentile(ratio, 90)),
+        "monitor_over_pass_max": float(ratio.max()), "monitor_total_over_render_total": float(mon.sum() / ren.sum()),
+        "monitor_median_s": float(np.median(mon)), "pass_median_s": float(np.median(ren)),
+    }
+    print(f"whole render {resolution}^2: {out['passes']} passes to {out['stop_spp']:.0f} spp ({out['reason']}); "
+          f"monitor / pass: median {out['monitor_over_pass_median']:.1%}, p90 {out['monitor_over_pass_p90']:.1%}, "
+          f"max {out['monitor_over_pass_max']:.1%}; total {out['monitor_total_over_render_total']:.1%}")
+    return out
 
 
 if __name__ == "__main__":

@@ -36,14 +36,24 @@ from .validation import check_choice
 MODES = ("adaptive", "uniform")
 SOURCES = ("quadtree", "full")
 QUADTREE_KEYS = ("alpha", "k", "min_size", "n")
+#: Draws per quadtree region for allocation maps (the display default is 64).
+ALLOCATION_N = 32
 
 
-def _filter1d(a: np.ndarray, radius: int, axis: int, reduce) -> np.ndarray:
-    """``reduce`` over a window of ``2 radius + 1`` pixels along ``axis``, edges replicated."""
+def _filter1d(a: np.ndarray, radius: int, axis: int, reduce: str) -> np.ndarray:
+    """Max or mean over a window of ``2 radius + 1`` pixels along ``axis``, edges replicated."""
     pad = [(0, 0)] * a.ndim
     pad[axis] = (radius, radius)
-    windows = np.lib.stride_tricks.sliding_window_view(np.pad(a, pad, mode="edge"), 2 * radius + 1, axis=axis)
-    return reduce(windows, axis=-1)
+    p = np.moveaxis(np.pad(a, pad, mode="edge"), axis, 0)
+    n = a.shape[axis]
+    if reduce == "max":
+        out = p[:n].copy()
+        for k in range(1, 2 * radius + 1):
+            np.maximum(out, p[k:k + n], out=out)
+    else:
+        c = np.concatenate([np.zeros((1,) + p.shape[1:]), np.cumsum(p, axis=0)])
+        out = (c[2 * radius + 1:] - c[:n]) / (2 * radius + 1)
+    return np.moveaxis(out, 0, axis)
 
 
 def spread_map(distance_map, radius: int) -> np.ndarray:
@@ -63,9 +73,9 @@ def spread_map(distance_map, radius: int) -> np.ndarray:
     if r == 0:
         return m
     for axis in (0, 1):
-        m = _filter1d(m, r, axis, np.max)
+        m = _filter1d(m, r, axis, "max")
     for axis in (0, 1):
-        m = _filter1d(m, r, axis, np.mean)
+        m = _filter1d(m, r, axis, "mean")
     return m
 
 
@@ -119,7 +129,8 @@ class Allocator:
         with the ``step`` of each call so that every pass gets its own draws.
     quadtree
         Options of :meth:`~monitor.distance.Comparison.adaptive_map`
-        (``alpha``, ``k``, ``min_size``, ``n``); ``None`` keeps its defaults.
+        (``alpha``, ``k``, ``min_size``, ``n``) over the allocation defaults
+        (``n = 32``, ``min_size`` the focus width; :meth:`quadtree_options`).
     """
 
     def __init__(self, *, mode: str = "adaptive", source: str = "quadtree", floor: float = 0.25,
@@ -138,6 +149,7 @@ class Allocator:
             raise ValueError(f"quadtree options must be among {', '.join(QUADTREE_KEYS)}, got {', '.join(unknown)}")
         self.mode, self.source, self.floor = mode, source, float(floor)
         self.spread, self.seed, self.quadtree = int(spread), int(seed), quadtree
+        self._kept = None  # (a copy of the last map, its weights)
 
     @property
     def params(self) -> dict:
@@ -160,7 +172,20 @@ class Allocator:
         if self.source == "full":
             return comparison.full_map().map.astype(np.float64)
         seed = int(self._rng(step).integers(0, 2**31))
-        return comparison.adaptive_map(**self.quadtree, seed=seed, initial=initial).map.astype(np.float64)
+        return comparison.adaptive_map(**self.quadtree_options(comparison), seed=seed,
+                                       initial=initial).map.astype(np.float64)
+
+    def quadtree_options(self, comparison) -> dict:
+        """The quadtree options used on ``comparison``: ``quadtree`` over the allocation defaults.
+
+        dist pools over the focus (2 degrees), so the map holds little detail finer
+        than a focus: regions stop splitting at the focus width (``min_size``),
+        with ``n = 32`` draws each, a quarter to a tenth of the evaluations of the
+        paper's display settings at 512 px for the same budgets.
+        """
+        f = comparison.field
+        width = float(np.mean(f.focus_x[0] + f.focus_x[1] + 1))
+        return {"n": ALLOCATION_N, "min_size": max(4, int(round(width))), **self.quadtree}
 
     def budget(self, comparison_or_map, spp_per_pixel: float, shape=None, *, step: int = 0) -> np.ndarray:
         """(H, W) int32 samples for the next pass, ``spp_per_pixel`` on average.
@@ -183,7 +208,13 @@ class Allocator:
                 raise ValueError(f"shape must be (H, W) with positive sides, got {tuple(shape)}")
             if have is not None and have != want:
                 raise ValueError(f"distance map has shape {have} but the budget asks for {want}")
-        w = np.ones(want) if m is None else weights(spread_map(m, self.spread), self.floor)
+        if m is None:
+            w = np.ones(want)
+        elif self._kept is not None and np.array_equal(self._kept[0], m, equal_nan=True):
+            w = self._kept[1]  # the same map as last time (a monitor keeps one for several passes)
+        else:
+            w = weights(spread_map(m, self.spread), self.floor)
+            self._kept = (m.copy(), w)
         return stochastic_round(w * float(spp_per_pixel), self._rng(step))
 
     def _map(self, source, step):

@@ -61,6 +61,15 @@ def luminance(rgb, *, colour_space: str = "srgb-linear") -> np.ndarray:
     return np.asarray(rgb, dtype=np.float64) @ m[1]
 
 
+def to_xyz_matrix(colour_space: str = "srgb-linear", *, white_luminance: float) -> np.ndarray:
+    """The 3x3 matrix taking linear ``colour_space`` RGB to XYZ with the white at Y = 100."""
+    if not (np.isfinite(white_luminance) and white_luminance > 0):
+        raise ValueError(
+            f"white_luminance must be a finite positive luminance, got {white_luminance!r}"
+        )
+    return _matrix(colour_space) * (100.0 / float(white_luminance))
+
+
 def to_xyz(rgb, *, colour_space: str = "srgb-linear", white_luminance: float) -> np.ndarray:
     """Convert linear ``rgb`` (..., 3) to XYZ with the reference white at Y = 100.
 
@@ -77,12 +86,8 @@ def to_xyz(rgb, *, colour_space: str = "srgb-linear", white_luminance: float) ->
     -------
     ndarray, float64, shape (..., 3), domain 100.
     """
-    if not (np.isfinite(white_luminance) and white_luminance > 0):
-        raise ValueError(
-            f"white_luminance must be a finite positive luminance, got {white_luminance!r}"
-        )
+    m = to_xyz_matrix(colour_space, white_luminance=white_luminance)
     rgb = np.asarray(rgb)
     if rgb.shape[-1:] != (3,):
         raise ValueError(f"colour input must have 3 channels in its last axis, got shape {rgb.shape}")
-    m = _matrix(colour_space) * (100.0 / float(white_luminance))
     return rgb.astype(np.float64, copy=False) @ m.T

@@ -108,6 +108,12 @@ def _check_ids(ids, shape) -> np.ndarray | None:
     return a.astype(np.uint32)
 
 
+_OPTIONS = dict(
+    ids=None, fov_x=None, fov_y=None, ppd=None, colour_space="srgb-linear", white_luminance=None,
+    luminance=llab.L_PAPER, pool="mean", surround="smooth", chroma="luo1996",
+)
+
+
 class Comparison:
     """A reference/test pair, prepared once for any number of distance queries.
 
@@ -142,6 +148,12 @@ class Comparison:
         white_luminance: float | None = None, luminance: float = llab.L_PAPER,
         pool: str = "mean", surround: str = "smooth", chroma: str = "luo1996",
     ):
+        self._init(reference, test, None, ids=ids, fov_x=fov_x, fov_y=fov_y, ppd=ppd,
+                   colour_space=colour_space, white_luminance=white_luminance, luminance=luminance,
+                   pool=pool, surround=surround, chroma=chroma)
+
+    def _init(self, reference, test, counts, *, ids, fov_x, fov_y, ppd, colour_space, white_luminance,
+              luminance, pool, surround, chroma):
         ref = _check_image("reference", reference)
         tst = _check_image("test", test)
         if ref.shape != tst.shape:
@@ -167,30 +179,49 @@ class Comparison:
             self.field = VisualField.from_camera(w, h, fov_x=float(fov_x), fov_y=fov_y)
         else:
             self.field = VisualField.from_ppd(w, h, ppd=float(ppd))
+        matrix = colour.to_xyz_matrix(colour_space, white_luminance=white_luminance)
 
         t0 = time.perf_counter()
-        with np.errstate(invalid="ignore", over="ignore"):
-            # NaN fails ">= 0" and an infinity makes the sum non-finite: two reductions, not four.
-            # (channel by channel: reductions over a last axis of 3 are slow in numpy)
-            low = np.minimum(np.minimum(np.minimum(ref[..., 0], ref[..., 1]), np.minimum(ref[..., 2], tst[..., 0])),
-                             np.minimum(tst[..., 1], tst[..., 2]))
-            total = ref[..., 0] + ref[..., 1] + ref[..., 2] + tst[..., 0] + tst[..., 1] + tst[..., 2]
-            valid = (low >= 0) & np.isfinite(total)
-        self.invalid = int(valid.size - valid.sum())
         self.shape = (h, w)
         self.pool, self.surround, self.chroma, self.luminance = pool, surround, chroma, float(luminance)
-        clean = (lambda a: a) if self.invalid == 0 else (lambda a: np.where(valid[..., None], a, 0.0))  # noqa: E731
-        xyz1 = colour.to_xyz(clean(ref), colour_space=colour_space, white_luminance=white_luminance)
-        xyz2 = colour.to_xyz(clean(tst), colour_space=colour_space, white_luminance=white_luminance)
-        self._F = kernels.upload_field(self.field, self.ids, valid)
-        self._I1 = kernels.upload_image(xyz1, valid)
-        self._I2 = kernels.upload_image(xyz2, valid)
+        counts = (None, None) if counts is None else tuple(
+            None if c is None else kernels.to_device(c) for c in counts)
+        self._F, self._I1, self._I2, self.invalid = kernels.prepare(
+            kernels.to_device(ref), kernels.to_device(tst), shape=(h, w), matrix=matrix,
+            field=self.field, ids=self.ids, count1=counts[0], count2=counts[1],
+        )
         self.prepare_seconds = time.perf_counter() - t0
         self.params = {
             "shape": [h, w], "colour_space": colour_space, "white_luminance": float(white_luminance),
             "luminance": self.luminance, "pool": pool, "surround": surround, "chroma": chroma,
             "ids": self.ids is not None, "invalid_pixels": self.invalid, **self.field.params,
         }
+
+    @classmethod
+    def from_accumulations(cls, reference_sum, reference_count, test_sum, test_count, **options) -> "Comparison":
+        """The pair as progressive accumulations: each pixel's image is ``sum / count``.
+
+        ``*_sum`` are (H, W, 3) radiance sums, ``*_count`` (H, W) sample counts or
+        ``None`` (the sum is the image itself). Pixels with no sample in either
+        accumulation are invalid (counted, excluded). Saves dividing and copying
+        the images on the host: the division runs in the kernel that prepares them.
+        Keyword options are those of :class:`Comparison`.
+        """
+        shape = np.shape(reference_sum)[:2]
+        counts = []
+        for name, c, img in (("reference", reference_count, reference_sum), ("test", test_count, test_sum)):
+            if c is not None:
+                c = np.asarray(c)
+                if c.shape != np.shape(img)[:2]:
+                    raise ValueError(f"{name} count must have the image's shape {shape}, got {c.shape}")
+            counts.append(c)
+        options = {**_OPTIONS, **options}
+        unknown = set(options) - set(_OPTIONS)
+        if unknown:
+            raise TypeError(f"unknown options {sorted(unknown)}; the options are those of Comparison")
+        obj = cls.__new__(cls)
+        obj._init(reference_sum, test_sum, tuple(counts), **options)
+        return obj
 
     def dist(self, centres, *, with_background: bool = False):
         """dist(p) at the flat pixel indices ``centres`` (row-major), float32.

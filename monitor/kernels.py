@@ -13,6 +13,13 @@ walked directly, twice: once to move its pixels from pyramid weight to weight 1
 and to take the target out of the surround, once for Delta E_L over the target
 with the centre's viewing conditions.
 
+:func:`prepare` lays a pair out on the device in one pass over the pixels:
+validity, XYZ, the LLAB inputs and the row prefix sums (Dr.Jit's block prefix
+sums), dividing radiance sums by sample counts on the way for progressive
+accumulations, so a monitor update touches each pixel once on the host. The
+kernel is frozen (``dr.freeze``): replays skip its Python tracing, which costs
+more than evaluating a few hundred centres.
+
 References
 ----------
 Albin et al. 2002, Sections IV-A, IV-C and V-B; docs/reading-the-paper.md
@@ -48,31 +55,6 @@ class DeviceImage:
     log_rel: tuple  # Float x3: their logarithms
 
 
-def _row_prefix(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    h, w = v.shape
-    p0 = np.zeros((h, w + 1))
-    p1 = np.zeros((h, w + 1))
-    np.cumsum(v, axis=1, out=p0[:, 1:])
-    np.cumsum(v * np.arange(w), axis=1, out=p1[:, 1:])
-    return p0.ravel(), p1.ravel()
-
-
-def upload_image(xyz: np.ndarray, valid: np.ndarray) -> DeviceImage:
-    """Move one XYZ image (H, W, 3, domain 100) to the device; invalid pixels become 0."""
-    m = jit()
-    if not valid.all():
-        xyz = np.where(valid[..., None], xyz, 0.0)
-    rel = (xyz / np.asarray(llab.XYZ_N)).astype(np.float32)
-    p0, p1 = _row_prefix(xyz[..., 1])
-    rel_d = tuple(m.Float(np.ascontiguousarray(rel[..., k]).ravel()) for k in range(3))
-    log_d = tuple(dr.log(r) for r in rel_d)
-    dr.eval(*log_d)
-    return DeviceImage(
-        Y=m.Float(np.ascontiguousarray(xyz[..., 1], dtype=np.float32).ravel()),
-        P0=m.Float64(p0), P1=m.Float64(p1), rel=rel_d, log_rel=log_d,
-    )
-
-
 @dataclass
 class DeviceField:
     """Window extents and validity on the device."""
@@ -93,25 +75,96 @@ class DeviceField:
     max_focus: int
 
 
-def upload_field(field: VisualField, ids: np.ndarray | None, valid: np.ndarray) -> DeviceField:
+def to_device(a: np.ndarray):
+    """A numeric (H, W[, C]) array as a flat device array (float32 stays float32, others float64).
+
+    On the CPU backend this may share the numpy buffer: :func:`prepare` reads it
+    and synchronises before it returns, so the caller may then overwrite it.
+    """
     m = jit()
-    h, w = field.height, field.width
-    i32 = lambda a: m.Int32(np.ascontiguousarray(a, dtype=np.int32))  # noqa: E731
-    ids = np.zeros((h, w), dtype=np.uint32) if ids is None else np.asarray(ids, dtype=np.uint32)
-    if (ids == INVALID_ID).any():
+    a = np.asarray(a)
+    if a.dtype == np.float32:
+        return m.Float(np.ascontiguousarray(a).ravel())
+    return m.Float64(np.ascontiguousarray(a, dtype=np.float64).ravel())
+
+
+def _row_prefix(v, h: int, w: int):
+    """Per-row exclusive prefix sums (Float64, H*(W+1)) of the flat (H*W) ``v``: entry x of row y sums v[y, :x]."""
+    m = jit()
+    j = dr.arange(m.UInt32, h * (w + 1))
+    y = j // (w + 1)
+    x = j - y * (w + 1)
+    padded = dr.gather(m.Float64, m.Float64(v), y * w + dr.minimum(x, w - 1), x < w)
+    return dr.block_prefix_sum(padded, w + 1)
+
+
+def prepare(rgb1, rgb2, *, shape, matrix: np.ndarray, field: VisualField, ids: np.ndarray | None,
+            count1=None, count2=None) -> tuple[DeviceField, DeviceImage, DeviceImage, int]:
+    """Validate, convert and lay out a pair on the device (Section V-A, V-B steps 1-4).
+
+    ``rgb1``, ``rgb2``: flat (H*W*3) device arrays from :func:`to_device`, linear RGB;
+    ``matrix``: RGB to XYZ with the white's scale folded in (domain 100). With
+    ``count1`` / ``count2`` (flat H*W device arrays) the images are radiance sums
+    and each pixel's estimate is ``sum / count``. A pixel is invalid where either
+    estimate is NaN, infinite or negative, or a count is 0: it gets
+    :data:`INVALID_ID`, zero luminance, and leaves every target and surround.
+    Returns the field, both images and the number of invalid pixels.
+    """
+    m = jit()
+    h, w = shape
+    if ids is not None and (ids == INVALID_ID).any():
         raise ValueError(f"shape id {INVALID_ID} is reserved for invalid pixels")
-    ids = np.where(valid, ids, np.uint32(INVALID_ID))
+    idx = dr.arange(m.UInt32, h * w)
+
+    def channels(src, count):
+        ch = [m.Float64(dr.gather(type(src), src, idx * 3 + k)) for k in range(3)]
+        if count is None:
+            return ch, m.Bool(True)
+        n = m.Float64(dr.gather(type(count), count, idx))
+        return [v / n for v in ch], n > 0
+
+    c1, ok1 = channels(rgb1, count1)
+    c2, ok2 = channels(rgb2, count2)
+    valid = ok1 & ok2
+    for v in (*c1, *c2):
+        # NaN fails ">= 0"; infinities fail the finiteness test.
+        valid &= (v >= 0.0) & dr.isfinite(v)
+    M = np.asarray(matrix, dtype=np.float64).tolist()  # Python floats: numpy scalars would pull lanes to the host
+
+    def image(ch):
+        xyz = [dr.select(valid, M[k][0] * ch[0] + M[k][1] * ch[1] + M[k][2] * ch[2], 0.0) for k in range(3)]
+        rel = tuple(m.Float(xyz[k] / llab.XYZ_N[k]) for k in range(3))
+        Y = m.Float64(xyz[1])
+        return Y, rel
+
+    Y1, rel1 = image(c1)
+    Y2, rel2 = image(c2)
+    valid_f = m.Float64(dr.select(valid, 1.0, 0.0))
+    dr.eval(Y1, Y2, rel1, rel2, valid_f)
+    invalid = h * w - int(dr.sum(valid_f)[0])
+    xs = m.Float64(idx % w)
+
+    def device_image(Y, rel):
+        return DeviceImage(Y=m.Float(Y), P0=_row_prefix(Y, h, w), P1=_row_prefix(Y * xs, h, w),
+                           rel=rel, log_rel=tuple(dr.log(r) for r in rel))
+
+    I1, I2 = device_image(Y1, rel1), device_image(Y2, rel2)
+    i32 = lambda a: m.Int32(np.ascontiguousarray(a, dtype=np.int32))  # noqa: E731
+    ids_d = m.UInt32(0) if ids is None else m.UInt32(np.ascontiguousarray(ids, dtype=np.uint32).ravel())
+    ids_d = dr.select(valid_f > 0.5, ids_d, m.UInt32(INVALID_ID))
     V0 = V1 = None
-    if not valid.all():
-        p0, p1 = _row_prefix(valid.astype(np.float64))
-        V0, V1 = m.Float64(p0), m.Float64(p1)
+    if invalid:
+        V0, V1 = _row_prefix(valid_f, h, w), _row_prefix(valid_f * xs, h, w)
     fx = np.minimum(field.focus_x[0] + field.focus_x[1] + 1, w)
     fy = np.minimum(field.focus_y[0] + field.focus_y[1] + 1, h)
-    return DeviceField(
+    F = DeviceField(
         w, h, *(i32(a) for a in (*field.focus_x, *field.focus_y, *field.background_x, *field.background_y)),
-        ids=m.UInt32(np.ascontiguousarray(ids, dtype=np.uint32).ravel()), V0=V0, V1=V1,
-        max_focus=int(fx.max()) * int(fy.max()),
+        ids=ids_d, V0=V0, V1=V1, max_focus=int(fx.max()) * int(fy.max()),
     )
+    dr.eval(I1, I2, F.ids, F.V0, F.V1)
+    # The inputs may share the caller's buffers (to_device): finish reading them now.
+    dr.sync_thread()
+    return F, I1, I2, invalid
 
 
 def _params(Y_b, surround, luminance, chroma):
@@ -257,6 +310,12 @@ def _kernel(centres, F: DeviceField, I1: DeviceImage, I2: DeviceImage, surround,
     return dist, n, Yb1, Yb2
 
 
+# Recorded once per image size and options, then replayed: tracing the kernel in
+# Python costs more than running it on a few hundred centres (the monitor's case).
+# New sizes and options are recorded anew (an LRU of 32); that is expected, not a warning.
+_frozen_kernel = dr.freeze(_kernel, limit=32, warn_after=1 << 30)
+
+
 def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, *,
          pool: str = "mean", surround: str = "smooth", luminance: float = llab.L_PAPER,
          chroma: str = "luo1996", with_background: bool = False):
@@ -279,7 +338,7 @@ def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, 
                 f"exceeds {MEDIAN_MAX_FOCUS}: use pool='mean' or a smaller image"
             )
         scratch = dr.full(m.Float, np.inf, dr.width(c) * F.max_focus)
-    d, n, yb1, yb2 = _kernel(c, F, I1, I2, surround, luminance, chroma, scratch, F.max_focus)
+    d, n, yb1, yb2 = _frozen_kernel(c, F, I1, I2, surround, luminance, chroma, scratch, F.max_focus)
     if scratch is not None:
         dr.eval(n, scratch, yb1, yb2)
         vals = np.sort(scratch.numpy().reshape(-1, F.max_focus), axis=1)

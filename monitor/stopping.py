@@ -200,12 +200,6 @@ def _accumulation(name, accum_sum, count):
     return s, c
 
 
-def _estimate(s, c) -> np.ndarray:
-    """Per-pixel mean ``sum / count``; NaN where no sample fell (the metric skips it)."""
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(c[..., None] > 0, s / c[..., None], np.nan)
-
-
 def focus_sum(a: np.ndarray, comparison: Comparison) -> np.ndarray:
     """Sum of the (H, W) array ``a`` over each pixel's focus window (Section IV-A), clipped.
 
@@ -328,7 +322,8 @@ class ConvergenceMonitor:
         self.last_spp = 0.0
         self._history: list = []  # (mean spp, sum, count) snapshots kept for `previous`
         self._map = None  # (mean spp, calibrated allocation map) last made
-        self._area = None  # (viewing key, mean focus area)
+        self._area = None  # (viewing key, focus area per pixel, its mean)
+        self._counts_kept = []  # the last two (count array, shape, its focus sums)
         self._elapsed0 = 0.0
         self._t0 = time.monotonic()
 
@@ -385,7 +380,7 @@ class ConvergenceMonitor:
         cal_map = new_map = None
         if pair is not None:
             a, b, factor = pair
-            cmp = Comparison(a, b, ids=ids, **self._metric)
+            cmp = Comparison.from_accumulations(*a, *b, ids=ids, **self._metric)
             f = factor(cmp) * self.scale
             centres, values, distance, stderr = self._global(cmp, f)
             done = np.isfinite(values)
@@ -447,12 +442,13 @@ class ConvergenceMonitor:
             se2 += 2.0 * min(var * self._focus_area(cmp), mean * mean) / max(pixels, 1)
         return mean, math.sqrt(se2)
 
-    def _focus_area(self, cmp) -> float:
-        """Mean focus area (pixels) of the image; it depends on the viewing only, so it is kept."""
+    def _focus_area(self, cmp, *, mean: bool = True):
+        """Focus area (pixels) per pixel, or its mean; it depends on the viewing only, so it is kept."""
         key = (cmp.shape, tuple(sorted(cmp.field.params.items())))
         if self._area is None or self._area[0] != key:
-            self._area = (key, float(focus_sum(np.ones(cmp.shape), cmp).mean()))
-        return self._area[1]
+            area = focus_sum(np.ones(cmp.shape), cmp)
+            self._area = (key, area, float(area.mean()))
+        return self._area[2] if mean else self._area[1]
 
     def _seed(self, what: str) -> int:
         """A seed for this pass's draws of ``what``: a function of (seed, pass, what) only."""
@@ -460,10 +456,9 @@ class ConvergenceMonitor:
         return int(np.random.SeedSequence([self.seed, self.pass_index, tag]).generate_state(1)[0])
 
     def _pair(self, s, c, half):
-        """``(image a, image b, factor(comparison) -> (H, W))`` to compare, or None (warm-up)."""
-        x = _estimate(s, c)
+        """``((sum, count) a, (sum, count) b, factor(comparison) -> (H, W))`` to compare, or None (warm-up)."""
         if self.policy == "reference":
-            return self.reference, x, lambda cmp: np.ones(c.shape)
+            return (self.reference, None), (s, c), lambda cmp: np.ones(c.shape)
         if self.policy == "split":
             if half is None or len(half) != 4:
                 raise ValueError("policy='split' needs half=(sum_even, count_even, sum_odd, count_odd)")
@@ -475,11 +470,11 @@ class ConvergenceMonitor:
                 return None
 
             def split_factor(cmp):
-                ne, no = focus_sum(ce, cmp), focus_sum(co, cmp)
+                ne, no = self._focus_counts(ce, cmp), self._focus_counts(co, cmp)
                 with np.errstate(invalid="ignore", divide="ignore"):
                     return np.where((ne > 0) & (no > 0), np.sqrt(ne * no) / (ne + no), np.nan)
 
-            return _estimate(se, ce), _estimate(so, co), split_factor
+            return (se, ce), (so, co), split_factor
         if self._history:
             latest = self._history[-1][2]
             if latest.shape != c.shape:
@@ -492,11 +487,29 @@ class ConvergenceMonitor:
         s_old, c_old = old
 
         def previous_factor(cmp):
-            before, new = focus_sum(c_old, cmp), focus_sum(c - c_old, cmp)
+            # Focus sums are linear: the new samples' sum is the total's minus the old one's.
+            before = self._focus_counts(c_old, cmp)
+            new = self._focus_counts(c, cmp) - before
             with np.errstate(invalid="ignore", divide="ignore"):
                 return np.where(new > 0, np.sqrt(before / new), np.nan)
 
-        return _estimate(s_old, c_old), x, previous_factor
+        return (s_old, c_old), (s, c), previous_factor
+
+    def _focus_counts(self, count, cmp) -> np.ndarray:
+        """Samples summed over each pixel's focus; a uniform count needs no sums.
+
+        The sums of the last non-uniform count are kept (the snapshot ``previous``
+        compares against stays the same for several passes).
+        """
+        flat = count.ravel()
+        if flat[0] == flat.min() == flat.max():
+            return flat[0] * self._focus_area(cmp, mean=False)
+        for kept in self._counts_kept:
+            if kept[0] is count and kept[1] == cmp.shape:
+                return kept[2]
+        sums = focus_sum(count, cmp)
+        self._counts_kept = [(count, cmp.shape, sums), *self._counts_kept[:1]]
+        return sums
 
     def _reference_snapshot(self, spp):
         """The kept (sum, count) that ``previous`` compares against now, or None."""
