@@ -103,10 +103,15 @@ def stochastic_round(values, rng: np.random.Generator) -> np.ndarray:
     total = float(c[-1]) if c.size else 0.0
     if c.size and abs(total - round(total)) < 1e-6 * max(1.0, total):
         c[-1] = round(total)  # float round-off must not cost or add a sample
-    c = np.maximum.accumulate(c)
-    edges = np.floor(c + rng.random())
-    out = np.diff(edges, prepend=0.0)  # floor(0 + u) = 0
-    return out.reshape(v.shape).astype(np.int32)
+    if c.size == 0:
+        return np.zeros(v.shape, dtype=np.int32)
+    if c.size > 1 and c[-1] < c[-2]:
+        c = np.maximum.accumulate(c)  # (a running sum of non-negative values is already monotone)
+    edges = np.floor(c + rng.random(), out=c)
+    out = np.empty(v.size, dtype=np.int32)
+    out[0] = edges[0]  # floor(0 + u) = 0
+    np.subtract(edges[1:], edges[:-1], out=out[1:], casting="unsafe")
+    return out.reshape(v.shape)
 
 
 class Allocator:
@@ -149,7 +154,6 @@ class Allocator:
             raise ValueError(f"quadtree options must be among {', '.join(QUADTREE_KEYS)}, got {', '.join(unknown)}")
         self.mode, self.source, self.floor = mode, source, float(floor)
         self.spread, self.seed, self.quadtree = int(spread), int(seed), quadtree
-        self._kept = None  # (a copy of the last map, its weights)
 
     @property
     def params(self) -> dict:
@@ -208,14 +212,19 @@ class Allocator:
                 raise ValueError(f"shape must be (H, W) with positive sides, got {tuple(shape)}")
             if have is not None and have != want:
                 raise ValueError(f"distance map has shape {have} but the budget asks for {want}")
-        if m is None:
-            w = np.ones(want)
-        elif self._kept is not None and np.array_equal(self._kept[0], m, equal_nan=True):
-            w = self._kept[1]  # the same map as last time (a monitor keeps one for several passes)
-        else:
-            w = weights(spread_map(m, self.spread), self.floor)
-            self._kept = (m.copy(), w)
-        return stochastic_round(w * float(spp_per_pixel), self._rng(step))
+        return self.round(np.ones(want) if m is None else self.weights(m), spp_per_pixel, step=step)
+
+    def weights(self, distance_map) -> np.ndarray:
+        """The (H, W) weights (mean 1) of a distance map: spread, then floored (steps 1-2)."""
+        return weights(spread_map(distance_map, self.spread), self.floor)
+
+    def round(self, w, spp_per_pixel: float, *, step: int = 0) -> np.ndarray:
+        """Step 3: ``spp_per_pixel * w`` as int32 samples, seeded by ``(seed, step)``.
+
+        With :meth:`weights`, the two halves of :meth:`budget`: a loop that keeps
+        one map for several passes computes its weights once.
+        """
+        return stochastic_round(np.asarray(w, dtype=np.float64) * float(spp_per_pixel), self._rng(step))
 
     def _map(self, source, step):
         """``(map or None, its shape or None)``; no map is made in uniform mode."""

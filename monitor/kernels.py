@@ -16,9 +16,7 @@ with the centre's viewing conditions.
 :func:`prepare` lays a pair out on the device in one pass over the pixels:
 validity, XYZ, the LLAB inputs and the row prefix sums (Dr.Jit's block prefix
 sums), dividing radiance sums by sample counts on the way for progressive
-accumulations, so a monitor update touches each pixel once on the host. The
-kernel is frozen (``dr.freeze``): replays skip its Python tracing, which costs
-more than evaluating a few hundred centres.
+accumulations, so a monitor update touches each pixel once on the host.
 
 References
 ----------
@@ -310,11 +308,6 @@ def _kernel(centres, F: DeviceField, I1: DeviceImage, I2: DeviceImage, surround,
     return dist, n, Yb1, Yb2
 
 
-# Recorded once per image size and options, then replayed: tracing the kernel in
-# Python costs more than running it on a few hundred centres (the monitor's case).
-# New sizes and options are recorded anew (an LRU of 32); that is expected, not a warning.
-_frozen_kernel = dr.freeze(_kernel, limit=32, warn_after=1 << 30)
-
 
 def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, *,
          pool: str = "mean", surround: str = "smooth", luminance: float = llab.L_PAPER,
@@ -338,7 +331,7 @@ def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, 
                 f"exceeds {MEDIAN_MAX_FOCUS}: use pool='mean' or a smaller image"
             )
         scratch = dr.full(m.Float, np.inf, dr.width(c) * F.max_focus)
-    d, n, yb1, yb2 = _frozen_kernel(c, F, I1, I2, surround, luminance, chroma, scratch, F.max_focus)
+    d, n, yb1, yb2 = _kernel(c, F, I1, I2, surround, luminance, chroma, scratch, F.max_focus)
     if scratch is not None:
         dr.eval(n, scratch, yb1, yb2)
         vals = np.sort(scratch.numpy().reshape(-1, F.max_focus), axis=1)

@@ -93,7 +93,7 @@ from __future__ import annotations
 import hashlib
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from statistics import NormalDist
 
 import numpy as np
@@ -114,7 +114,8 @@ THRESHOLD = 2.5
 #: (true distance up to 2.52 at threshold 2.5); 1.05 stopped every tested setup in time.
 #: ``previous`` and ``split`` use it by default; ``reference`` needs none (1.0).
 DEFAULT_SCALE = 1.05
-#: Sequential sampling: centres per batch, and the margin (standard errors) that ends it.
+#: Sequential sampling: centres of the first batch (each next one doubles the count), and
+#: the margin (standard errors) that ends it.
 SEQUENTIAL_BATCH = 250
 SEQUENTIAL_Z = 4.0
 #: The allocation map is made anew when the mean spp has grown by this factor since
@@ -219,6 +220,24 @@ def focus_sum(a: np.ndarray, comparison: Comparison) -> np.ndarray:
     return cy[y1] - cy[y0]
 
 
+def focus_sum_at(a: np.ndarray, comparison: Comparison, at: np.ndarray) -> np.ndarray:
+    """:func:`focus_sum` at the flat pixel indices ``at`` only (row prefix sums, one row of the focus at a time)."""
+    f = comparison.field
+    h, w = a.shape
+    cx = np.zeros((h, w + 1))
+    np.cumsum(a, axis=1, out=cx[:, 1:])
+    ys, xs = np.divmod(np.asarray(at, dtype=np.int64), w)
+    y0, y1 = np.maximum(ys - f.focus_y[0][ys], 0), np.minimum(ys + f.focus_y[1][ys], h - 1)
+    x0, x1 = np.maximum(xs - f.focus_x[0][xs], 0), np.minimum(xs + f.focus_x[1][xs], w - 1) + 1
+    out = np.zeros(ys.shape)
+    for k in range(int((y1 - y0).max(initial=-1)) + 1):
+        y = y0 + k
+        ok = y <= y1
+        yk = np.where(ok, y, 0)
+        out += np.where(ok, cx[yk, x1] - cx[yk, x0], 0.0)
+    return out
+
+
 class ConvergenceMonitor:
     """Decides after each pass of a progressive render whether it is perceptually done.
 
@@ -259,7 +278,8 @@ class ConvergenceMonitor:
     pass_spp
         Mean budget of the next pass; ``None`` repeats the last pass's mean.
     sequential
-        Evaluate the ``n`` centres in batches of 250 and stop once the decision
+        Evaluate the ``n`` centres in doubling batches (250, 500, 1000, ...
+        centres evaluated) and stop once the decision
         is clear (the mean more than 4 standard errors from the threshold); the
         draws are the same as without it, so it only skips work.
     """
@@ -323,6 +343,7 @@ class ConvergenceMonitor:
         self._history: list = []  # (mean spp, sum, count) snapshots kept for `previous`
         self._map = None  # (mean spp, calibrated allocation map) last made
         self._area = None  # (viewing key, focus area per pixel, its mean)
+        self._weights = None  # (the allocation map, its weights): made once per map
         self._counts_kept = []  # the last two (count array, shape, its focus sums)
         self._elapsed0 = 0.0
         self._t0 = time.monotonic()
@@ -381,19 +402,26 @@ class ConvergenceMonitor:
         if pair is not None:
             a, b, factor = pair
             cmp = Comparison.from_accumulations(*a, *b, ids=ids, **self._metric)
-            f = factor(cmp) * self.scale
-            centres, values, distance, stderr = self._global(cmp, f)
+            centres = cmp.draw_centres(self.n, seed=self._seed("global"))
+            f_centres = factor(cmp, centres) * self.scale
+            values, distance, stderr = self._global(cmp, centres, f_centres)
             done = np.isfinite(values)
             raw = float(values[done].mean()) if done.any() else float("nan")
             if self.allocation is not None and self.allocation.mode == "adaptive":
                 if self._map is None or spp >= REFRESH * self._map[0]:
                     known = (centres[: values.size], values)
-                    fresh = self.allocation.distance_map(cmp, step=self._seed("allocation"), initial=known) * f
+                    fresh = self.allocation.distance_map(cmp, step=self._seed("allocation"), initial=known)
+                    fresh *= factor(cmp, None) * self.scale
                     new_map = (spp, fresh)
                 cal_map = (new_map or self._map)[1]
         budget = None
         if self.allocation is not None:
-            budget = self.allocation.budget(cal_map, float(budget_spp), c.shape, step=self._seed("allocation"))
+            if cal_map is None:
+                budget = self.allocation.budget(None, float(budget_spp), c.shape, step=self._seed("allocation"))
+            else:
+                if self._weights is None or self._weights[0] is not cal_map:
+                    self._weights = (cal_map, self.allocation.weights(cal_map))
+                budget = self.allocation.round(self._weights[1], float(budget_spp), step=self._seed("allocation"))
         # Nothing above changed the monitor; from here on the update is committed.
         if new_map is not None:
             self._map = new_map
@@ -402,31 +430,32 @@ class ConvergenceMonitor:
         decision = self._decide(distance, stderr, raw, spp, elapsed)
         if decision.stop:
             budget = None
-        decision = Decision(**{**asdict(decision), "params": self.params, "next_budget": budget, "map": cal_map})
+        decision = replace(decision, params=self.params, next_budget=budget, map=cal_map)
         self.pass_index += 1
         self.last_spp = spp
         return decision
 
-    def _global(self, cmp, f):
+    def _global(self, cmp, centres, f):
         """Section V-D with calibration ``f``, evaluated in batches (sequential sampling).
 
         The ``n`` centres are drawn up front from the pass's seed; with
         ``sequential`` the batches stop as soon as the calibrated mean lies more
         than ``SEQUENTIAL_Z`` standard errors from the threshold, where more
         centres cannot change the decision (far from convergence, a few hundred
-        suffice). Returns the centres, the values evaluated (a prefix), mean, stderr.
+        suffice). ``f``: the calibration at each centre. Returns the values
+        evaluated (a prefix of the centres'), the mean and its stderr.
         """
-        centres = cmp.draw_centres(self.n, seed=self._seed("global"))
         values = np.empty(0, dtype=np.float32)
         distance = stderr = float("nan")
         while values.size < centres.size:
-            stop = centres.size if not self.sequential else min(centres.size, values.size + SEQUENTIAL_BATCH)
+            # Doubling batches (250, 500, 1000, 2000 evaluated): each launch costs its tracing too.
+            stop = centres.size if not self.sequential else min(centres.size, max(2 * values.size, SEQUENTIAL_BATCH))
             values = np.concatenate([values, cmp.dist(centres[values.size:stop])])
-            v = values.astype(np.float64) * f.ravel()[centres[: values.size]]
+            v = values.astype(np.float64) * f[: values.size]
             distance, stderr = self._mean_stderr(v[np.isfinite(v)], cmp)
             if abs(distance - self.threshold) > SEQUENTIAL_Z * stderr:
                 break
-        return centres, values, distance, stderr
+        return values, distance, stderr
 
     def _mean_stderr(self, v, cmp):
         """Mean of the calibrated centre values and its standard error (module docstring)."""
@@ -458,7 +487,7 @@ class ConvergenceMonitor:
     def _pair(self, s, c, half):
         """``((sum, count) a, (sum, count) b, factor(comparison) -> (H, W))`` to compare, or None (warm-up)."""
         if self.policy == "reference":
-            return (self.reference, None), (s, c), lambda cmp: np.ones(c.shape)
+            return (self.reference, None), (s, c), lambda cmp, at: np.ones(c.shape if at is None else at.shape)
         if self.policy == "split":
             if half is None or len(half) != 4:
                 raise ValueError("policy='split' needs half=(sum_even, count_even, sum_odd, count_odd)")
@@ -469,8 +498,8 @@ class ConvergenceMonitor:
             if not (ce.any() and co.any()):
                 return None
 
-            def split_factor(cmp):
-                ne, no = self._focus_counts(ce, cmp), self._focus_counts(co, cmp)
+            def split_factor(cmp, at):
+                ne, no = self._focus_counts(ce, cmp, at), self._focus_counts(co, cmp, at)
                 with np.errstate(invalid="ignore", divide="ignore"):
                     return np.where((ne > 0) & (no > 0), np.sqrt(ne * no) / (ne + no), np.nan)
 
@@ -486,30 +515,33 @@ class ConvergenceMonitor:
             return None
         s_old, c_old = old
 
-        def previous_factor(cmp):
+        def previous_factor(cmp, at):
             # Focus sums are linear: the new samples' sum is the total's minus the old one's.
-            before = self._focus_counts(c_old, cmp)
-            new = self._focus_counts(c, cmp) - before
+            before = self._focus_counts(c_old, cmp, at)
+            new = self._focus_counts(c, cmp, at) - before
             with np.errstate(invalid="ignore", divide="ignore"):
                 return np.where(new > 0, np.sqrt(before / new), np.nan)
 
         return (s_old, c_old), (s, c), previous_factor
 
-    def _focus_counts(self, count, cmp) -> np.ndarray:
-        """Samples summed over each pixel's focus; a uniform count needs no sums.
+    def _focus_counts(self, count, cmp, at) -> np.ndarray:
+        """Samples summed over the focus of each pixel (``at=None``) or of the flat indices ``at``.
 
-        The sums of the last non-uniform count are kept (the snapshot ``previous``
-        compares against stays the same for several passes).
+        A uniform count needs no sums; the full sums of the last two counts are
+        kept (the snapshot ``previous`` compares against stays for several passes).
         """
         flat = count.ravel()
         if flat[0] == flat.min() == flat.max():
-            return flat[0] * self._focus_area(cmp, mean=False)
+            area = self._focus_area(cmp, mean=False)
+            return flat[0] * (area if at is None else area.ravel()[at])
         for kept in self._counts_kept:
             if kept[0] is count and kept[1] == cmp.shape:
-                return kept[2]
+                return kept[2] if at is None else kept[2].ravel()[at]
+        if at is not None and at.size * 8 < flat.size:
+            return focus_sum_at(count, cmp, at)
         sums = focus_sum(count, cmp)
         self._counts_kept = [(count, cmp.shape, sums), *self._counts_kept[:1]]
-        return sums
+        return sums if at is None else sums.ravel()[at]
 
     def _reference_snapshot(self, spp):
         """The kept (sum, count) that ``previous`` compares against now, or None."""

@@ -90,7 +90,9 @@ def test_resume_after_sigkill_reproduces_uninterrupted_run(tmp_path):
 
 
 def test_ctrl_c_leaves_a_valid_checkpoint(tmp_path):
-    p = _cli("render", *LONG, "--out", str(tmp_path / "r"), "--quiet")
+    # A render that cannot finish before the signal arrives (max-spp far away).
+    endless = [*LONG[:4], "--max-spp", "100000", *LONG[6:]]
+    p = _cli("render", *endless, "--out", str(tmp_path / "r"), "--quiet")
     ckpt = tmp_path / "r" / "checkpoint.npz"
     deadline = time.time() + 240
     while not ckpt.exists() and time.time() < deadline:
