@@ -331,6 +331,8 @@ def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, 
                 f"exceeds {MEDIAN_MAX_FOCUS}: use pool='mean' or a smaller image"
             )
         scratch = dr.full(m.Float, np.inf, dr.width(c) * F.max_focus)
+    # Traced on every call (a few ms). Not dr.freeze: with Dr.Jit 1.5 a recording aborted the
+    # process when Python's garbage collector freed arrays during it.
     d, n, yb1, yb2 = _kernel(c, F, I1, I2, surround, luminance, chroma, scratch, F.max_focus)
     if scratch is not None:
         dr.eval(n, scratch, yb1, yb2)

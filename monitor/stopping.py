@@ -114,8 +114,8 @@ THRESHOLD = 2.5
 #: (true distance up to 2.52 at threshold 2.5); 1.05 stopped every tested setup in time.
 #: ``previous`` and ``split`` use it by default; ``reference`` needs none (1.0).
 DEFAULT_SCALE = 1.05
-#: Sequential sampling: centres of the first batch (each next one doubles the count), and
-#: the margin (standard errors) that ends it.
+#: Sequential sampling: centres of the first batch (the rest follow in one more launch
+#: unless the decision is already clear), and the margin (standard errors) that makes it clear.
 SEQUENTIAL_BATCH = 250
 SEQUENTIAL_Z = 4.0
 #: The allocation map is made anew when the mean spp has grown by this factor since
@@ -278,10 +278,9 @@ class ConvergenceMonitor:
     pass_spp
         Mean budget of the next pass; ``None`` repeats the last pass's mean.
     sequential
-        Evaluate the ``n`` centres in doubling batches (250, 500, 1000, ...
-        centres evaluated) and stop once the decision
-        is clear (the mean more than 4 standard errors from the threshold); the
-        draws are the same as without it, so it only skips work.
+        Evaluate a first batch of 250 of the ``n`` centres, and the rest only
+        when the decision is not yet clear (the mean within 4 standard errors of
+        the threshold); the draws are the same as without it, so it only skips work.
     """
 
     def __init__(
@@ -436,10 +435,10 @@ class ConvergenceMonitor:
         return decision
 
     def _global(self, cmp, centres, f):
-        """Section V-D with calibration ``f``, evaluated in batches (sequential sampling).
+        """Section V-D with calibration ``f``, evaluated in two batches at most (sequential sampling).
 
         The ``n`` centres are drawn up front from the pass's seed; with
-        ``sequential`` the batches stop as soon as the calibrated mean lies more
+        ``sequential`` the first batch is the last if the calibrated mean lies more
         than ``SEQUENTIAL_Z`` standard errors from the threshold, where more
         centres cannot change the decision (far from convergence, a few hundred
         suffice). ``f``: the calibration at each centre. Returns the values
@@ -448,8 +447,8 @@ class ConvergenceMonitor:
         values = np.empty(0, dtype=np.float32)
         distance = stderr = float("nan")
         while values.size < centres.size:
-            # Doubling batches (250, 500, 1000, 2000 evaluated): each launch costs its tracing too.
-            stop = centres.size if not self.sequential else min(centres.size, max(2 * values.size, SEQUENTIAL_BATCH))
+            # A first batch, then all the rest: each launch also costs its tracing.
+            stop = centres.size if (values.size or not self.sequential) else min(centres.size, SEQUENTIAL_BATCH)
             values = np.concatenate([values, cmp.dist(centres[values.size:stop])])
             v = values.astype(np.float64) * f[: values.size]
             distance, stderr = self._mean_stderr(v[np.isfinite(v)], cmp)

@@ -145,3 +145,11 @@ def test_constructor_errors_are_one_line(kwargs, match):
 def test_budget_errors_are_one_line(args, match):
     with pytest.raises(ValueError, match=match):
         Allocator().budget(*args)
+
+
+def test_weights_then_round_is_the_budget():
+    alloc = Allocator(seed=3, spread=1, floor=0.3)
+    m = step_map()
+    w = alloc.weights(m)
+    assert w.mean() == pytest.approx(1.0) and w.min() >= 0.3 - 1e-12
+    np.testing.assert_array_equal(alloc.round(w, 4.0, step=5), alloc.budget(m, 4.0, step=5))

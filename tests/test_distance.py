@@ -213,3 +213,33 @@ def test_package_exports_load_lazily():
             "monitor.ConvergenceMonitor, monitor.Allocator, monitor.dispersion_maps, monitor.render; "
             "assert 'mitsuba' not in sys.modules")
     subprocess.run([sys.executable, "-c", code], check=True, cwd=Path(__file__).resolve().parents[1])
+
+
+def test_accumulations_compare_like_their_images_and_empty_pixels_are_invalid():
+    a, b, ids = segmented_pair(seed=2)
+    rng = np.random.default_rng(1)
+    ca = rng.integers(1, 9, size=a.shape[:2])
+    cb = rng.integers(1, 9, size=a.shape[:2])
+    cb[4, 5] = 0  # no sample yet
+    sa, sb = a * ca[..., None], b * cb[..., None]
+    acc = Comparison.from_accumulations(sa, ca, sb, cb, ids=ids, fov_x=20.0, white_luminance=1.0)
+    bb = b.copy()
+    bb[4, 5] = np.nan
+    img = Comparison(a, bb, ids=ids, fov_x=20.0, white_luminance=1.0)
+    assert acc.invalid == img.invalid == 1
+    centres = np.arange(a.shape[0] * a.shape[1])
+    before = acc.dist(centres)
+    sb[:] = 0.0  # the caller reuses its buffers: the comparison holds its own copy
+    np.testing.assert_allclose(acc.dist(centres), before)
+    np.testing.assert_allclose(before, img.dist(centres), rtol=1e-5, atol=1e-6)
+    # A count of None: the sum is the image itself.
+    same = Comparison.from_accumulations(a, None, sb + b, None, ids=ids, fov_x=20.0, white_luminance=1.0)
+    np.testing.assert_allclose(same.dist(centres), Comparison(a, b, ids=ids, fov_x=20.0, white_luminance=1.0).dist(centres))
+
+
+def test_accumulation_errors_are_one_line():
+    a, b, ids = segmented_pair()
+    with pytest.raises(ValueError, match=r"test count must have the image's shape \(24, 32\), got \(3, 3\)"):
+        Comparison.from_accumulations(a, None, b, np.ones((3, 3)), fov_x=20.0, white_luminance=1.0)
+    with pytest.raises(TypeError, match=r"unknown options \['fovx'\]"):
+        Comparison.from_accumulations(a, None, b, None, fovx=20.0, white_luminance=1.0)

@@ -12,7 +12,7 @@ import pytest
 
 from monitor.allocation import Allocator
 from monitor.distance import Comparison
-from monitor.stopping import ConvergenceMonitor, Decision, focus_sum
+from monitor.stopping import ConvergenceMonitor, Decision, focus_sum, focus_sum_at
 
 H = W = 48
 VIEW = dict(fov_x=40.0, white_luminance=1.0)
@@ -270,6 +270,8 @@ def test_factor_counts_match_a_plain_loop_over_each_focus(world):
     for y, x in [(0, 0), (5, 17), (H - 1, W - 1), (20, 0)]:
         y0, y1, x0, x1 = cmp.field.window(y, x)
         assert got[y, x] == a[y0:y1 + 1, x0:x1 + 1].sum()
+    at = np.array([0, 17 + 5 * W, H * W - 1, 20 * W, 123])
+    np.testing.assert_array_equal(focus_sum_at(a, cmp, at), got.ravel()[at])
 
 
 def test_adaptive_budgets_follow_the_noise_and_keep_the_total(world):
