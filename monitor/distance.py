@@ -108,6 +108,7 @@ def _check_ids(ids, shape) -> np.ndarray | None:
     return a.astype(np.uint32)
 
 
+#: Keyword options of :class:`Comparison` and their defaults.
 _OPTIONS = dict(
     ids=None, fov_x=None, fov_y=None, ppd=None, colour_space="srgb-linear", white_luminance=None,
     luminance=llab.L_PAPER, pool="mean", surround="smooth", chroma="luo1996",
@@ -307,10 +308,7 @@ class Comparison:
         return adaptive_map(self, **kwargs)
 
 
-_COMPARISON_KEYS = (
-    "ids", "fov_x", "fov_y", "ppd", "colour_space", "white_luminance", "luminance", "pool",
-    "surround", "chroma",
-)
+_COMPARISON_KEYS = tuple(_OPTIONS)
 
 
 def _split(kwargs):
