@@ -37,7 +37,7 @@ MODES = ("adaptive", "uniform")
 SOURCES = ("quadtree", "full")
 QUADTREE_KEYS = ("alpha", "k", "min_size", "n")
 #: Draws per quadtree region for allocation maps (the display default is 64).
-ALLOCATION_N = 32
+ALLOCATION_N = 16
 
 
 def _filter1d(a: np.ndarray, radius: int, axis: int, reduce: str) -> np.ndarray:
@@ -135,7 +135,7 @@ class Allocator:
     quadtree
         Options of :meth:`~monitor.distance.Comparison.adaptive_map`
         (``alpha``, ``k``, ``min_size``, ``n``) over the allocation defaults
-        (``n = 32``, ``min_size`` the focus width; :meth:`quadtree_options`).
+        (``n = 16``, ``min_size`` the focus width; :meth:`quadtree_options`).
     """
 
     def __init__(self, *, mode: str = "adaptive", source: str = "quadtree", floor: float = 0.25,
@@ -184,8 +184,9 @@ class Allocator:
 
         dist pools over the focus (2 degrees), so the map holds little detail finer
         than a focus: regions stop splitting at the focus width (``min_size``),
-        with ``n = 32`` draws each, a quarter to a tenth of the evaluations of the
-        paper's display settings at 512 px for the same budgets.
+        with ``n = 16`` draws each: at 512 px about a tenth of the evaluations of the
+        display defaults (16 px, 64 draws), with the same samples saved in the
+        stopping study (32 draws: the same; `monitor experiment stopping`).
         """
         f = comparison.field
         width = float(np.mean(f.focus_x[0] + f.focus_x[1] + 1))

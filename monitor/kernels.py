@@ -171,10 +171,10 @@ def _params(Y_b, surround, luminance, chroma):
     return s, slope, llab.lightness_exponent(Y_b, F_L), F_C * llab.S_C(luminance)
 
 
-def _llab_at(img: DeviceImage, q, s, slope, z, fcsc, chroma):
+def _llab_at(rel, log_rel, q, s, slope, z, fcsc, chroma):
     m = jit()
     fs = [
-        llab.f_from(dr.gather(m.Float, img.rel[k], q), dr.gather(m.Float, img.log_rel[k], q), s, slope)
+        llab.f_from(dr.gather(m.Float, rel[k], q), dr.gather(m.Float, log_rel[k], q), s, slope)
         for k in range(3)
     ]
     L_L, A, B = llab.opponent(fs[0], fs[1], fs[2], z)
@@ -206,6 +206,12 @@ def _kernel(centres, F: DeviceField, I1: DeviceImage, I2: DeviceImage, surround,
     x1 = dr.minimum(cx + br, W - 1)
     y1 = dr.minimum(cy + bb, H - 1)
 
+    # Plain arrays, not the dataclasses, enter the loops' state (cheaper to trace).
+    ids = F.ids
+    P1a, P1b, P2a, P2b, V0, V1 = I1.P0, I1.P1, I2.P0, I2.P1, F.V0, F.V1
+    Y1, Y2 = I1.Y, I2.Y
+    rel1, log1, rel2, log2 = I1.rel, I1.log_rel, I2.rel, I2.log_rel
+
     # Background window, pyramid weights, one row at a time (O(1) per row).
     S1 = F64(0)
     S2 = F64(0)
@@ -228,16 +234,16 @@ def _kernel(centres, F: DeviceField, I1: DeviceImage, I2: DeviceImage, surround,
             return (a * (g0[3] - g0[1]) + cl0 * (g0[1] - g0[0]) + cl1 * (g1[1] - g1[0])
                     + cr0 * (g0[4] - g0[3]) + cr1 * (g1[4] - g1[3]))
 
-        S1 += row_sum(I1.P0, I1.P1)
-        S2 += row_sum(I2.P0, I2.P1)
-        if F.V0 is None:
+        S1 += row_sum(P1a, P1b)
+        S2 += row_sum(P2a, P2b)
+        if V0 is None:
             # Every pixel valid: the weights' sum in closed form.
             xs = [F64(p) for p in pts]
             nL, nR = xs[1] - xs[0], xs[4] - xs[3]
             Wsum += (a * (xs[3] - xs[1]) + cl0 * nL + cl1 * nL * (xs[0] + xs[1] - 1.0) * 0.5
                      + cr0 * nR + cr1 * nR * (xs[3] + xs[4] - 1.0) * 0.5)
         else:
-            Wsum += row_sum(F.V0, F.V1)
+            Wsum += row_sum(V0, V1)
         y += 1
 
     # Focus: weight 1 instead of the pyramid; the target leaves the surround.
@@ -258,9 +264,9 @@ def _kernel(centres, F: DeviceField, I1: DeviceImage, I2: DeviceImage, surround,
         x = Int(fx0)
         while x <= fx1:
             q = m.UInt32(y * W + x)
-            qid = dr.gather(m.UInt32, F.ids, q)
-            y1v = dr.gather(Float, I1.Y, q)
-            y2v = dr.gather(Float, I2.Y, q)
+            qid = dr.gather(m.UInt32, ids, q)
+            y1v = dr.gather(Float, Y1, q)
+            y2v = dr.gather(Float, Y2, q)
             dxf = dr.abs(Float(x - cx)) / Float(dr.select(x < cx, hl, hr))
             extra = dr.select(qid == INVALID_ID, 0.0, dr.minimum(dr.maximum(dxf, dyf), 1.0))
             A1 += extra * y1v
@@ -293,9 +299,9 @@ def _kernel(centres, F: DeviceField, I1: DeviceImage, I2: DeviceImage, surround,
         x = Int(fx0)
         while x <= fx1:
             q = m.UInt32(y * W + x)
-            tgt = dr.gather(m.UInt32, F.ids, q) == cid
-            L1, Aa1, Bb1, C1, CL1 = _llab_at(I1, q, s1, k1, z1, g1, chroma)
-            L2, Aa2, Bb2, C2, CL2 = _llab_at(I2, q, s2, k2, z2, g2, chroma)
+            tgt = dr.gather(m.UInt32, ids, q) == cid
+            L1, Aa1, Bb1, C1, CL1 = _llab_at(rel1, log1, q, s1, k1, z1, g1, chroma)
+            L2, Aa2, Bb2, C2, CL2 = _llab_at(rel2, log2, q, s2, k2, z2, g2, chroma)
             dE = llab.delta_E_L_opponent(L1, Aa1, Bb1, C1, CL1, L2, Aa2, Bb2, C2, CL2)
             acc += dr.select(tgt, dE, 0.0)
             if scratch is not None:
