@@ -64,9 +64,11 @@ def test_same_seed_same_decisions(tmp_path):
 
 
 def test_resume_after_sigkill_reproduces_uninterrupted_run(tmp_path):
-    whole = _cli("render", *LONG, "--out", str(tmp_path / "whole"), "--quiet")
+    # 32 passes: a kill after the third checkpoint lands well before the end.
+    longer = [*LONG[:4], "--max-spp", "64", *LONG[6:]]
+    whole = _cli("render", *longer, "--out", str(tmp_path / "whole"), "--quiet")
     assert whole.wait(timeout=300) == 0, whole.stderr.read()
-    killed = _cli("render", *LONG, "--out", str(tmp_path / "cut"), "--quiet")
+    killed = _cli("render", *longer, "--out", str(tmp_path / "cut"), "--quiet")
     ckpt = tmp_path / "cut" / "checkpoint.npz"
     deadline = time.time() + 240
     while time.time() < deadline:
@@ -80,7 +82,7 @@ def test_resume_after_sigkill_reproduces_uninterrupted_run(tmp_path):
     killed.send_signal(signal.SIGKILL)
     killed.wait()
     done = len(load_checkpoint(ckpt)[1]["records"])
-    assert 3 <= done < 12, "the render was not cut mid-way"
+    assert 3 <= done < 32, "the render was not cut mid-way"
     resumed = _cli("render", "--resume", str(tmp_path / "cut"), "--quiet")
     assert resumed.wait(timeout=300) == 0, resumed.stderr.read()
     a = json.loads((tmp_path / "whole" / "log.json").read_text())
