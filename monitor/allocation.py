@@ -99,12 +99,12 @@ def stochastic_round(values, rng: np.random.Generator) -> np.ndarray:
     is a whole number.
     """
     v = np.asarray(values, dtype=np.float64)
-    c = np.cumsum(v.ravel())
-    total = float(c[-1]) if c.size else 0.0
-    if c.size and abs(total - round(total)) < 1e-6 * max(1.0, total):
-        c[-1] = round(total)  # float round-off must not cost or add a sample
-    if c.size == 0:
+    if v.size == 0:
         return np.zeros(v.shape, dtype=np.int32)
+    c = np.cumsum(v.ravel())
+    total = float(c[-1])
+    if abs(total - round(total)) < 1e-6 * max(1.0, total):
+        c[-1] = round(total)  # float round-off must not cost or add a sample
     if c.size > 1 and c[-1] < c[-2]:
         c = np.maximum.accumulate(c)  # (a running sum of non-negative values is already monotone)
     edges = np.floor(c + rng.random(), out=c)
@@ -185,8 +185,8 @@ class Allocator:
         dist pools over the focus (2 degrees), so the map holds little detail finer
         than a focus: regions stop splitting at the focus width (``min_size``),
         with ``n = 16`` draws each: at 512 px about a tenth of the evaluations of the
-        display defaults (16 px, 64 draws), with the same samples saved in the
-        stopping study (32 draws: the same; `monitor experiment stopping`).
+        display defaults (16 px, 64 draws). In the stopping study (`monitor
+        experiment stopping`) 16 and 32 draws saved the same samples.
         """
         f = comparison.field
         width = float(np.mean(f.focus_x[0] + f.focus_x[1] + 1))

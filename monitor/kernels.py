@@ -314,7 +314,6 @@ def _kernel(centres, F: DeviceField, I1: DeviceImage, I2: DeviceImage, surround,
     return dist, n, Yb1, Yb2
 
 
-
 def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, *,
          pool: str = "mean", surround: str = "smooth", luminance: float = llab.L_PAPER,
          chroma: str = "luo1996", with_background: bool = False):

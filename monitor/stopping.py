@@ -416,11 +416,12 @@ class ConvergenceMonitor:
         budget = None
         if self.allocation is not None:
             if cal_map is None:
-                budget = self.allocation.budget(None, float(budget_spp), c.shape, step=self._seed("allocation"))
+                w = np.ones(c.shape)
             else:
                 if self._weights is None or self._weights[0] is not cal_map:
                     self._weights = (cal_map, self.allocation.weights(cal_map))
-                budget = self.allocation.round(self._weights[1], float(budget_spp), step=self._seed("allocation"))
+                w = self._weights[1]
+            budget = self.allocation.round(w, float(budget_spp), step=self._seed("allocation"))
         # Nothing above changed the monitor; from here on the update is committed.
         if new_map is not None:
             self._map = new_map
