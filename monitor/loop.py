@@ -7,7 +7,9 @@
 atomic checkpoint, so a render killed at any point (SIGKILL, Ctrl-C) resumes
 from its last finished pass with :func:`render` ``(resume=True)`` and ends with
 the same image and decisions as an uninterrupted run with the same seed (a
-wall-clock ``time_budget`` is the one input that is not reproducible).
+wall-clock ``time_budget`` is the one input that is not reproducible). A Ctrl-C
+is held until the pass in flight is checkpointed, then raised as
+``KeyboardInterrupt``; a second Ctrl-C raises at once.
 
 Outputs in ``out_dir``: ``render.exr`` (RGB, ``shape_id``, ``spp``), ``render.png``
 (tone-mapped), ``distance.png`` (false grey of the last distance map),
@@ -18,7 +20,10 @@ drawn) and ``checkpoint.npz``.
 
 from __future__ import annotations
 
+import contextlib
 import json
+import signal
+import threading
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -176,21 +181,51 @@ def render(
         renderer, monitor, reference = _build(settings)
 
     last_map = None
-    for record, decision in passes(renderer, monitor, settings, next_budget=next_budget,
-                                   elapsed=records[-1]["elapsed"] if records else 0.0):
-        if decision.map is not None:
-            last_map = decision.map
-        records.append(record)
-        extra = {
-            "settings": asdict(settings), "monitor": monitor.state(), "records": records,
-            "next_budget": None if decision.next_budget is None else encode_array(decision.next_budget),
-        }
-        save_checkpoint(ckpt, renderer, extra)
-        if progress is not None:
-            progress(record)
-        if decision.stop:
-            break
+    with _interrupt_between_passes() as interrupted:
+        for record, decision in passes(renderer, monitor, settings, next_budget=next_budget,
+                                       elapsed=records[-1]["elapsed"] if records else 0.0):
+            if decision.map is not None:
+                last_map = decision.map
+            records.append(record)
+            extra = {
+                "settings": asdict(settings), "monitor": monitor.state(), "records": records,
+                "next_budget": None if decision.next_budget is None else encode_array(decision.next_budget),
+            }
+            save_checkpoint(ckpt, renderer, extra)
+            if progress is not None:
+                progress(record)
+            if interrupted.is_set():
+                raise KeyboardInterrupt
+            if decision.stop:
+                break
     return _finish(settings, renderer, records, out, monitor_map=last_map)
+
+
+@contextlib.contextmanager
+def _interrupt_between_passes():
+    """Hold a first SIGINT until the pass in flight is checkpointed; a second one raises at once.
+
+    A KeyboardInterrupt raised inside Dr.Jit (a traced loop, a kernel launch) can
+    leave its state half-built; deferring it to a pass boundary keeps every
+    interrupt on a clean, resumable state. Off the main thread, or when the caller
+    has its own SIGINT handler, nothing is changed.
+    """
+    flag = threading.Event()
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+        yield flag
+        return
+
+    def held(signum, frame):
+        if flag.is_set():
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+            raise KeyboardInterrupt
+        flag.set()
+
+    signal.signal(signal.SIGINT, held)
+    try:
+        yield flag
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def passes(renderer, monitor, settings: RenderSettings, *, next_budget=None, elapsed: float = 0.0):

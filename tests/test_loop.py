@@ -24,8 +24,19 @@ LONG = ["--resolution", "32", "--pass-spp", "2", "--max-spp", "24", "--threshold
 
 def _cli(*args, **kw):
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    return subprocess.Popen([sys.executable, "-m", "monitor.cli", *args], env=env, cwd=ROOT,
+    # faulthandler: a SIGABRT sent to a stuck child prints its stacks.
+    return subprocess.Popen([sys.executable, "-X", "faulthandler", "-m", "monitor.cli", *args], env=env, cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+
+
+def _wait(p, timeout):
+    """``p``'s exit status and stderr; the pipes are read, so a full one cannot stall the child."""
+    try:
+        _, err = p.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        p.send_signal(signal.SIGABRT)  # faulthandler prints every thread's stack
+        pytest.fail(f"{' '.join(p.args[3:])} did not end in {timeout} s:\n" + p.communicate()[1][-4000:])
+    return p.returncode, err
 
 
 def _decisions(log):
@@ -67,7 +78,8 @@ def test_resume_after_sigkill_reproduces_uninterrupted_run(tmp_path):
     # 32 passes: a kill after the third checkpoint lands well before the end.
     longer = [*LONG[:4], "--max-spp", "64", *LONG[6:]]
     whole = _cli("render", *longer, "--out", str(tmp_path / "whole"), "--quiet")
-    assert whole.wait(timeout=300) == 0, whole.stderr.read()
+    rc, err = _wait(whole, 300)
+    assert rc == 0, err
     killed = _cli("render", *longer, "--out", str(tmp_path / "cut"), "--quiet")
     ckpt = tmp_path / "cut" / "checkpoint.npz"
     deadline = time.time() + 240
@@ -84,7 +96,8 @@ def test_resume_after_sigkill_reproduces_uninterrupted_run(tmp_path):
     done = len(load_checkpoint(ckpt)[1]["records"])
     assert 3 <= done < 32, "the render was not cut mid-way"
     resumed = _cli("render", "--resume", str(tmp_path / "cut"), "--quiet")
-    assert resumed.wait(timeout=300) == 0, resumed.stderr.read()
+    rc, err = _wait(resumed, 300)
+    assert rc == 0, err
     a = json.loads((tmp_path / "whole" / "log.json").read_text())
     b = json.loads((tmp_path / "cut" / "log.json").read_text())
     assert _decisions(a) == _decisions(b)
@@ -100,12 +113,28 @@ def test_ctrl_c_leaves_a_valid_checkpoint(tmp_path):
     while not ckpt.exists() and time.time() < deadline:
         time.sleep(0.05)
     p.send_signal(signal.SIGINT)
-    rc = p.wait(timeout=60)
-    err = p.stderr.read()
+    rc, err = _wait(p, 120)
     assert rc == 130, err
     assert "monitor render --resume" in err
     state, extra = load_checkpoint(ckpt)
     assert extra["records"] and state["pass_index"] == len(extra["records"])
+
+
+def test_ctrl_c_is_held_until_the_pass_is_checkpointed(tmp_path):
+    after_signal = []
+
+    def progress(record):
+        if record["pass_index"] == 1:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)  # an undeferred interrupt would be raised here
+            after_signal.append(record["pass_index"])
+
+    with pytest.raises(KeyboardInterrupt):
+        render(out_dir=tmp_path, resolution=16, pass_spp=2, max_spp=64, threshold=0.01, seed=1, progress=progress)
+    assert after_signal == [1]
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    state, extra = load_checkpoint(tmp_path / "checkpoint.npz")
+    assert state["pass_index"] == len(extra["records"]) == 2
 
 
 @pytest.mark.parametrize(
