@@ -224,17 +224,18 @@ class Comparison:
         obj._init(reference_sum, test_sum, tuple(counts), **options)
         return obj
 
-    def dist(self, centres, *, with_background: bool = False):
+    def dist(self, centres, *, with_background: bool = False, layout: str = "auto"):
         """dist(p) at the flat pixel indices ``centres`` (row-major), float32.
 
         With ``with_background`` also returns both images' Y_b (percent) there.
+        ``layout`` only changes the speed (see :func:`monitor.kernels.dist`).
         """
         c = np.asarray(centres)
         if c.size and (c.min() < 0 or c.max() >= self.shape[0] * self.shape[1]):
             raise ValueError(f"centres must be flat pixel indices in [0, {self.shape[0] * self.shape[1]})")
         return kernels.dist(
             c, self._F, self._I1, self._I2, pool=self.pool, surround=self.surround,
-            luminance=self.luminance, chroma=self.chroma, with_background=with_background,
+            luminance=self.luminance, chroma=self.chroma, with_background=with_background, layout=layout,
         )
 
     def draw_centres(self, n: int, *, seed: int = 0, sampling: str = "uniform") -> np.ndarray:

@@ -13,6 +13,14 @@ walked directly, twice: once to move its pixels from pyramid weight to weight 1
 and to take the target out of the surround, once for Delta E_L over the target
 with the centre's viewing conditions.
 
+The per-pixel steps (:func:`_background`, :func:`_weight_terms`,
+:func:`_delta_e_terms`, :func:`_viewing`) are written once and laid out on SIMD
+lanes two ways: a lane per centre (:func:`_kernel`; neighbouring centres read
+neighbouring pixels, as in the full map) or a lane per focus column of each
+centre (:func:`_column_kernel`; scattered centres, as in the Monte Carlo draws,
+where a lane per centre would make every gather touch a cache line per lane).
+The four row prefix sums a background row reads are interleaved for the same reason.
+
 :func:`prepare` lays a pair out on the device in one pass over the pixels:
 validity, XYZ, the LLAB inputs and the row prefix sums (Dr.Jit's block prefix
 sums), dividing radiance sums by sample counts on the way for progressive
@@ -34,9 +42,13 @@ import numpy as np
 from . import llab
 from .backend import jit
 from .field import VisualField
+from .validation import check_choice
 
 #: Id of pixels excluded from targets and surrounds (non-finite or negative input).
 INVALID_ID = 0xFFFFFFFF
+
+#: How :func:`dist` lays centres out on SIMD lanes.
+LAYOUTS = ("auto", "centres", "columns")
 
 #: Largest focus (pixels) the median scratch buffer accepts per centre.
 MEDIAN_MAX_FOCUS = 1 << 16
@@ -47,8 +59,6 @@ class DeviceImage:
     """One image on the device: scaled luminance, row prefix sums, LLAB inputs."""
 
     Y: object  # Float (H*W), percent of the white
-    P0: object  # Float64 (H*(W+1)): per-row prefix sums of Y
-    P1: object  # Float64 (H*(W+1)): per-row prefix sums of x*Y
     rel: tuple  # Float x3: X/X_N, Y/Y_N, Z/Z_N
     log_rel: tuple  # Float x3: their logarithms
 
@@ -68,9 +78,11 @@ class DeviceField:
     bt: object
     bb: object
     ids: object  # UInt32 (H*W); INVALID_ID where a pixel is not valid
+    P: object  # Float64 (H*(W+1)*4): per-row prefix sums of Y1, x*Y1, Y2, x*Y2, interleaved
     V0: object | None  # prefix sums of valid (None when every pixel is valid)
     V1: object | None
     max_focus: int
+    focus_width: int  # widest focus (pixels)
 
 
 def to_device(a: np.ndarray):
@@ -143,10 +155,16 @@ def prepare(rgb1, rgb2, *, shape, matrix: np.ndarray, field: VisualField, ids: n
     xs = m.Float64(idx % w)
 
     def device_image(Y, rel):
-        return DeviceImage(Y=m.Float(Y), P0=_row_prefix(Y, h, w), P1=_row_prefix(Y * xs, h, w),
-                           rel=rel, log_rel=tuple(dr.log(r) for r in rel))
+        return DeviceImage(Y=m.Float(Y), rel=rel, log_rel=tuple(dr.log(r) for r in rel))
 
     I1, I2 = device_image(Y1, rel1), device_image(Y2, rel2)
+    # Interleaved, the four sums a background row reads at one column share a cache line.
+    prefixes = [_row_prefix(v, h, w) for v in (Y1, Y1 * xs, Y2, Y2 * xs)]
+    j = dr.arange(m.UInt32, h * (w + 1) * 4)
+    P = m.Float64(0)
+    for k, v in enumerate(prefixes):
+        P += dr.gather(m.Float64, v, j >> 2, (j & 3) == k)
+    del prefixes
     i32 = lambda a: m.Int32(np.ascontiguousarray(a, dtype=np.int32))  # noqa: E731
     ids_d = m.UInt32(0) if ids is None else m.UInt32(np.ascontiguousarray(ids, dtype=np.uint32).ravel())
     ids_d = dr.select(valid_f > 0.5, ids_d, m.UInt32(INVALID_ID))
@@ -157,9 +175,9 @@ def prepare(rgb1, rgb2, *, shape, matrix: np.ndarray, field: VisualField, ids: n
     fy = np.minimum(field.focus_y[0] + field.focus_y[1] + 1, h)
     F = DeviceField(
         w, h, *(i32(a) for a in (*field.focus_x, *field.focus_y, *field.background_x, *field.background_y)),
-        ids=ids_d, V0=V0, V1=V1, max_focus=int(fx.max()) * int(fy.max()),
+        ids=ids_d, P=P, V0=V0, V1=V1, max_focus=int(fx.max()) * int(fy.max()), focus_width=int(fx.max()),
     )
-    dr.eval(I1, I2, F.ids, F.V0, F.V1)
+    dr.eval(I1, I2, F.ids, F.P, F.V0, F.V1)
     # The inputs may share the caller's buffers (to_device): finish reading them now.
     dr.sync_thread()
     return F, I1, I2, invalid
@@ -182,41 +200,47 @@ def _llab_at(rel, log_rel, q, s, slope, z, fcsc, chroma):
     return L_L, A, B, C, llab.colourfulness(C, fcsc, L_L=L_L, chroma=chroma)
 
 
+class _Centres:
+    """Per-centre window geometry (Section IV-A): plain Dr.Jit arrays, one lane per centre."""
+
+    def __init__(self, centres, F: DeviceField):
+        m = jit()
+        Int, F64 = m.Int32, m.Float64
+        W = dr.opaque(Int, F.width)
+        H = dr.opaque(Int, F.height)
+        self.W, self.H = W, H
+        c = Int(centres)
+        self.cy = cy = c // W
+        self.cx = cx = c - cy * W
+        # An invalid centre matches no pixel: its target is empty and dist is NaN.
+        cid = dr.gather(m.UInt32, F.ids, m.UInt32(c))
+        self.cid = dr.select(cid == INVALID_ID, INVALID_ID - 1, cid)
+        self.bl, self.br = dr.gather(Int, F.bl, cx), dr.gather(Int, F.br, cx)
+        self.bt, self.bb = dr.gather(Int, F.bt, cy), dr.gather(Int, F.bb, cy)
+        self.hl, self.hr = F64(self.bl + 1), F64(self.br + 1)
+        self.ht, self.hb = F64(self.bt + 1), F64(self.bb + 1)
+        self.fx0 = dr.maximum(cx - dr.gather(Int, F.fl, cx), 0)
+        self.fx1 = dr.minimum(cx + dr.gather(Int, F.fr, cx), W - 1)
+        self.fy0 = dr.maximum(cy - dr.gather(Int, F.ft, cy), 0)
+        self.fy1 = dr.minimum(cy + dr.gather(Int, F.fb, cy), H - 1)
+
+
 @dr.syntax
-def _kernel(centres, F: DeviceField, I1: DeviceImage, I2: DeviceImage, surround, luminance, chroma,
-            scratch=None, max_focus=0):
+def _background(g: _Centres, F: DeviceField):
+    """Pyramid-weighted sums of Y over the background window, one row at a time (O(1) per row)."""
     m = jit()
-    Int, Float, F64 = m.Int32, m.Float, m.Float64
-    W = dr.opaque(Int, F.width)
-    H = dr.opaque(Int, F.height)
-    c = Int(centres)
-    cy = c // W
-    cx = c - cy * W
-    # An invalid centre matches no pixel: its target is empty and dist is NaN.
-    cid = dr.gather(m.UInt32, F.ids, m.UInt32(c))
-    cid = dr.select(cid == INVALID_ID, INVALID_ID - 1, cid)
-
-    bl = dr.gather(Int, F.bl, cx)
-    br = dr.gather(Int, F.br, cx)
-    bt = dr.gather(Int, F.bt, cy)
-    bb = dr.gather(Int, F.bb, cy)
-    hl, hr = F64(bl + 1), F64(br + 1)
-    ht, hb = F64(bt + 1), F64(bb + 1)
-    x0 = dr.maximum(cx - bl, 0)
-    x1 = dr.minimum(cx + br, W - 1)
-    y1 = dr.minimum(cy + bb, H - 1)
-
-    # Plain arrays, not the dataclasses, enter the loops' state (cheaper to trace).
-    ids = F.ids
-    P1a, P1b, P2a, P2b, V0, V1 = I1.P0, I1.P1, I2.P0, I2.P1, F.V0, F.V1
-    Y1, Y2 = I1.Y, I2.Y
-    rel1, log1, rel2, log2 = I1.rel, I1.log_rel, I2.rel, I2.log_rel
-
-    # Background window, pyramid weights, one row at a time (O(1) per row).
+    Int, F64 = m.Int32, m.Float64
+    W, cx, cy = g.W, g.cx, g.cy
+    hl, hr, ht, hb = g.hl, g.hr, g.ht, g.hb
+    x0 = dr.maximum(cx - g.bl, 0)
+    x1 = dr.minimum(cx + g.br, W - 1)
+    y1 = dr.minimum(cy + g.bb, g.H - 1)
+    # Plain arrays, not the dataclasses, enter the loop's state (cheaper to trace).
+    P, V0, V1 = F.P, F.V0, F.V1
     S1 = F64(0)
     S2 = F64(0)
     Wsum = F64(0)
-    y = dr.maximum(cy - bt, 0)
+    y = dr.maximum(cy - g.bt, 0)
     while y <= y1:
         dy = dr.abs(F64(y - cy))
         hy = dr.select(y < cy, ht, hb)
@@ -228,14 +252,16 @@ def _kernel(centres, F: DeviceField, I1: DeviceImage, I2: DeviceImage, surround,
         cl0, cl1 = 1.0 - F64(cx) / hl, 1.0 / hl
         cr0, cr1 = 1.0 + F64(cx) / hr, -1.0 / hr
 
-        def row_sum(P0, P1):
-            g0 = [dr.gather(F64, P0, base + p) for p in pts]
-            g1 = [dr.gather(F64, P1, base + p) for p in pts]
+        def combine(g0, g1):
             return (a * (g0[3] - g0[1]) + cl0 * (g0[1] - g0[0]) + cl1 * (g1[1] - g1[0])
                     + cr0 * (g0[4] - g0[3]) + cr1 * (g1[4] - g1[3]))
 
-        S1 += row_sum(P1a, P1b)
-        S2 += row_sum(P2a, P2b)
+        def row_sum(k):  # image k's sums in P
+            at = [(base + p) * 4 + 2 * k for p in pts]
+            return combine([dr.gather(F64, P, i) for i in at], [dr.gather(F64, P, i + 1) for i in at])
+
+        S1 += row_sum(0)
+        S2 += row_sum(1)
         if V0 is None:
             # Every pixel valid: the weights' sum in closed form.
             xs = [F64(p) for p in pts]
@@ -243,14 +269,63 @@ def _kernel(centres, F: DeviceField, I1: DeviceImage, I2: DeviceImage, surround,
             Wsum += (a * (xs[3] - xs[1]) + cl0 * nL + cl1 * nL * (xs[0] + xs[1] - 1.0) * 0.5
                      + cr0 * nR + cr1 * nR * (xs[3] + xs[4] - 1.0) * 0.5)
         else:
-            Wsum += row_sum(V0, V1)
+            Wsum += combine([dr.gather(F64, V0, base + p) for p in pts], [dr.gather(F64, V1, base + p) for p in pts])
         y += 1
+    return S1, S2, Wsum
+
+
+def _weight_terms(q, dxf, dyf, cid, ids, Y1, Y2):
+    """Focus pixel q: its extra weight (1 instead of the pyramid) times each Y, and its target terms."""
+    m = jit()
+    qid = dr.gather(m.UInt32, ids, q)
+    y1v = dr.gather(m.Float, Y1, q)
+    y2v = dr.gather(m.Float, Y2, q)
+    extra = dr.select(qid == INVALID_ID, 0.0, dr.minimum(dr.maximum(dxf, dyf), 1.0))
+    tgt = qid == cid
+    return (extra * y1v, extra * y2v, extra,
+            dr.select(tgt, y1v, 0.0), dr.select(tgt, y2v, 0.0), dr.select(tgt, 1.0, 0.0))
+
+
+def _delta_e_terms(q, cid, ids, rel1, log1, rel2, log2, p1, p2, chroma):
+    """Delta E_L (eq. 2) at pixel q under the centre's viewing conditions, and whether q is target."""
+    m = jit()
+    tgt = dr.gather(m.UInt32, ids, q) == cid
+    L1, Aa1, Bb1, C1, CL1 = _llab_at(rel1, log1, q, *p1, chroma)
+    L2, Aa2, Bb2, C2, CL2 = _llab_at(rel2, log2, q, *p2, chroma)
+    return llab.delta_E_L_opponent(L1, Aa1, Bb1, C1, CL1, L2, Aa2, Bb2, C2, CL2), tgt
+
+
+def _viewing(S, focus, surround, luminance, chroma):
+    """Y_b of both images (surround = window less target) and their LLAB viewing conditions."""
+    m = jit()
+    S1, S2, Wsum = S
+    T1, T2, Wt, A1, A2, Wa = (m.Float64(v) for v in focus)
+    window = Wsum + Wa
+    surr = window - Wt
+    has_surr = surr > 1e-9
+    Yb1 = m.Float(dr.select(has_surr, (S1 + A1 - T1) / surr, (S1 + A1) / dr.maximum(window, 1e-30)))
+    Yb2 = m.Float(dr.select(has_surr, (S2 + A2 - T2) / surr, (S2 + A2) / dr.maximum(window, 1e-30)))
+    Yb1 = dr.maximum(Yb1, 0.0)
+    Yb2 = dr.maximum(Yb2, 0.0)
+    return Yb1, Yb2, _params(Yb1, surround, luminance, chroma), _params(Yb2, surround, luminance, chroma)
+
+
+@dr.syntax
+def _kernel(centres, F: DeviceField, I1: DeviceImage, I2: DeviceImage, surround, luminance, chroma,
+            scratch=None, max_focus=0):
+    """One lane per centre, walking its whole focus: neighbouring lanes read neighbouring pixels."""
+    m = jit()
+    Int, Float = m.Int32, m.Float
+    g = _Centres(centres, F)
+    S = _background(g, F)
+    # Plain arrays, not the dataclasses, enter the loops' state (cheaper to trace).
+    W, cx, cy, cid = g.W, g.cx, g.cy, g.cid
+    hl, hr, ht, hb = (Float(v) for v in (g.hl, g.hr, g.ht, g.hb))
+    fx0, fx1, fy0, fy1 = g.fx0, g.fx1, g.fy0, g.fy1
+    ids, Y1, Y2 = F.ids, I1.Y, I2.Y
+    rel1, log1, rel2, log2 = I1.rel, I1.log_rel, I2.rel, I2.log_rel
 
     # Focus: weight 1 instead of the pyramid; the target leaves the surround.
-    fx0 = dr.maximum(cx - dr.gather(Int, F.fl, cx), 0)
-    fx1 = dr.minimum(cx + dr.gather(Int, F.fr, cx), W - 1)
-    fy0 = dr.maximum(cy - dr.gather(Int, F.ft, cy), 0)
-    fy1 = dr.minimum(cy + dr.gather(Int, F.fb, cy), H - 1)
     # Float32 is enough over a focus of at most a few thousand pixels.
     T1 = Float(0)
     T2 = Float(0)
@@ -260,49 +335,31 @@ def _kernel(centres, F: DeviceField, I1: DeviceImage, I2: DeviceImage, surround,
     Wa = Float(0)
     y = Int(fy0)
     while y <= fy1:
-        dyf = dr.abs(Float(y - cy)) / Float(dr.select(y < cy, ht, hb))
+        dyf = dr.abs(Float(y - cy)) / dr.select(y < cy, ht, hb)
         x = Int(fx0)
         while x <= fx1:
-            q = m.UInt32(y * W + x)
-            qid = dr.gather(m.UInt32, ids, q)
-            y1v = dr.gather(Float, Y1, q)
-            y2v = dr.gather(Float, Y2, q)
-            dxf = dr.abs(Float(x - cx)) / Float(dr.select(x < cx, hl, hr))
-            extra = dr.select(qid == INVALID_ID, 0.0, dr.minimum(dr.maximum(dxf, dyf), 1.0))
-            A1 += extra * y1v
-            A2 += extra * y2v
-            Wa += extra
-            tgt = qid == cid
-            T1 += dr.select(tgt, y1v, 0.0)
-            T2 += dr.select(tgt, y2v, 0.0)
-            Wt += dr.select(tgt, 1.0, 0.0)
+            dxf = dr.abs(Float(x - cx)) / dr.select(x < cx, hl, hr)
+            a1, a2, wa, t1, t2, wt = _weight_terms(m.UInt32(y * W + x), dxf, dyf, cid, ids, Y1, Y2)
+            A1 += a1
+            A2 += a2
+            Wa += wa
+            T1 += t1
+            T2 += t2
+            Wt += wt
             x += 1
         y += 1
-
-    T1, T2, Wt, A1, A2, Wa = (F64(v) for v in (T1, T2, Wt, A1, A2, Wa))
-    window = Wsum + Wa
-    surr = window - Wt
-    has_surr = surr > 1e-9
-    Yb1 = Float(dr.select(has_surr, (S1 + A1 - T1) / surr, (S1 + A1) / dr.maximum(window, 1e-30)))
-    Yb2 = Float(dr.select(has_surr, (S2 + A2 - T2) / surr, (S2 + A2) / dr.maximum(window, 1e-30)))
-    Yb1 = dr.maximum(Yb1, 0.0)
-    Yb2 = dr.maximum(Yb2, 0.0)
-    s1, k1, z1, g1 = _params(Yb1, surround, luminance, chroma)
-    s2, k2, z2, g2 = _params(Yb2, surround, luminance, chroma)
+    Yb1, Yb2, p1, p2 = _viewing(S, (T1, T2, Wt, A1, A2, Wa), surround, luminance, chroma)
 
     # Delta E_L over the target, with the centre's viewing conditions.
     acc = Float(0)
     n = Int(0)
-    lane = dr.arange(m.UInt32, dr.width(c))
+    lane = dr.arange(m.UInt32, dr.width(cx))
     y = Int(fy0)
     while y <= fy1:
         x = Int(fx0)
         while x <= fx1:
             q = m.UInt32(y * W + x)
-            tgt = dr.gather(m.UInt32, ids, q) == cid
-            L1, Aa1, Bb1, C1, CL1 = _llab_at(rel1, log1, q, s1, k1, z1, g1, chroma)
-            L2, Aa2, Bb2, C2, CL2 = _llab_at(rel2, log2, q, s2, k2, z2, g2, chroma)
-            dE = llab.delta_E_L_opponent(L1, Aa1, Bb1, C1, CL1, L2, Aa2, Bb2, C2, CL2)
+            dE, tgt = _delta_e_terms(q, cid, ids, rel1, log1, rel2, log2, p1, p2, chroma)
             acc += dr.select(tgt, dE, 0.0)
             if scratch is not None:
                 dr.scatter(scratch, dE, lane * max_focus + m.UInt32(n), tgt)
@@ -314,20 +371,99 @@ def _kernel(centres, F: DeviceField, I1: DeviceImage, I2: DeviceImage, surround,
     return dist, n, Yb1, Yb2
 
 
+@dr.syntax
+def _column_kernel(centres, F: DeviceField, I1: DeviceImage, I2: DeviceImage, surround, luminance, chroma):
+    """One lane per (centre, focus column), for scattered centres (mean pooling).
+
+    A lane per centre would make each gather touch as many cache lines as the
+    packet has lanes; here a packet reads one row of one focus, and block sums
+    over the ``F.focus_width`` columns give each centre its sums.
+    """
+    m = jit()
+    Int, Float = m.Int32, m.Float
+    g = _Centres(centres, F)
+    S = _background(g, F)
+    width = F.focus_width
+    dr.eval(g.cx, g.cy, g.cid, g.fx0, g.fx1, g.fy0, g.fy1, g.hl, g.hr, g.ht, g.hb)
+    lane = dr.arange(m.UInt32, dr.width(g.cx) * width)
+    ci = lane // width
+
+    def at(v):
+        return dr.gather(type(v), v, ci)
+
+    W, cx, cy, cid = g.W, at(g.cx), at(g.cy), at(g.cid)
+    fy0, fy1 = at(g.fy0), at(g.fy1)
+    x = at(g.fx0) + Int(lane - ci * width)
+    active = x <= at(g.fx1)
+    ht, hb = Float(at(g.ht)), Float(at(g.hb))
+    dxf = dr.abs(Float(x - cx)) / Float(dr.select(x < cx, at(g.hl), at(g.hr)))
+    ids, Y1, Y2 = F.ids, I1.Y, I2.Y
+    rel1, log1, rel2, log2 = I1.rel, I1.log_rel, I2.rel, I2.log_rel
+
+    T1 = Float(0)
+    T2 = Float(0)
+    Wt = Float(0)
+    A1 = Float(0)
+    A2 = Float(0)
+    Wa = Float(0)
+    y = Int(fy0)
+    while active & (y <= fy1):
+        dyf = dr.abs(Float(y - cy)) / dr.select(y < cy, ht, hb)
+        a1, a2, wa, t1, t2, wt = _weight_terms(m.UInt32(y * W + x), dxf, dyf, cid, ids, Y1, Y2)
+        A1 += a1
+        A2 += a2
+        Wa += wa
+        T1 += t1
+        T2 += t2
+        Wt += wt
+        y += 1
+    # Explicit evaluations: one launch per stage instead of one per consumer.
+    dr.eval(T1, T2, Wt, A1, A2, Wa, S)
+    focus = tuple(dr.block_sum(v, width) for v in (T1, T2, Wt, A1, A2, Wa))
+    Yb1, Yb2, p1, p2 = _viewing(S, focus, surround, luminance, chroma)
+    dr.eval(Yb1, Yb2, p1, p2)
+    p1 = tuple(at(v) for v in p1)
+    p2 = tuple(at(v) for v in p2)
+
+    acc = Float(0)
+    n = Float(0)
+    y = Int(fy0)
+    while active & (y <= fy1):
+        dE, tgt = _delta_e_terms(m.UInt32(y * W + x), cid, ids, rel1, log1, rel2, log2, p1, p2, chroma)
+        acc += dr.select(tgt, dE, 0.0)
+        n += dr.select(tgt, 1.0, 0.0)
+        y += 1
+    dr.eval(acc, n)
+    acc = dr.block_sum(acc, width)
+    n = dr.block_sum(n, width)
+    dist = dr.select(n > 0, acc / n, dr.nan)
+    return dist, Int(n), Yb1, Yb2
+
+
 def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, *,
          pool: str = "mean", surround: str = "smooth", luminance: float = llab.L_PAPER,
-         chroma: str = "luo1996", with_background: bool = False):
+         chroma: str = "luo1996", with_background: bool = False, layout: str = "auto"):
     """dist(p) for the flat pixel indices ``centres`` (Section V-B step 10).
 
     Returns a float32 array (NaN where the target holds no valid pixel), and with
     ``with_background`` also the two images' ``Y_b`` (percent) at each centre.
+    ``layout``: ``"centres"`` (a lane per centre: best for runs of neighbouring
+    centres, and the one median pooling uses), ``"columns"`` (a lane per focus
+    column of each centre: best for scattered centres), ``"auto"`` (columns for
+    mean pooling when fewer than half the sorted centres follow their neighbour).
     """
+    check_choice(layout, LAYOUTS, "layout")
     m = jit()
     centres = np.asarray(centres)
-    # Sorted centres walk memory in order (neighbouring lanes share cache lines);
-    # random draws evaluated as drawn are about 2-3x slower per centre.
+    # Sorted centres walk memory in order (neighbouring lanes share cache lines).
     order = np.argsort(centres, kind="stable")
-    c = m.UInt32(np.ascontiguousarray(centres[order], dtype=np.uint32))
+    sorted_c = np.ascontiguousarray(centres[order], dtype=np.uint32)
+    c = m.UInt32(sorted_c)
+    if layout == "auto":
+        runs = np.count_nonzero(np.diff(sorted_c.astype(np.int64)) == 1)
+        layout = "columns" if pool == "mean" and 2 * runs < sorted_c.size else "centres"
+    if layout == "columns" and pool != "mean":
+        raise ValueError(f"layout 'columns' pools by mean only, got pool={pool!r}")
     scratch = None
     if pool == "median":
         if F.max_focus > MEDIAN_MAX_FOCUS:
@@ -338,7 +474,10 @@ def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, 
         scratch = dr.full(m.Float, np.inf, dr.width(c) * F.max_focus)
     # Traced on every call (a few ms). Not dr.freeze: with Dr.Jit 1.5 a recording aborted the
     # process when Python's garbage collector freed arrays during it.
-    d, n, yb1, yb2 = _kernel(c, F, I1, I2, surround, luminance, chroma, scratch, F.max_focus)
+    if layout == "columns":
+        d, n, yb1, yb2 = _column_kernel(c, F, I1, I2, surround, luminance, chroma)
+    else:
+        d, n, yb1, yb2 = _kernel(c, F, I1, I2, surround, luminance, chroma, scratch, F.max_focus)
     if scratch is not None:
         dr.eval(n, scratch, yb1, yb2)
         vals = np.sort(scratch.numpy().reshape(-1, F.max_focus), axis=1)

@@ -41,6 +41,9 @@ def test_kernel_matches_plain_loop(opts):
     slow = _reference(a, b, ids, cmp, **kw)
     assert np.nanmean(fast) == pytest.approx(np.nanmean(slow), rel=1e-5)
     np.testing.assert_allclose(fast, slow, rtol=2e-4, atol=1e-4)
+    if opts.get("pool", "mean") == "mean":  # the layout for scattered centres, at every pixel
+        cols = cmp.dist(np.arange(fast.size), layout="columns").reshape(fast.shape)
+        np.testing.assert_allclose(cols, slow, rtol=2e-4, atol=1e-4)
 
 
 def test_kernel_without_ids_and_with_invalid_pixels():
@@ -55,6 +58,24 @@ def test_kernel_without_ids_and_with_invalid_pixels():
     assert np.isnan(fast.map[3, 4]) and np.isnan(fast.map[10, 12])
     assert fast.undefined == 6
     assert fast.mean == pytest.approx(np.nanmean(slow), rel=1e-5)
+    cols = cmp.dist(np.arange(slow.size), layout="columns").reshape(slow.shape)
+    np.testing.assert_allclose(cols, slow, rtol=2e-4, atol=1e-4)
+    assert np.array_equal(np.isnan(cols), np.isnan(fast.map))
+
+
+def test_scattered_centres_agree_in_both_layouts():
+    a, b, ids = segmented_pair(seed=2)
+    cmp = Comparison(a, b, ids=ids, fov_x=25.0, white_luminance=1.0)
+    centres = np.random.default_rng(0).integers(0, a.shape[0] * a.shape[1], 300)
+    d1, y1, y2 = cmp.dist(centres, layout="centres", with_background=True)
+    d2, z1, z2 = cmp.dist(centres, layout="columns", with_background=True)
+    np.testing.assert_allclose(d2, d1, rtol=1e-5)
+    np.testing.assert_allclose(z1, y1, rtol=1e-6)
+    np.testing.assert_allclose(z2, y2, rtol=1e-6)
+    with pytest.raises(ValueError, match="layout 'columns' pools by mean only"):
+        Comparison(a, b, ids=ids, fov_x=25.0, white_luminance=1.0, pool="median").dist(centres, layout="columns")
+    with pytest.raises(ValueError, match="layout"):
+        cmp.dist(centres, layout="rows")
 
 
 def test_identical_images_have_zero_distance():
