@@ -13,13 +13,19 @@ walked directly, twice: once to move its pixels from pyramid weight to weight 1
 and to take the target out of the surround, once for Delta E_L over the target
 with the centre's viewing conditions.
 
-The per-pixel steps (:func:`_background`, :func:`_weight_terms`,
-:func:`_delta_e_terms`, :func:`_viewing`) are written once and laid out on SIMD
-lanes two ways: a lane per centre (:func:`_kernel`; neighbouring centres read
-neighbouring pixels, as in the full map) or a lane per focus column of each
-centre (:func:`_column_kernel`; scattered centres, as in the Monte Carlo draws,
-where a lane per centre would make every gather touch a cache line per lane).
-The four row prefix sums a background row reads are interleaved for the same reason.
+Two launches per call: Y_b at every centre (:func:`_background_at`: Section
+IV-B step 6), then Delta E_L pooled over each target (:func:`_pooled`: steps
+8-10). Where both images' Y_b fall in one constant row of Table I (dark or
+average; dim too with the stepped table), f(X), f(Y), f(Z) and C_L do not depend
+on the centre: a per-pixel table (:func:`_row_table`) leaves two exponentials
+per focus pixel instead of two whole LLABs (paper chroma only).
+
+Each step is written once and laid out on SIMD lanes two ways: a lane per
+centre (neighbouring centres read neighbouring pixels, as in the full map) or a
+lane per focus column of each centre (:class:`_Columns`; scattered centres, as in
+the Monte Carlo draws, where a lane per centre would make every gather touch a
+cache line per lane). The four row prefix sums a background row reads are
+interleaved for the same reason.
 
 :func:`prepare` lays a pair out on the device in one pass over the pixels:
 validity, XYZ, the LLAB inputs and the row prefix sums (Dr.Jit's block prefix
@@ -34,7 +40,7 @@ sections 1-7.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field as dc_field
 
 import drjit as dr
 import numpy as np
@@ -49,6 +55,9 @@ INVALID_ID = 0xFFFFFFFF
 
 #: How :func:`dist` lays centres out on SIMD lanes.
 LAYOUTS = ("auto", "centres", "columns")
+
+#: Floats per pixel in a Table I row's table (:func:`_row_table`): log f(Y1), log f(Y2), dC^2 + dH^2, pad.
+TABLE_STRIDE = 4
 
 #: Largest focus (pixels) the median scratch buffer accepts per centre.
 MEDIAN_MAX_FOCUS = 1 << 16
@@ -83,6 +92,7 @@ class DeviceField:
     V1: object | None
     max_focus: int
     focus_width: int  # widest focus (pixels)
+    tables: dict = dc_field(default_factory=dict)  # (Table I row, luminance) -> _row_table
 
 
 def to_device(a: np.ndarray):
@@ -286,17 +296,25 @@ def _weight_terms(q, dxf, dyf, cid, ids, Y1, Y2):
             dr.select(tgt, y1v, 0.0), dr.select(tgt, y2v, 0.0), dr.select(tgt, 1.0, 0.0))
 
 
-def _delta_e_terms(q, cid, ids, rel1, log1, rel2, log2, p1, p2, chroma):
-    """Delta E_L (eq. 2) at pixel q under the centre's viewing conditions, and whether q is target."""
+def _delta_e_at(q, I1: DeviceImage, I2: DeviceImage, p1, p2, chroma, table):
+    """Delta E_L (eq. 2) at pixel q under the centre's viewing conditions ``p1``, ``p2``.
+
+    With a ``table`` (:func:`_row_table`, both images under one Table I row) only
+    the lightnesses depend on the centre: two exponentials instead of two LLABs.
+    """
     m = jit()
-    tgt = dr.gather(m.UInt32, ids, q) == cid
-    L1, Aa1, Bb1, C1, CL1 = _llab_at(rel1, log1, q, *p1, chroma)
-    L2, Aa2, Bb2, C2, CL2 = _llab_at(rel2, log2, q, *p2, chroma)
-    return llab.delta_E_L_opponent(L1, Aa1, Bb1, C1, CL1, L2, Aa2, Bb2, C2, CL2), tgt
+    if table is not None:
+        base = q * TABLE_STRIDE
+        lf1, lf2, K = (dr.gather(m.Float, table, base + k) for k in range(3))
+        dL = 116.0 * (dr.exp(p2[2] * lf2) - dr.exp(p1[2] * lf1))
+        return dr.sqrt(dL * dL + K)
+    L1, Aa1, Bb1, C1, CL1 = _llab_at(I1.rel, I1.log_rel, q, *p1, chroma)
+    L2, Aa2, Bb2, C2, CL2 = _llab_at(I2.rel, I2.log_rel, q, *p2, chroma)
+    return llab.delta_E_L_opponent(L1, Aa1, Bb1, C1, CL1, L2, Aa2, Bb2, C2, CL2)
 
 
-def _viewing(S, focus, surround, luminance, chroma):
-    """Y_b of both images (surround = window less target) and their LLAB viewing conditions."""
+def _background_luminance(S, focus):
+    """Y_b of both images (Section IV-B step 6): the window's weighted Y less the target's, per weight."""
     m = jit()
     S1, S2, Wsum = S
     T1, T2, Wt, A1, A2, Wa = (m.Float64(v) for v in focus)
@@ -305,27 +323,41 @@ def _viewing(S, focus, surround, luminance, chroma):
     has_surr = surr > 1e-9
     Yb1 = m.Float(dr.select(has_surr, (S1 + A1 - T1) / surr, (S1 + A1) / dr.maximum(window, 1e-30)))
     Yb2 = m.Float(dr.select(has_surr, (S2 + A2 - T2) / surr, (S2 + A2) / dr.maximum(window, 1e-30)))
-    Yb1 = dr.maximum(Yb1, 0.0)
-    Yb2 = dr.maximum(Yb2, 0.0)
-    return Yb1, Yb2, _params(Yb1, surround, luminance, chroma), _params(Yb2, surround, luminance, chroma)
+    return dr.maximum(Yb1, 0.0), dr.maximum(Yb2, 0.0)
+
+
+class _Columns:
+    """A lane per (centre, focus column) of :class:`_Centres` ``g``: ``width`` lanes per centre."""
+
+    def __init__(self, g: _Centres, width: int):
+        m = jit()
+        Int, Float = m.Int32, m.Float
+        dr.eval(g.cx, g.cy, g.cid, g.fx0, g.fx1, g.fy0, g.fy1, g.hl, g.hr, g.ht, g.hb)
+        lane = dr.arange(m.UInt32, dr.width(g.cx) * width)
+        self.ci = ci = lane // width
+        at = self.at
+        self.W, self.cx, self.cy, self.cid = g.W, at(g.cx), at(g.cy), at(g.cid)
+        self.fy0, self.fy1 = at(g.fy0), at(g.fy1)
+        self.x = at(g.fx0) + Int(lane - ci * width)
+        self.active = self.x <= at(g.fx1)
+        self.ht, self.hb = Float(at(g.ht)), Float(at(g.hb))
+        self.dxf = dr.abs(Float(self.x - self.cx)) / Float(dr.select(self.x < self.cx, at(g.hl), at(g.hr)))
+
+    def at(self, v):
+        """Per-centre ``v`` on this centre's column lanes."""
+        return dr.gather(type(v), v, self.ci)
 
 
 @dr.syntax
-def _kernel(centres, F: DeviceField, I1: DeviceImage, I2: DeviceImage, surround, luminance, chroma,
-            scratch=None, max_focus=0):
-    """One lane per centre, walking its whole focus: neighbouring lanes read neighbouring pixels."""
+def _focus_sums(g: _Centres, F: DeviceField, I1: DeviceImage, I2: DeviceImage):
+    """Focus (a lane per centre): weight 1 instead of the pyramid; the target leaves the surround."""
     m = jit()
     Int, Float = m.Int32, m.Float
-    g = _Centres(centres, F)
-    S = _background(g, F)
     # Plain arrays, not the dataclasses, enter the loops' state (cheaper to trace).
     W, cx, cy, cid = g.W, g.cx, g.cy, g.cid
     hl, hr, ht, hb = (Float(v) for v in (g.hl, g.hr, g.ht, g.hb))
     fx0, fx1, fy0, fy1 = g.fx0, g.fx1, g.fy0, g.fy1
     ids, Y1, Y2 = F.ids, I1.Y, I2.Y
-    rel1, log1, rel2, log2 = I1.rel, I1.log_rel, I2.rel, I2.log_rel
-
-    # Focus: weight 1 instead of the pyramid; the target leaves the surround.
     # Float32 is enough over a focus of at most a few thousand pixels.
     T1 = Float(0)
     T2 = Float(0)
@@ -348,65 +380,24 @@ def _kernel(centres, F: DeviceField, I1: DeviceImage, I2: DeviceImage, surround,
             Wt += wt
             x += 1
         y += 1
-    Yb1, Yb2, p1, p2 = _viewing(S, (T1, T2, Wt, A1, A2, Wa), surround, luminance, chroma)
-
-    # Delta E_L over the target, with the centre's viewing conditions.
-    acc = Float(0)
-    n = Int(0)
-    lane = dr.arange(m.UInt32, dr.width(cx))
-    y = Int(fy0)
-    while y <= fy1:
-        x = Int(fx0)
-        while x <= fx1:
-            q = m.UInt32(y * W + x)
-            dE, tgt = _delta_e_terms(q, cid, ids, rel1, log1, rel2, log2, p1, p2, chroma)
-            acc += dr.select(tgt, dE, 0.0)
-            if scratch is not None:
-                dr.scatter(scratch, dE, lane * max_focus + m.UInt32(n), tgt)
-            n += dr.select(tgt, 1, 0)
-            x += 1
-        y += 1
-
-    dist = dr.select(n > 0, acc / Float(n), dr.nan)
-    return dist, n, Yb1, Yb2
+    return T1, T2, Wt, A1, A2, Wa
 
 
 @dr.syntax
-def _column_kernel(centres, F: DeviceField, I1: DeviceImage, I2: DeviceImage, surround, luminance, chroma):
-    """One lane per (centre, focus column), for scattered centres (mean pooling).
-
-    A lane per centre would make each gather touch as many cache lines as the
-    packet has lanes; here a packet reads one row of one focus, and block sums
-    over the ``F.focus_width`` columns give each centre its sums.
-    """
+def _focus_sums_columns(k: _Columns, F: DeviceField, I1: DeviceImage, I2: DeviceImage):
+    """:func:`_focus_sums` with a lane per focus column, summed per centre."""
     m = jit()
     Int, Float = m.Int32, m.Float
-    g = _Centres(centres, F)
-    S = _background(g, F)
-    width = F.focus_width
-    dr.eval(g.cx, g.cy, g.cid, g.fx0, g.fx1, g.fy0, g.fy1, g.hl, g.hr, g.ht, g.hb)
-    lane = dr.arange(m.UInt32, dr.width(g.cx) * width)
-    ci = lane // width
-
-    def at(v):
-        return dr.gather(type(v), v, ci)
-
-    W, cx, cy, cid = g.W, at(g.cx), at(g.cy), at(g.cid)
-    fy0, fy1 = at(g.fy0), at(g.fy1)
-    x = at(g.fx0) + Int(lane - ci * width)
-    active = x <= at(g.fx1)
-    ht, hb = Float(at(g.ht)), Float(at(g.hb))
-    dxf = dr.abs(Float(x - cx)) / Float(dr.select(x < cx, at(g.hl), at(g.hr)))
+    W, x, cy, cid, fy1, active = k.W, k.x, k.cy, k.cid, k.fy1, k.active
+    ht, hb, dxf = k.ht, k.hb, k.dxf
     ids, Y1, Y2 = F.ids, I1.Y, I2.Y
-    rel1, log1, rel2, log2 = I1.rel, I1.log_rel, I2.rel, I2.log_rel
-
     T1 = Float(0)
     T2 = Float(0)
     Wt = Float(0)
     A1 = Float(0)
     A2 = Float(0)
     Wa = Float(0)
-    y = Int(fy0)
+    y = Int(k.fy0)
     while active & (y <= fy1):
         dyf = dr.abs(Float(y - cy)) / dr.select(y < cy, ht, hb)
         a1, a2, wa, t1, t2, wt = _weight_terms(m.UInt32(y * W + x), dxf, dyf, cid, ids, Y1, Y2)
@@ -417,27 +408,114 @@ def _column_kernel(centres, F: DeviceField, I1: DeviceImage, I2: DeviceImage, su
         T2 += t2
         Wt += wt
         y += 1
-    # Explicit evaluations: one launch per stage instead of one per consumer.
-    dr.eval(T1, T2, Wt, A1, A2, Wa, S)
-    focus = tuple(dr.block_sum(v, width) for v in (T1, T2, Wt, A1, A2, Wa))
-    Yb1, Yb2, p1, p2 = _viewing(S, focus, surround, luminance, chroma)
-    dr.eval(Yb1, Yb2, p1, p2)
-    p1 = tuple(at(v) for v in p1)
-    p2 = tuple(at(v) for v in p2)
+    return T1, T2, Wt, A1, A2, Wa
 
+
+@dr.syntax
+def _pool(g: _Centres, p1, p2, I1: DeviceImage, I2: DeviceImage, F: DeviceField, chroma, table,
+          scratch=None, max_focus=0):
+    """Delta E_L summed over each centre's target (a lane per centre); ``scratch`` keeps each value."""
+    m = jit()
+    Int, Float = m.Int32, m.Float
+    W, cid, ids = g.W, g.cid, F.ids
+    fx0, fx1, fy0, fy1 = g.fx0, g.fx1, g.fy0, g.fy1
+    acc = Float(0)
+    n = Int(0)
+    lane = dr.arange(m.UInt32, dr.width(cid))
+    y = Int(fy0)
+    while y <= fy1:
+        x = Int(fx0)
+        while x <= fx1:
+            q = m.UInt32(y * W + x)
+            tgt = dr.gather(m.UInt32, ids, q) == cid
+            dE = _delta_e_at(q, I1, I2, p1, p2, chroma, table)
+            acc += dr.select(tgt, dE, 0.0)
+            if scratch is not None:
+                dr.scatter(scratch, dE, lane * max_focus + m.UInt32(n), tgt)
+            n += dr.select(tgt, 1, 0)
+            x += 1
+        y += 1
+    return acc, n
+
+
+@dr.syntax
+def _pool_columns(k: _Columns, p1, p2, I1: DeviceImage, I2: DeviceImage, F: DeviceField, chroma, table):
+    """:func:`_pool` with a lane per focus column (sums per column; the caller adds them up)."""
+    m = jit()
+    Int, Float = m.Int32, m.Float
+    W, x, cid, fy1, active, ids = k.W, k.x, k.cid, k.fy1, k.active, F.ids
+    p1 = tuple(k.at(v) for v in p1)
+    p2 = tuple(k.at(v) for v in p2)
     acc = Float(0)
     n = Float(0)
-    y = Int(fy0)
+    y = Int(k.fy0)
     while active & (y <= fy1):
-        dE, tgt = _delta_e_terms(m.UInt32(y * W + x), cid, ids, rel1, log1, rel2, log2, p1, p2, chroma)
+        q = m.UInt32(y * W + x)
+        tgt = dr.gather(m.UInt32, ids, q) == cid
+        dE = _delta_e_at(q, I1, I2, p1, p2, chroma, table)
         acc += dr.select(tgt, dE, 0.0)
         n += dr.select(tgt, 1.0, 0.0)
         y += 1
-    dr.eval(acc, n)
-    acc = dr.block_sum(acc, width)
-    n = dr.block_sum(n, width)
-    dist = dr.select(n > 0, acc / n, dr.nan)
-    return dist, Int(n), Yb1, Yb2
+    return acc, n
+
+
+def _background_at(c, F: DeviceField, I1: DeviceImage, I2: DeviceImage, layout: str):
+    """Section IV-B step 6: both images' Y_b at the centres ``c`` (evaluated)."""
+    g = _Centres(c, F)
+    S = _background(g, F)
+    if layout == "columns":
+        focus = _focus_sums_columns(_Columns(g, F.focus_width), F, I1, I2)
+        # One launch per stage, not one per consumer.
+        dr.eval(focus, S)
+        focus = tuple(dr.block_sum(v, F.focus_width) for v in focus)
+    else:
+        focus = _focus_sums(g, F, I1, I2)
+    Yb1, Yb2 = _background_luminance(S, focus)
+    dr.eval(Yb1, Yb2)
+    return Yb1, Yb2
+
+
+def _pooled(c, Yb1, Yb2, F: DeviceField, I1: DeviceImage, I2: DeviceImage, *, layout, surround, luminance,
+            chroma, table=None, scratch=None):
+    """Section V-B steps 8-10 at the centres ``c`` seen on ``Yb1``, ``Yb2``: target sum and count."""
+    m = jit()
+    g = _Centres(c, F)
+    p1, p2 = _params(Yb1, surround, luminance, chroma), _params(Yb2, surround, luminance, chroma)
+    if layout == "columns":
+        k = _Columns(g, F.focus_width)
+        dr.eval(p1, p2)
+        acc, n = _pool_columns(k, p1, p2, I1, I2, F, chroma, table)
+        dr.eval(acc, n)
+        return dr.block_sum(acc, F.focus_width), m.Int32(dr.block_sum(n, F.focus_width))
+    return _pool(g, p1, p2, I1, I2, F, chroma, table, scratch, F.max_focus)
+
+
+def _row_table(F: DeviceField, I1: DeviceImage, I2: DeviceImage, row: int, luminance: float):
+    """Per pixel, both images under Table I row ``row``: log f(Y) of each and dC_L^2 + dH_L^2 (cached).
+
+    Under one row F_S and F_C are fixed, so f(X), f(Y), f(Z), A, B and C_L do not
+    depend on the centre; only L_L = 116 f(Y)^z - 16 does, through z.
+    """
+    key = (row, float(luminance))
+    if key in F.tables:
+        return F.tables[key]
+    m = jit()
+    F_S, _, F_C = llab.TABLE_I[row]
+    s, slope = (float(v) for v in llab.f_coefficients(F_S))  # Python floats keep the arrays float32
+    fcsc = float(F_C * llab.S_C(luminance))
+    q = dr.arange(m.UInt32, F.width * F.height)
+    z = m.Float(1.0)  # any z: L_L is not kept
+    (_, A1, B1, C1, CL1), (_, A2, B2, C2, CL2) = (
+        _llab_at(I.rel, I.log_rel, q, s, slope, z, fcsc, "luo1996") for I in (I1, I2))
+    lf = [dr.log(llab.f_from(dr.gather(m.Float, I.rel[1], q), dr.gather(m.Float, I.log_rel[1], q), s, slope))
+          for I in (I1, I2)]
+    K = llab.chroma_hue_difference2(A1, B1, C1, CL1, A2, B2, C2, CL2)
+    table = dr.zeros(m.Float, F.width * F.height * TABLE_STRIDE)
+    for k, v in enumerate((lf[0], lf[1], K)):
+        dr.scatter(table, m.Float(v), q * TABLE_STRIDE + k)
+    dr.eval(table)
+    F.tables[key] = table
+    return table
 
 
 def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, *,
@@ -451,6 +529,11 @@ def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, 
     centres, and the one median pooling uses), ``"columns"`` (a lane per focus
     column of each centre: best for scattered centres), ``"auto"`` (columns for
     mean pooling when fewer than half the sorted centres follow their neighbour).
+
+    Two launches: Y_b at every centre, then Delta E_L over the targets. For the
+    paper's chroma, centres where both images' Y_b fall in one constant row of
+    Table I (:func:`monitor.llab.constant_row`) take a per-pixel table of the
+    parts that do not depend on the centre; the others the whole LLAB.
     """
     check_choice(layout, LAYOUTS, "layout")
     m = jit()
@@ -458,13 +541,17 @@ def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, 
     # Sorted centres walk memory in order (neighbouring lanes share cache lines).
     order = np.argsort(centres, kind="stable")
     sorted_c = np.ascontiguousarray(centres[order], dtype=np.uint32)
-    c = m.UInt32(sorted_c)
     if layout == "auto":
         runs = np.count_nonzero(np.diff(sorted_c.astype(np.int64)) == 1)
         layout = "columns" if pool == "mean" and 2 * runs < sorted_c.size else "centres"
     if layout == "columns" and pool != "mean":
         raise ValueError(f"layout 'columns' pools by mean only, got pool={pool!r}")
-    scratch = None
+    c = m.UInt32(sorted_c)
+    # Traced on every call (a few ms). Not dr.freeze: with Dr.Jit 1.5 a recording aborted the
+    # process when Python's garbage collector freed arrays during it.
+    Yb1, Yb2 = _background_at(c, F, I1, I2, layout)
+    yb1, yb2 = Yb1.numpy(), Yb2.numpy()
+    opts = dict(layout=layout, surround=surround, luminance=luminance, chroma=chroma)
     if pool == "median":
         if F.max_focus > MEDIAN_MAX_FOCUS:
             raise ValueError(
@@ -472,14 +559,8 @@ def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, 
                 f"exceeds {MEDIAN_MAX_FOCUS}: use pool='mean' or a smaller image"
             )
         scratch = dr.full(m.Float, np.inf, dr.width(c) * F.max_focus)
-    # Traced on every call (a few ms). Not dr.freeze: with Dr.Jit 1.5 a recording aborted the
-    # process when Python's garbage collector freed arrays during it.
-    if layout == "columns":
-        d, n, yb1, yb2 = _column_kernel(c, F, I1, I2, surround, luminance, chroma)
-    else:
-        d, n, yb1, yb2 = _kernel(c, F, I1, I2, surround, luminance, chroma, scratch, F.max_focus)
-    if scratch is not None:
-        dr.eval(n, scratch, yb1, yb2)
+        _, n = _pooled(c, Yb1, Yb2, F, I1, I2, scratch=scratch, **opts)
+        dr.eval(n, scratch)
         vals = np.sort(scratch.numpy().reshape(-1, F.max_focus), axis=1)
         cnt = n.numpy()
         rows = np.arange(len(cnt))
@@ -487,10 +568,22 @@ def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, 
         hi = vals[rows, np.maximum(cnt // 2, 0)]
         out = np.where(cnt > 0, 0.5 * (lo + hi), np.nan).astype(np.float32)
     else:
-        dr.eval(d, yb1, yb2)
-        out = d.numpy()
+        acc = np.empty(sorted_c.size, dtype=np.float32)
+        cnt = np.empty(sorted_c.size, dtype=np.float32)
+        row1 = llab.constant_row(yb1, surround=surround)
+        row = np.where((row1 == llab.constant_row(yb2, surround=surround)) & (chroma == "luo1996"), row1, -1)
+        for r in np.unique(row):
+            sel = np.flatnonzero(row == r)
+            whole = sel.size == sorted_c.size
+            pick = (lambda a: a) if whole else (lambda a: type(a)(a.numpy()[sel]))
+            table = None if r < 0 else _row_table(F, I1, I2, int(r), luminance)
+            a, n = _pooled(pick(c), pick(Yb1), pick(Yb2), F, I1, I2, table=table, **opts)
+            dr.eval(a, n)
+            acc[sel], cnt[sel] = a.numpy(), n.numpy()
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out = np.where(cnt > 0, acc / cnt, np.nan).astype(np.float32)
     unsort = np.empty_like(order)
     unsort[order] = np.arange(order.size)
     if with_background:
-        return out[unsort], yb1.numpy()[unsort], yb2.numpy()[unsort]
+        return out[unsort], yb1[unsort], yb2[unsort]
     return out[unsort]

@@ -38,6 +38,8 @@ XYZ_N = (95.05, 100.0, 108.88)
 L_PAPER = 6.83e5
 EPSILON = 0.008856
 SURROUNDS = ("smooth", "table")
+#: Table I rows (F_S, F_L, F_C): dark (Yb < 1), dim (1 <= Yb < 20), average (Yb >= 20).
+TABLE_I = ((4.2, 1.0, 0.95), (3.5, 1.0, 1.15), (3.0, 1.0, 1.0))
 CHROMAS = ("luo1996", "fairchild2013")
 
 _NP = SimpleNamespace(
@@ -79,15 +81,28 @@ def surround_factors(Y_b, *, surround: str = "smooth"):
     """
     check_choice(surround, SURROUNDS, "surround")
     xp = _ops(Y_b)
+    (dk_S, _, dk_C), (dm_S, _, dm_C), (av_S, _, av_C) = TABLE_I
     dark = Y_b < 1.0
     average = Y_b >= 20.0
-    F_C = xp.select(dark, 0.95, xp.select(average, 1.0, 1.15))
+    F_C = xp.select(dark, dk_C, xp.select(average, av_C, dm_C))
     if surround == "table":
-        F_S = xp.select(dark, 4.2, xp.select(average, 3.0, 3.5))
+        F_S = xp.select(dark, dk_S, xp.select(average, av_S, dm_S))
     else:
-        F_S = 4.2 + (xp.minimum(xp.maximum(Y_b, 1.0), 20.0) - 1.0) * ((3.0 - 4.2) / 19.0)
+        F_S = dk_S + (xp.minimum(xp.maximum(Y_b, 1.0), 20.0) - 1.0) * ((av_S - dk_S) / 19.0)
     F_L = 1.0 + 0.0 * Y_b
     return F_S, F_L, F_C
+
+
+def constant_row(Y_b, *, surround: str = "smooth") -> np.ndarray:
+    """The Table I row whose F_S and F_C hold at each ``Y_b`` (numpy): 0 dark, 1 dim, 2 average.
+
+    -1 where ``surround="smooth"`` makes F_S vary with Y_b (1 <= Yb < 20). Where a
+    row holds, f(X), f(Y), f(Z) and C_L do not depend on Y_b; only z does.
+    """
+    check_choice(surround, SURROUNDS, "surround")
+    Y_b = np.asarray(Y_b)
+    row = np.where(Y_b < 1.0, 0, np.where(Y_b >= 20.0, 2, 1))
+    return row if surround == "table" else np.where(row == 1, -1, row)
 
 
 def f_coefficients(F_S):
@@ -174,19 +189,28 @@ def delta_E_L(llab1: LLAB, llab2: LLAB) -> np.ndarray:
 
 
 def delta_E_L_opponent(L1, A1, B1, C1, CL1, L2, A2, B2, C2, CL2):
-    """Equation (2) without hue angles (for kernels).
+    """Equation (2) without hue angles (for kernels): ``sqrt(dL^2 + dC^2 + dH^2)``.
+
+    ``dC^2 + dH^2`` as :func:`chroma_hue_difference2`.
+    """
+    xp = _ops(L1)
+    dL = L2 - L1
+    return xp.sqrt(dL * dL + chroma_hue_difference2(A1, B1, C1, CL1, A2, B2, C2, CL2))
+
+
+def chroma_hue_difference2(A1, B1, C1, CL1, A2, B2, C2, CL2):
+    """``dC_L^2 + dH_L^2`` of equation (2), without hue angles.
 
     ``dH^2 = 4 C_L1 C_L2 sin^2(dh/2) = C_L1 C_L2 |u1 - u2|^2`` with ``u = (A, B) / C``
     the unit hue vectors (the chord of the hue circle: no atan2, and no
     cancellation in ``1 - cos dh`` for nearly equal hues). Where a chroma C is 0
     its hue is undefined and ``C_L`` is 0 up to the clamp, so ``dH`` is 0.
     """
-    xp = _ops(L1)
+    xp = _ops(C1)
     i1 = xp.select(C1 > 0.0, 1.0 / xp.maximum(C1, 1e-30), 0.0)
     i2 = xp.select(C2 > 0.0, 1.0 / xp.maximum(C2, 1e-30), 0.0)
     du = A1 * i1 - A2 * i2
     dv = B1 * i1 - B2 * i2
     chord2 = xp.select((C1 > 0.0) & (C2 > 0.0), du * du + dv * dv, 0.0)
-    dL = L2 - L1
     dC = CL2 - CL1
-    return xp.sqrt(dL * dL + dC * dC + xp.maximum(CL1 * CL2 * chord2, 0.0))
+    return dC * dC + xp.maximum(CL1 * CL2 * chord2, 0.0)

@@ -46,6 +46,41 @@ def test_kernel_matches_plain_loop(opts):
         np.testing.assert_allclose(cols, slow, rtol=2e-4, atol=1e-4)
 
 
+def _darken_left(a, b):
+    a, b = a.copy(), b.copy()
+    a[:, :16] *= 0.01
+    b[:, :16] *= 0.01
+    return a, b
+
+
+@pytest.mark.parametrize(
+    "scale,transform,surround,rows",
+    [
+        (0.005, None, "smooth", {0}),  # dark: Yb < 1 everywhere
+        (0.9, None, "smooth", {2}),  # average: Yb >= 20
+        (0.3, None, "table", {1}),  # dim, a constant row only in the table
+        (0.3, _darken_left, "smooth", {-1, 0}),  # centres of both kinds in one call
+    ],
+)
+def test_constant_surround_rows_match_plain_loop(scale, transform, surround, rows):
+    from monitor import llab
+
+    a, b, ids = segmented_pair(scale=scale, noise=0.2 * scale)
+    if transform is not None:
+        a, b = transform(a, b)
+    cmp = Comparison(a, b, ids=ids, fov_x=20.0, white_luminance=1.0, surround=surround)
+    everywhere = np.arange(a.shape[0] * a.shape[1])
+    _, yb1, yb2 = cmp.dist(everywhere, with_background=True)
+    r1, r2 = llab.constant_row(yb1, surround=surround), llab.constant_row(yb2, surround=surround)
+    assert set(np.unique(np.where(r1 == r2, r1, -1))) == rows  # the paths this case is meant to take
+    slow = _reference(a, b, ids, cmp, surround=surround)
+    for layout in ("centres", "columns"):
+        fast = cmp.dist(everywhere, layout=layout).reshape(slow.shape)
+        assert np.nanmean(fast) == pytest.approx(np.nanmean(slow), rel=1e-5)
+        np.testing.assert_allclose(fast, slow, rtol=2e-4, atol=1e-4)
+    assert len(cmp._F.tables) == len(rows - {-1})  # one cached table per constant row met
+
+
 def test_kernel_without_ids_and_with_invalid_pixels():
     a, b, ids = segmented_pair(seed=5)
     a[3, 4] = np.nan
