@@ -296,9 +296,10 @@ def _weight_terms(q, dxf, dyf, cid, ids, Y1, Y2):
             dr.select(tgt, y1v, 0.0), dr.select(tgt, y2v, 0.0), dr.select(tgt, 1.0, 0.0))
 
 
-def _delta_e_at(q, I1: DeviceImage, I2: DeviceImage, p1, p2, chroma, table):
+def _delta_e_at(q, im1, im2, p1, p2, chroma, table):
     """Delta E_L (eq. 2) at pixel q under the centre's viewing conditions ``p1``, ``p2``.
 
+    ``im1``, ``im2``: each image's ``(rel, log_rel)``.
     With a ``table`` (:func:`_row_table`, both images under one Table I row) only
     the lightnesses depend on the centre: two exponentials instead of two LLABs.
     """
@@ -308,8 +309,8 @@ def _delta_e_at(q, I1: DeviceImage, I2: DeviceImage, p1, p2, chroma, table):
         lf1, lf2, K = (dr.gather(m.Float, table, base + k) for k in range(3))
         dL = 116.0 * (dr.exp(p2[2] * lf2) - dr.exp(p1[2] * lf1))
         return dr.sqrt(dL * dL + K)
-    L1, Aa1, Bb1, C1, CL1 = _llab_at(I1.rel, I1.log_rel, q, *p1, chroma)
-    L2, Aa2, Bb2, C2, CL2 = _llab_at(I2.rel, I2.log_rel, q, *p2, chroma)
+    L1, Aa1, Bb1, C1, CL1 = _llab_at(*im1, q, *p1, chroma)
+    L2, Aa2, Bb2, C2, CL2 = _llab_at(*im2, q, *p2, chroma)
     return llab.delta_E_L_opponent(L1, Aa1, Bb1, C1, CL1, L2, Aa2, Bb2, C2, CL2)
 
 
@@ -419,6 +420,7 @@ def _pool(g: _Centres, p1, p2, I1: DeviceImage, I2: DeviceImage, F: DeviceField,
     Int, Float = m.Int32, m.Float
     W, cid, ids = g.W, g.cid, F.ids
     fx0, fx1, fy0, fy1 = g.fx0, g.fx1, g.fy0, g.fy1
+    im1, im2 = (I1.rel, I1.log_rel), (I2.rel, I2.log_rel)
     acc = Float(0)
     n = Int(0)
     lane = dr.arange(m.UInt32, dr.width(cid))
@@ -428,7 +430,7 @@ def _pool(g: _Centres, p1, p2, I1: DeviceImage, I2: DeviceImage, F: DeviceField,
         while x <= fx1:
             q = m.UInt32(y * W + x)
             tgt = dr.gather(m.UInt32, ids, q) == cid
-            dE = _delta_e_at(q, I1, I2, p1, p2, chroma, table)
+            dE = _delta_e_at(q, im1, im2, p1, p2, chroma, table)
             acc += dr.select(tgt, dE, 0.0)
             if scratch is not None:
                 dr.scatter(scratch, dE, lane * max_focus + m.UInt32(n), tgt)
@@ -446,13 +448,14 @@ def _pool_columns(k: _Columns, p1, p2, I1: DeviceImage, I2: DeviceImage, F: Devi
     W, x, cid, fy1, active, ids = k.W, k.x, k.cid, k.fy1, k.active, F.ids
     p1 = tuple(k.at(v) for v in p1)
     p2 = tuple(k.at(v) for v in p2)
+    im1, im2 = (I1.rel, I1.log_rel), (I2.rel, I2.log_rel)
     acc = Float(0)
     n = Float(0)
     y = Int(k.fy0)
     while active & (y <= fy1):
         q = m.UInt32(y * W + x)
         tgt = dr.gather(m.UInt32, ids, q) == cid
-        dE = _delta_e_at(q, I1, I2, p1, p2, chroma, table)
+        dE = _delta_e_at(q, im1, im2, p1, p2, chroma, table)
         acc += dr.select(tgt, dE, 0.0)
         n += dr.select(tgt, 1.0, 0.0)
         y += 1
