@@ -575,6 +575,12 @@ def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, 
         cnt = np.empty(sorted_c.size, dtype=np.float32)
         row1 = llab.constant_row(yb1, surround=surround)
         row = np.where((row1 == llab.constant_row(yb2, surround=surround)) & (chroma == "luo1996"), row1, -1)
+        for r in np.unique(row[row >= 0]):
+            # A table costs about one full LLAB pass over the image and saves about 4/5 of
+            # each focus pixel's: not worth it for a few centres (a monitor's first batch).
+            n_r = np.count_nonzero(row == r)
+            if (int(r), float(luminance)) not in F.tables and 4 * n_r * F.max_focus < 5 * F.width * F.height:
+                row[row == r] = -1
         for r in np.unique(row):
             sel = np.flatnonzero(row == r)
             whole = sel.size == sorted_c.size
