@@ -521,6 +521,18 @@ def _row_table(F: DeviceField, I1: DeviceImage, I2: DeviceImage, row: int, lumin
     return table
 
 
+def _pooled_values(acc, cnt, scratch, max_focus: int) -> np.ndarray:
+    """dist per centre from the target sums and counts, or (median) from each target's values."""
+    if scratch is None:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(cnt > 0, acc / cnt, np.nan).astype(np.float32)
+    vals = np.sort(scratch.reshape(-1, max_focus), axis=1)
+    rows = np.arange(len(cnt))
+    lo = vals[rows, np.maximum((cnt - 1) // 2, 0)]
+    hi = vals[rows, np.maximum(cnt // 2, 0)]
+    return np.where(cnt > 0, 0.5 * (lo + hi), np.nan).astype(np.float32)
+
+
 def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, *,
          pool: str = "mean", surround: str = "smooth", luminance: float = llab.L_PAPER,
          chroma: str = "luo1996", with_background: bool = False, layout: str = "auto"):
@@ -536,7 +548,8 @@ def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, 
     Two launches: Y_b at every centre, then Delta E_L over the targets. For the
     paper's chroma, centres where both images' Y_b fall in one constant row of
     Table I (:func:`monitor.llab.constant_row`) take a per-pixel table of the
-    parts that do not depend on the centre; the others the whole LLAB.
+    parts that do not depend on the centre; the others the whole LLAB. Either
+    pooling takes either path.
     """
     check_choice(layout, LAYOUTS, "layout")
     m = jit()
@@ -555,42 +568,29 @@ def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, 
     Yb1, Yb2 = _background_at(c, F, I1, I2, layout)
     yb1, yb2 = Yb1.numpy(), Yb2.numpy()
     opts = dict(layout=layout, surround=surround, luminance=luminance, chroma=chroma)
-    if pool == "median":
-        if F.max_focus > MEDIAN_MAX_FOCUS:
-            raise ValueError(
-                f"median pooling holds the whole focus per centre; focus of {F.max_focus} pixels "
-                f"exceeds {MEDIAN_MAX_FOCUS}: use pool='mean' or a smaller image"
-            )
-        scratch = dr.full(m.Float, np.inf, dr.width(c) * F.max_focus)
-        _, n = _pooled(c, Yb1, Yb2, F, I1, I2, scratch=scratch, **opts)
-        dr.eval(n, scratch)
-        vals = np.sort(scratch.numpy().reshape(-1, F.max_focus), axis=1)
-        cnt = n.numpy()
-        rows = np.arange(len(cnt))
-        lo = vals[rows, np.maximum((cnt - 1) // 2, 0)]
-        hi = vals[rows, np.maximum(cnt // 2, 0)]
-        out = np.where(cnt > 0, 0.5 * (lo + hi), np.nan).astype(np.float32)
-    else:
-        acc = np.empty(sorted_c.size, dtype=np.float32)
-        cnt = np.empty(sorted_c.size, dtype=np.float32)
-        row1 = llab.constant_row(yb1, surround=surround)
-        row = np.where((row1 == llab.constant_row(yb2, surround=surround)) & (chroma == "luo1996"), row1, -1)
-        for r in np.unique(row[row >= 0]):
-            # A table costs about one full LLAB pass over the image and saves about 4/5 of
-            # each focus pixel's: not worth it for a few centres (a monitor's first batch).
-            n_r = np.count_nonzero(row == r)
-            if (int(r), float(luminance)) not in F.tables and 4 * n_r * F.max_focus < 5 * F.width * F.height:
-                row[row == r] = -1
-        for r in np.unique(row):
-            sel = np.flatnonzero(row == r)
-            whole = sel.size == sorted_c.size
-            pick = (lambda a: a) if whole else (lambda a: type(a)(a.numpy()[sel]))
-            table = None if r < 0 else _row_table(F, I1, I2, int(r), luminance)
-            a, n = _pooled(pick(c), pick(Yb1), pick(Yb2), F, I1, I2, table=table, **opts)
-            dr.eval(a, n)
-            acc[sel], cnt[sel] = a.numpy(), n.numpy()
-        with np.errstate(invalid="ignore", divide="ignore"):
-            out = np.where(cnt > 0, acc / cnt, np.nan).astype(np.float32)
+    if pool == "median" and F.max_focus > MEDIAN_MAX_FOCUS:
+        raise ValueError(
+            f"median pooling holds the whole focus per centre; focus of {F.max_focus} pixels "
+            f"exceeds {MEDIAN_MAX_FOCUS}: use pool='mean' or a smaller image"
+        )
+    row1 = llab.constant_row(yb1, surround=surround)
+    row = np.where((row1 == llab.constant_row(yb2, surround=surround)) & (chroma == "luo1996"), row1, -1)
+    for r in np.unique(row[row >= 0]):
+        # A table costs about one full LLAB pass over the image and saves about 4/5 of
+        # each focus pixel's: not worth it for a few centres (a monitor's first batch).
+        n_r = np.count_nonzero(row == r)
+        if (int(r), float(luminance)) not in F.tables and 4 * n_r * F.max_focus < 5 * F.width * F.height:
+            row[row == r] = -1
+    out = np.empty(sorted_c.size, dtype=np.float32)
+    for r in np.unique(row):
+        sel = np.flatnonzero(row == r)
+        whole = sel.size == sorted_c.size
+        pick = (lambda a: a) if whole else (lambda a: type(a)(a.numpy()[sel]))
+        table = None if r < 0 else _row_table(F, I1, I2, int(r), luminance)
+        scratch = None if pool == "mean" else dr.full(m.Float, np.inf, sel.size * F.max_focus)
+        acc, n = _pooled(pick(c), pick(Yb1), pick(Yb2), F, I1, I2, table=table, scratch=scratch, **opts)
+        dr.eval(acc, n, scratch)
+        out[sel] = _pooled_values(acc.numpy(), n.numpy(), None if scratch is None else scratch.numpy(), F.max_focus)
     unsort = np.empty_like(order)
     unsort[order] = np.arange(order.size)
     if with_background:

@@ -79,6 +79,12 @@ def test_constant_surround_rows_match_plain_loop(scale, transform, surround, row
         assert np.nanmean(fast) == pytest.approx(np.nanmean(slow), rel=1e-5)
         np.testing.assert_allclose(fast, slow, rtol=2e-4, atol=1e-4)
     assert len(cmp._F.tables) == len(rows - {-1})  # one cached table per constant row met
+    med = Comparison(a, b, ids=ids, fov_x=20.0, white_luminance=1.0, surround=surround, pool="median")
+    slow = _reference(a, b, ids, med, surround=surround, pool="median")
+    fast = med.full_map().map
+    assert np.nanmean(fast) == pytest.approx(np.nanmean(slow), rel=1e-5)
+    np.testing.assert_allclose(fast, slow, rtol=2e-4, atol=1e-4)
+    assert len(med._F.tables) == len(rows - {-1})
 
 
 def test_kernel_without_ids_and_with_invalid_pixels():
