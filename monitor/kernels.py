@@ -584,11 +584,13 @@ def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, 
     out = np.empty(sorted_c.size, dtype=np.float32)
     for r in np.unique(row):
         sel = np.flatnonzero(row == r)
-        whole = sel.size == sorted_c.size
-        pick = (lambda a: a) if whole else (lambda a: type(a)(a.numpy()[sel]))
+        if sel.size == sorted_c.size:
+            cs, b1, b2 = c, Yb1, Yb2
+        else:  # from the host copies: no device round trip
+            cs, b1, b2 = m.UInt32(sorted_c[sel]), m.Float(yb1[sel]), m.Float(yb2[sel])
         table = None if r < 0 else _row_table(F, I1, I2, int(r), luminance)
         scratch = None if pool == "mean" else dr.full(m.Float, np.inf, sel.size * F.max_focus)
-        acc, n = _pooled(pick(c), pick(Yb1), pick(Yb2), F, I1, I2, table=table, scratch=scratch, **opts)
+        acc, n = _pooled(cs, b1, b2, F, I1, I2, table=table, scratch=scratch, **opts)
         dr.eval(acc, n, scratch)
         out[sel] = _pooled_values(acc.numpy(), n.numpy(), None if scratch is None else scratch.numpy(), F.max_focus)
     unsort = np.empty_like(order)
