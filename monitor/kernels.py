@@ -285,15 +285,21 @@ def _background(g: _Centres, F: DeviceField):
 
 
 def _weight_terms(q, dxf, dyf, cid, ids, Y1, Y2):
-    """Focus pixel q: its extra weight (1 instead of the pyramid) times each Y, and its target terms."""
+    """Focus pixel q: its target terms, and its extra weight (1 instead of the pyramid) times each Y."""
     m = jit()
     qid = dr.gather(m.UInt32, ids, q)
     y1v = dr.gather(m.Float, Y1, q)
     y2v = dr.gather(m.Float, Y2, q)
     extra = dr.select(qid == INVALID_ID, 0.0, dr.minimum(dr.maximum(dxf, dyf), 1.0))
     tgt = qid == cid
-    return (extra * y1v, extra * y2v, extra,
-            dr.select(tgt, y1v, 0.0), dr.select(tgt, y2v, 0.0), dr.select(tgt, 1.0, 0.0))
+    # In the order (T1, T2, Wt, A1, A2, Wa) of :func:`_background_luminance`.
+    return (dr.select(tgt, y1v, 0.0), dr.select(tgt, y2v, 0.0), dr.select(tgt, 1.0, 0.0),
+            extra * y1v, extra * y2v, extra)
+
+
+def _added(sums, terms):
+    """Elementwise ``sums + terms`` of two tuples (a plain function: ``@dr.syntax`` rewrites comprehensions)."""
+    return tuple(a + b for a, b in zip(sums, terms))
 
 
 def _delta_e_at(q, im1, im2, p1, p2, chroma, table):
@@ -360,28 +366,18 @@ def _focus_sums(g: _Centres, F: DeviceField, I1: DeviceImage, I2: DeviceImage):
     fx0, fx1, fy0, fy1 = g.fx0, g.fx1, g.fy0, g.fy1
     ids, Y1, Y2 = F.ids, I1.Y, I2.Y
     # Float32 is enough over a focus of at most a few thousand pixels.
-    T1 = Float(0)
-    T2 = Float(0)
-    Wt = Float(0)
-    A1 = Float(0)
-    A2 = Float(0)
-    Wa = Float(0)
+    sums = tuple(Float(0) for _ in range(6))
     y = Int(fy0)
     while y <= fy1:
         dyf = dr.abs(Float(y - cy)) / dr.select(y < cy, ht, hb)
         x = Int(fx0)
         while x <= fx1:
             dxf = dr.abs(Float(x - cx)) / dr.select(x < cx, hl, hr)
-            a1, a2, wa, t1, t2, wt = _weight_terms(m.UInt32(y * W + x), dxf, dyf, cid, ids, Y1, Y2)
-            A1 += a1
-            A2 += a2
-            Wa += wa
-            T1 += t1
-            T2 += t2
-            Wt += wt
+            terms = _weight_terms(m.UInt32(y * W + x), dxf, dyf, cid, ids, Y1, Y2)
+            sums = _added(sums, terms)
             x += 1
         y += 1
-    return T1, T2, Wt, A1, A2, Wa
+    return sums
 
 
 @dr.syntax
@@ -392,24 +388,14 @@ def _focus_sums_columns(k: _Columns, F: DeviceField, I1: DeviceImage, I2: Device
     W, x, cy, cid, fy1, active = k.W, k.x, k.cy, k.cid, k.fy1, k.active
     ht, hb, dxf = k.ht, k.hb, k.dxf
     ids, Y1, Y2 = F.ids, I1.Y, I2.Y
-    T1 = Float(0)
-    T2 = Float(0)
-    Wt = Float(0)
-    A1 = Float(0)
-    A2 = Float(0)
-    Wa = Float(0)
+    sums = tuple(Float(0) for _ in range(6))
     y = Int(k.fy0)
     while active & (y <= fy1):
         dyf = dr.abs(Float(y - cy)) / dr.select(y < cy, ht, hb)
-        a1, a2, wa, t1, t2, wt = _weight_terms(m.UInt32(y * W + x), dxf, dyf, cid, ids, Y1, Y2)
-        A1 += a1
-        A2 += a2
-        Wa += wa
-        T1 += t1
-        T2 += t2
-        Wt += wt
+        terms = _weight_terms(m.UInt32(y * W + x), dxf, dyf, cid, ids, Y1, Y2)
+        sums = _added(sums, terms)
         y += 1
-    return T1, T2, Wt, A1, A2, Wa
+    return sums
 
 
 @dr.syntax
