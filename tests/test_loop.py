@@ -22,11 +22,17 @@ ROOT = Path(__file__).resolve().parents[1]
 LONG = ["--resolution", "32", "--pass-spp", "2", "--max-spp", "24", "--threshold", "0.01", "--seed", "3"]
 
 
+# A job run without job control (CI) hands its children SIGINT ignored, and Python keeps an
+# ignored SIGINT ignored; the child starts as from a terminal (not preexec_fn: the test
+# process has Dr.Jit's threads). faulthandler: a SIGABRT sent to a stuck child prints its stacks.
+_AS_FROM_A_TERMINAL = ("import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+                       "sys.argv[0] = 'monitor'; runpy.run_module('monitor.cli', run_name='__main__')")
+
+
 def _cli(*args, **kw):
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    # faulthandler: a SIGABRT sent to a stuck child prints its stacks.
-    return subprocess.Popen([sys.executable, "-X", "faulthandler", "-m", "monitor.cli", *args], env=env, cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+    return subprocess.Popen([sys.executable, "-X", "faulthandler", "-c", _AS_FROM_A_TERMINAL, *args], env=env,
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
 
 
 def _wait(p, timeout):
@@ -35,7 +41,7 @@ def _wait(p, timeout):
         _, err = p.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
         p.send_signal(signal.SIGABRT)  # faulthandler prints every thread's stack
-        pytest.fail(f"{' '.join(p.args[3:])} did not end in {timeout} s:\n" + p.communicate()[1][-4000:])
+        pytest.fail(f"monitor {' '.join(p.args[4:])} did not end in {timeout} s:\n" + p.communicate()[1][-4000:])
     return p.returncode, err
 
 
@@ -129,10 +135,14 @@ def test_ctrl_c_is_held_until_the_pass_is_checkpointed(tmp_path):
             time.sleep(0.05)  # an undeferred interrupt would be raised here
             after_signal.append(record["pass_index"])
 
-    with pytest.raises(KeyboardInterrupt):
-        render(out_dir=tmp_path, resolution=16, pass_spp=2, max_spp=64, threshold=0.01, seed=1, progress=progress)
-    assert after_signal == [1]
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)  # as Python sets it up in a terminal
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            render(out_dir=tmp_path, resolution=16, pass_spp=2, max_spp=64, threshold=0.01, seed=1, progress=progress)
+        assert after_signal == [1]
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    finally:
+        signal.signal(signal.SIGINT, previous)
     state, extra = load_checkpoint(tmp_path / "checkpoint.npz")
     assert state["pass_index"] == len(extra["records"]) == 2
 
