@@ -65,7 +65,7 @@ MEDIAN_MAX_FOCUS = 1 << 16
 
 @dataclass
 class DeviceImage:
-    """One image on the device: scaled luminance, row prefix sums, LLAB inputs."""
+    """One image on the device: scaled luminance and the LLAB inputs (its prefix sums are in DeviceField.P)."""
 
     Y: object  # Float (H*W), percent of the white
     rel: tuple  # Float x3: X/X_N, Y/Y_N, Z/Z_N
@@ -74,7 +74,7 @@ class DeviceImage:
 
 @dataclass
 class DeviceField:
-    """Window extents and validity on the device."""
+    """The pair's shared device state: window extents, ids and validity, prefix sums, row tables."""
 
     width: int
     height: int
