@@ -20,6 +20,7 @@ Albin et al. 2002, Sections IV-V; docs/reading-the-paper.md.
 
 from __future__ import annotations
 
+import inspect
 import math
 import time
 from dataclasses import asdict, dataclass, field
@@ -106,13 +107,6 @@ def _check_ids(ids, shape) -> np.ndarray | None:
     if a.size and (a.min() < 0 or a.max() >= 2**32):
         raise ValueError(f"ids must lie in [0, 2**32), got range [{a.min()}, {a.max()}]")
     return a.astype(np.uint32)
-
-
-#: Keyword options of :class:`Comparison` and their defaults.
-_OPTIONS = dict(
-    ids=None, fov_x=None, fov_y=None, ppd=None, colour_space="srgb-linear", white_luminance=None,
-    luminance=llab.L_PAPER, pool="mean", surround="smooth", chroma="luo1996",
-)
 
 
 class Comparison:
@@ -208,13 +202,12 @@ class Comparison:
         the images on the host: the division runs in the kernel that prepares them.
         Keyword options are those of :class:`Comparison`.
         """
-        shape = np.shape(reference_sum)[:2]
         counts = []
         for name, c, img in (("reference", reference_count, reference_sum), ("test", test_count, test_sum)):
             if c is not None:
                 c = np.asarray(c)
                 if c.shape != np.shape(img)[:2]:
-                    raise ValueError(f"{name} count must have the image's shape {shape}, got {c.shape}")
+                    raise ValueError(f"{name} count must have the image's shape {np.shape(img)[:2]}, got {c.shape}")
             counts.append(c)
         options = {**_OPTIONS, **options}
         unknown = set(options) - set(_OPTIONS)
@@ -309,6 +302,9 @@ class Comparison:
         return adaptive_map(self, **kwargs)
 
 
+#: Keyword options of :class:`Comparison` and their defaults, from its signature.
+_OPTIONS = {name: p.default for name, p in inspect.signature(Comparison.__init__).parameters.items()
+            if p.kind is p.KEYWORD_ONLY}
 _COMPARISON_KEYS = tuple(_OPTIONS)
 
 
