@@ -201,19 +201,30 @@ def _accumulation(name, accum_sum, count):
     return s, c
 
 
+def _focus_bounds(comparison: Comparison, ys, xs):
+    """Each pixel's focus rows ``[y0, y1)`` and columns ``[x0, x1)`` (Section IV-A), clipped."""
+    f = comparison.field
+    h, w = comparison.shape
+    return (np.maximum(ys - f.focus_y[0][ys], 0), np.minimum(ys + f.focus_y[1][ys], h - 1) + 1,
+            np.maximum(xs - f.focus_x[0][xs], 0), np.minimum(xs + f.focus_x[1][xs], w - 1) + 1)
+
+
+def _row_prefix(a: np.ndarray) -> np.ndarray:
+    """(H, W + 1) per-row prefix sums of ``a``: entry x of row y sums ``a[y, :x]``."""
+    cx = np.zeros((a.shape[0], a.shape[1] + 1))
+    np.cumsum(a, axis=1, out=cx[:, 1:])
+    return cx
+
+
 def focus_sum(a: np.ndarray, comparison: Comparison) -> np.ndarray:
     """Sum of the (H, W) array ``a`` over each pixel's focus window (Section IV-A), clipped.
 
     Separable: the window's columns depend on the column only and its rows on the
     row only, so a row pass and a column pass of prefix sums give every window.
     """
-    f = comparison.field
     h, w = a.shape
-    ys, xs = np.arange(h), np.arange(w)
-    y0, y1 = np.maximum(ys - f.focus_y[0], 0), np.minimum(ys + f.focus_y[1], h - 1) + 1
-    x0, x1 = np.maximum(xs - f.focus_x[0], 0), np.minimum(xs + f.focus_x[1], w - 1) + 1
-    cx = np.zeros((h, w + 1))
-    np.cumsum(a, axis=1, out=cx[:, 1:])
+    y0, y1, x0, x1 = _focus_bounds(comparison, np.arange(h), np.arange(w))
+    cx = _row_prefix(a)
     rows = cx[:, x1] - cx[:, x0]
     cy = np.zeros((h + 1, w))
     np.cumsum(rows, axis=0, out=cy[1:])
@@ -222,17 +233,13 @@ def focus_sum(a: np.ndarray, comparison: Comparison) -> np.ndarray:
 
 def focus_sum_at(a: np.ndarray, comparison: Comparison, at: np.ndarray) -> np.ndarray:
     """:func:`focus_sum` at the flat pixel indices ``at`` only (row prefix sums, one row of the focus at a time)."""
-    f = comparison.field
-    h, w = a.shape
-    cx = np.zeros((h, w + 1))
-    np.cumsum(a, axis=1, out=cx[:, 1:])
-    ys, xs = np.divmod(np.asarray(at, dtype=np.int64), w)
-    y0, y1 = np.maximum(ys - f.focus_y[0][ys], 0), np.minimum(ys + f.focus_y[1][ys], h - 1)
-    x0, x1 = np.maximum(xs - f.focus_x[0][xs], 0), np.minimum(xs + f.focus_x[1][xs], w - 1) + 1
+    ys, xs = np.divmod(np.asarray(at, dtype=np.int64), a.shape[1])
+    y0, y1, x0, x1 = _focus_bounds(comparison, ys, xs)
+    cx = _row_prefix(a)
     out = np.zeros(ys.shape)
-    for k in range(int((y1 - y0).max(initial=-1)) + 1):
+    for k in range(int((y1 - y0).max(initial=0))):
         y = y0 + k
-        ok = y <= y1
+        ok = y < y1
         yk = np.where(ok, y, 0)
         out += np.where(ok, cx[yk, x1] - cx[yk, x0], 0.0)
     return out
