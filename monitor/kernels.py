@@ -199,15 +199,23 @@ def _params(Y_b, surround, luminance, chroma):
     return s, slope, llab.lightness_exponent(Y_b, F_L), F_C * llab.S_C(luminance)
 
 
-def _llab_at(rel, log_rel, q, s, slope, z, fcsc, chroma):
+def _f_at(rel, log_rel, q, s, slope):
+    """f(X/X_N), f(Y/Y_N), f(Z/Z_N) at pixel q under the constants of :func:`llab.f_coefficients`."""
     m = jit()
-    fs = [
-        llab.f_from(dr.gather(m.Float, rel[k], q), dr.gather(m.Float, log_rel[k], q), s, slope)
-        for k in range(3)
-    ]
+    return [llab.f_from(dr.gather(m.Float, rel[k], q), dr.gather(m.Float, log_rel[k], q), s, slope)
+            for k in range(3)]
+
+
+def _llab_from_f(fs, z, fcsc, chroma):
+    """L_L, A, B, C, C_L from the three f's (Section IV-B)."""
     L_L, A, B = llab.opponent(fs[0], fs[1], fs[2], z)
     C = dr.sqrt(A * A + B * B)
     return L_L, A, B, C, llab.colourfulness(C, fcsc, L_L=L_L, chroma=chroma)
+
+
+def _llab_at(rel, log_rel, q, s, slope, z, fcsc, chroma):
+    """LLAB correlates at pixel q under one centre's viewing conditions."""
+    return _llab_from_f(_f_at(rel, log_rel, q, s, slope), z, fcsc, chroma)
 
 
 class _Centres:
@@ -493,11 +501,10 @@ def _row_table(F: DeviceField, I1: DeviceImage, I2: DeviceImage, row: int, lumin
     s, slope = (float(v) for v in llab.f_coefficients(F_S))  # Python floats keep the arrays float32
     fcsc = float(F_C * llab.S_C(luminance))
     q = dr.arange(m.UInt32, F.width * F.height)
+    f1, f2 = (_f_at(I.rel, I.log_rel, q, s, slope) for I in (I1, I2))
     z = m.Float(1.0)  # any z: L_L is not kept
-    (_, A1, B1, C1, CL1), (_, A2, B2, C2, CL2) = (
-        _llab_at(I.rel, I.log_rel, q, s, slope, z, fcsc, "luo1996") for I in (I1, I2))
-    lf = [dr.log(llab.f_from(dr.gather(m.Float, I.rel[1], q), dr.gather(m.Float, I.log_rel[1], q), s, slope))
-          for I in (I1, I2)]
+    (_, A1, B1, C1, CL1), (_, A2, B2, C2, CL2) = (_llab_from_f(f, z, fcsc, "luo1996") for f in (f1, f2))
+    lf = [dr.log(f[1]) for f in (f1, f2)]
     K = llab.chroma_hue_difference2(A1, B1, C1, CL1, A2, B2, C2, CL2)
     table = dr.zeros(m.Float, F.width * F.height * TABLE_STRIDE)
     for k, v in enumerate((lf[0], lf[1], K)):
