@@ -96,9 +96,9 @@ def whole_render(resolution: int) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         res = render(out_dir=tmp, resolution=resolution, seed=3)
     recs = res.records
-    ratio = np.array([r["monitor_seconds"] / r["render_seconds"] for r in recs])
     mon = np.array([r["monitor_seconds"] for r in recs])
     ren = np.array([r["render_seconds"] for r in recs])
+    ratio = mon / ren
     out = {
         "resolution": resolution, "passes": len(recs), "stop_spp": recs[-1]["spp"], "reason": recs[-1]["reason"],
         "monitor_over_pass_median": float(np.median(ratio)), "monitor_over_pass_p90": float(np.percentile(ratio, 90)),
