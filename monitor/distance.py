@@ -148,7 +148,7 @@ class Comparison:
                    pool=pool, surround=surround, chroma=chroma)
 
     def _init(self, reference, test, counts, *, ids, fov_x, fov_y, ppd, colour_space, white_luminance,
-              luminance, pool, surround, chroma):
+              luminance, pool, surround, chroma, reuse=None):
         ref = _check_image("reference", reference)
         tst = _check_image("test", test)
         if ref.shape != tst.shape:
@@ -179,11 +179,20 @@ class Comparison:
         t0 = time.perf_counter()
         self.shape = (h, w)
         self.pool, self.surround, self.chroma, self.luminance = pool, surround, chroma, float(luminance)
+        # The reference as given, and how it was prepared: what a later pair may reuse.
+        self._reference_key = (reference, None if counts is None else counts[0], matrix.tobytes())
+        image1 = None
+        if reuse is not None:
+            if not isinstance(reuse, Comparison):
+                raise TypeError(f"reuse must be a Comparison or None, got {type(reuse).__name__}")
+            k = reuse._reference_key
+            if k[0] is reference and k[1] is self._reference_key[1] and k[2] == self._reference_key[2]:
+                image1 = reuse._I1
         counts = (None, None) if counts is None else tuple(
             None if c is None else kernels.to_device(c) for c in counts)
         self._F, self._I1, self._I2, self.invalid = kernels.prepare(
             kernels.to_device(ref), kernels.to_device(tst), shape=(h, w), matrix=matrix,
-            field=self.field, ids=self.ids, count1=counts[0], count2=counts[1],
+            field=self.field, ids=self.ids, count1=counts[0], count2=counts[1], image1=image1,
         )
         self.prepare_seconds = time.perf_counter() - t0
         self.params = {
@@ -193,7 +202,8 @@ class Comparison:
         }
 
     @classmethod
-    def from_accumulations(cls, reference_sum, reference_count, test_sum, test_count, **options) -> "Comparison":
+    def from_accumulations(cls, reference_sum, reference_count, test_sum, test_count, *,
+                           reuse: "Comparison | None" = None, **options) -> "Comparison":
         """The pair as progressive accumulations: each pixel's image is ``sum / count``.
 
         ``*_sum`` are (H, W, 3) radiance sums, ``*_count`` (H, W) sample counts or
@@ -201,6 +211,12 @@ class Comparison:
         accumulation are invalid (counted, excluded). Saves dividing and copying
         the images on the host: the division runs in the kernel that prepares them.
         Keyword options are those of :class:`Comparison`.
+
+        ``reuse``: an earlier comparison whose reference was these very
+        ``reference_sum`` and ``reference_count`` objects, unchanged since (a
+        monitor comparing each pass against one kept estimate): its prepared
+        reference is taken instead of preparing it again, when the white is the
+        same and both pairs are valid everywhere. Otherwise it is ignored.
         """
         counts = []
         for name, c, img in (("reference", reference_count, reference_sum), ("test", test_count, test_sum)):
@@ -214,7 +230,7 @@ class Comparison:
         if unknown:
             raise TypeError(f"unknown options {sorted(unknown)}; the options are those of Comparison")
         obj = cls.__new__(cls)
-        obj._init(reference_sum, test_sum, tuple(counts), **options)
+        obj._init(reference_sum, test_sum, tuple(counts), reuse=reuse, **options)
         return obj
 
     def dist(self, centres, *, with_background: bool = False, layout: str = "auto"):

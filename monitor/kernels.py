@@ -27,10 +27,12 @@ the Monte Carlo draws, where a lane per centre would make every gather touch a
 cache line per lane). The four row prefix sums a background row reads are
 interleaved for the same reason.
 
-:func:`prepare` lays a pair out on the device in one pass over the pixels:
-validity, XYZ, the LLAB inputs and the row prefix sums (Dr.Jit's block prefix
-sums), dividing radiance sums by sample counts on the way for progressive
-accumulations, so a monitor update touches each pixel once on the host.
+:func:`prepare_image` lays an image out on the device in one pass over its
+pixels: validity, XYZ, the LLAB inputs and the row prefix sums (Dr.Jit's block
+prefix sums), dividing radiance sums by sample counts on the way for
+progressive accumulations, so a monitor update touches each pixel once on the
+host. :func:`prepare` pairs two; an image prepared for one pair serves the next
+(a monitor compares each pass against the same earlier estimate for several passes).
 
 References
 ----------
@@ -65,16 +67,19 @@ MEDIAN_MAX_FOCUS = 1 << 16
 
 @dataclass
 class DeviceImage:
-    """One image on the device: scaled luminance and the LLAB inputs (its prefix sums are in DeviceField.P)."""
+    """One image on the device: scaled luminance, the LLAB inputs and the background's prefix sums."""
 
-    Y: object  # Float (H*W), percent of the white
+    Y: object  # Float (H*W), percent of the white; 0 where a pixel is not valid
     rel: tuple  # Float x3: X/X_N, Y/Y_N, Z/Z_N
     log_rel: tuple  # Float x3: their logarithms
+    S: object  # Float64 (H*2*(W+1)): per-row prefix sums of Y, then of x*Y, row after row
+    valid: object  # Bool (H*W)
+    invalid: int  # pixels not valid
 
 
 @dataclass
 class DeviceField:
-    """The pair's shared device state: window extents, ids and validity, prefix sums, row tables."""
+    """The pair's shared device state: window extents, ids and validity, row tables."""
 
     width: int
     height: int
@@ -87,7 +92,7 @@ class DeviceField:
     bt: object
     bb: object
     ids: object  # UInt32 (H*W); INVALID_ID where a pixel is not valid
-    P: object  # Float64 (H*(W+1)*4): per-row prefix sums of Y1, x*Y1, Y2, x*Y2, interleaved
+    P: object  # Float64 (H*(W+1)*4): both images' row prefix sums of Y and x*Y, interleaved
     V0: object | None  # prefix sums of valid (None when every pixel is valid)
     V1: object | None
     max_focus: int
@@ -118,76 +123,101 @@ def _row_prefix(v, h: int, w: int):
     return dr.block_prefix_sum(padded, w + 1)
 
 
+def _row_prefix_pair(Y, h: int, w: int):
+    """Per-row exclusive prefix sums of ``Y`` and ``x * Y`` (Float64, H*2*(W+1); row y's at 2y and 2y+1)."""
+    m = jit()
+    # Both sums of a row side by side, so one block prefix sum makes them.
+    j = dr.arange(m.UInt32, h * (w + 1) * 2)
+    row = j // (w + 1)
+    x = j - row * (w + 1)
+    v = dr.gather(m.Float64, Y, (row >> 1) * w + dr.minimum(x, w - 1), x < w)
+    return dr.block_prefix_sum(dr.select((row & 1) == 1, m.Float64(x) * v, v), w + 1)
+
+
+def _interleaved(S1, S2, h: int, w: int):
+    """Both images' sums of :func:`_row_prefix_pair` as Y1, xY1, Y2, xY2 per column: one cache line a background row reads."""
+    m = jit()
+    j = dr.arange(m.UInt32, h * (w + 1) * 4)
+    x = (j >> 2) % (w + 1)
+    y = (j >> 2) // (w + 1)
+    k = j & 3
+    at = (y * 2 + (k & 1)) * (w + 1) + x
+    return dr.select(k < 2, dr.gather(m.Float64, S1, at, k < 2), dr.gather(m.Float64, S2, at, k >= 2))
+
+
+def prepare_image(rgb, count, *, shape, matrix: np.ndarray, valid=None) -> DeviceImage:
+    """One image of a pair on the device (Section V-A, V-B steps 1-4).
+
+    ``rgb``: a flat (H*W*3) device array from :func:`to_device`, linear RGB;
+    ``matrix``: RGB to XYZ with the white's scale folded in (domain 100). With a
+    ``count`` (flat H*W device array) ``rgb`` is a radiance sum and each pixel's
+    estimate is ``sum / count``. A pixel is invalid where its estimate is NaN,
+    infinite or negative, its count is 0, or ``valid`` (a Bool array: the other
+    image's validity) is false: it gets zero luminance, so it leaves every sum.
+    """
+    m = jit()
+    h, w = shape
+    idx = dr.arange(m.UInt32, h * w)
+    ch = [m.Float64(dr.gather(type(rgb), rgb, idx * 3 + k)) for k in range(3)]
+    ok = m.Bool(True) if valid is None else m.Bool(valid)
+    if count is not None:
+        n = m.Float64(dr.gather(type(count), count, idx))
+        ch = [v / n for v in ch]
+        ok &= n > 0
+    for v in ch:
+        # NaN fails ">= 0"; infinities fail the finiteness test.
+        ok &= (v >= 0.0) & dr.isfinite(v)
+    M = np.asarray(matrix, dtype=np.float64).tolist()  # Python floats: numpy scalars would pull lanes to the host
+    xyz = [dr.select(ok, M[k][0] * ch[0] + M[k][1] * ch[1] + M[k][2] * ch[2], 0.0) for k in range(3)]
+    rel = tuple(m.Float(xyz[k] / llab.XYZ_N[k]) for k in range(3))
+    log_rel = tuple(dr.log(r) for r in rel)
+    Y = m.Float(xyz[1])
+    dr.eval(Y, rel, log_rel, ok)
+    # The background's sums from the same float32 Y as the focus's (Section IV-B step 6).
+    im = DeviceImage(Y=Y, rel=rel, log_rel=log_rel, S=_row_prefix_pair(m.Float64(Y), h, w), valid=ok,
+                     invalid=h * w - int(dr.count(ok)[0]))
+    dr.eval(im.S)
+    return im
+
+
 def prepare(rgb1, rgb2, *, shape, matrix: np.ndarray, field: VisualField, ids: np.ndarray | None,
-            count1=None, count2=None) -> tuple[DeviceField, DeviceImage, DeviceImage, int]:
+            count1=None, count2=None, image1: DeviceImage | None = None
+            ) -> tuple[DeviceField, DeviceImage, DeviceImage, int]:
     """Validate, convert and lay out a pair on the device (Section V-A, V-B steps 1-4).
 
-    ``rgb1``, ``rgb2``: flat (H*W*3) device arrays from :func:`to_device`, linear RGB;
-    ``matrix``: RGB to XYZ with the white's scale folded in (domain 100). With
-    ``count1`` / ``count2`` (flat H*W device arrays) the images are radiance sums
-    and each pixel's estimate is ``sum / count``. A pixel is invalid where either
-    estimate is NaN, infinite or negative, or a count is 0: it gets
-    :data:`INVALID_ID`, zero luminance, and leaves every target and surround.
-    Returns the field, both images and the number of invalid pixels.
+    ``rgb1``, ``rgb2`` (and ``count1``, ``count2``): as in :func:`prepare_image`.
+    A pixel invalid in either image is invalid in both: it gets
+    :data:`INVALID_ID` and leaves every target and surround. ``image1``: the
+    first image prepared earlier from the same arrays (its own validity), reused
+    when both images are valid everywhere. Returns the field, both images and
+    the number of invalid pixels.
     """
     m = jit()
     h, w = shape
     if ids is not None and (ids == INVALID_ID).any():
         raise ValueError(f"shape id {INVALID_ID} is reserved for invalid pixels")
-    idx = dr.arange(m.UInt32, h * w)
-
-    def channels(src, count):
-        ch = [m.Float64(dr.gather(type(src), src, idx * 3 + k)) for k in range(3)]
-        if count is None:
-            return ch, m.Bool(True)
-        n = m.Float64(dr.gather(type(count), count, idx))
-        return [v / n for v in ch], n > 0
-
-    c1, ok1 = channels(rgb1, count1)
-    c2, ok2 = channels(rgb2, count2)
-    valid = ok1 & ok2
-    for v in (*c1, *c2):
-        # NaN fails ">= 0"; infinities fail the finiteness test.
-        valid &= (v >= 0.0) & dr.isfinite(v)
-    M = np.asarray(matrix, dtype=np.float64).tolist()  # Python floats: numpy scalars would pull lanes to the host
-
-    def image(ch):
-        xyz = [dr.select(valid, M[k][0] * ch[0] + M[k][1] * ch[1] + M[k][2] * ch[2], 0.0) for k in range(3)]
-        rel = tuple(m.Float(xyz[k] / llab.XYZ_N[k]) for k in range(3))
-        Y = m.Float64(xyz[1])
-        return Y, rel
-
-    Y1, rel1 = image(c1)
-    Y2, rel2 = image(c2)
-    valid_f = m.Float64(dr.select(valid, 1.0, 0.0))
-    dr.eval(Y1, Y2, rel1, rel2, valid_f)
-    invalid = h * w - int(dr.sum(valid_f)[0])
-    xs = m.Float64(idx % w)
-
-    def device_image(Y, rel):
-        return DeviceImage(Y=m.Float(Y), rel=rel, log_rel=tuple(dr.log(r) for r in rel))
-
-    I1, I2 = device_image(Y1, rel1), device_image(Y2, rel2)
-    # Interleaved, the four sums a background row reads at one column share a cache line.
-    prefixes = [_row_prefix(v, h, w) for v in (Y1, Y1 * xs, Y2, Y2 * xs)]
-    j = dr.arange(m.UInt32, h * (w + 1) * 4)
-    P = m.Float64(0)
-    for k, v in enumerate(prefixes):
-        P += dr.gather(m.Float64, v, j >> 2, (j & 3) == k)
-    del prefixes
-    i32 = lambda a: m.Int32(np.ascontiguousarray(a, dtype=np.int32))  # noqa: E731
+    I1 = image1 if image1 is not None and image1.invalid == 0 else prepare_image(
+        rgb1, count1, shape=shape, matrix=matrix)
+    I2 = prepare_image(rgb2, count2, shape=shape, matrix=matrix, valid=None if I1.invalid == 0 else I1.valid)
+    invalid = I2.invalid  # I2.valid is both images' validity
+    if invalid > I1.invalid:  # I2 has invalid pixels of its own: take them out of I1 too
+        I1 = prepare_image(rgb1, count1, shape=shape, matrix=matrix, valid=I2.valid)
     ids_d = m.UInt32(0) if ids is None else m.UInt32(np.ascontiguousarray(ids, dtype=np.uint32).ravel())
-    ids_d = dr.select(valid_f > 0.5, ids_d, m.UInt32(INVALID_ID))
     V0 = V1 = None
     if invalid:
+        ids_d = dr.select(I2.valid, ids_d, m.UInt32(INVALID_ID))
+        valid_f = m.Float64(dr.select(I2.valid, 1.0, 0.0))
+        xs = m.Float64(dr.arange(m.UInt32, h * w) % w)
         V0, V1 = _row_prefix(valid_f, h, w), _row_prefix(valid_f * xs, h, w)
+    i32 = lambda a: m.Int32(np.ascontiguousarray(a, dtype=np.int32))  # noqa: E731
     fx = np.minimum(field.focus_x[0] + field.focus_x[1] + 1, w)
     fy = np.minimum(field.focus_y[0] + field.focus_y[1] + 1, h)
     F = DeviceField(
         w, h, *(i32(a) for a in (*field.focus_x, *field.focus_y, *field.background_x, *field.background_y)),
-        ids=ids_d, P=P, V0=V0, V1=V1, max_focus=int(fx.max()) * int(fy.max()), focus_width=int(fx.max()),
+        ids=ids_d, P=_interleaved(I1.S, I2.S, h, w), V0=V0, V1=V1, max_focus=int(fx.max()) * int(fy.max()),
+        focus_width=int(fx.max()),
     )
-    dr.eval(I1, I2, F.ids, F.P, F.V0, F.V1)
+    dr.eval(F.ids, F.P, F.V0, F.V1)
     # The inputs may share the caller's buffers (to_device): finish reading them now.
     dr.sync_thread()
     return F, I1, I2, invalid
@@ -241,6 +271,16 @@ class _Centres:
         self.fx1 = dr.minimum(cx + dr.gather(Int, F.fr, cx), W - 1)
         self.fy0 = dr.maximum(cy - dr.gather(Int, F.ft, cy), 0)
         self.fy1 = dr.minimum(cy + dr.gather(Int, F.fb, cy), H - 1)
+
+
+def _packets(P, base, pts):
+    """Y1, xY1, Y2, xY2 at the row's points (lists of 5; the centre's column, unused, is None).
+
+    One packet gather of four neighbouring float64 per point instead of four gathers.
+    """
+    m = jit()
+    q = [None if i == 2 else dr.gather(m.Array4f64, P, base + p) for i, p in enumerate(pts)]
+    return [[None if v is None else v[k] for v in q] for k in range(4)]
 
 
 @dr.syntax

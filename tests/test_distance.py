@@ -305,3 +305,30 @@ def test_accumulation_errors_are_one_line():
         Comparison.from_accumulations(a, None, b, np.ones((3, 3)), fov_x=20.0, white_luminance=1.0)
     with pytest.raises(TypeError, match=r"unknown options \['fovx'\]"):
         Comparison.from_accumulations(a, None, b, None, fovx=20.0, white_luminance=1.0)
+
+
+def test_reuse_takes_the_prepared_reference_only_while_it_is_the_same():
+    a, b, ids = segmented_pair(seed=2)
+    rng = np.random.default_rng(3)
+    ca = rng.integers(1, 9, size=a.shape[:2])
+    sa = a * ca[..., None]
+    sb = [b * (1.0 + 0.1 * k) for k in range(2)]
+    kw = dict(ids=ids, fov_x=20.0, white_luminance=1.0)
+    centres = np.arange(a.shape[0] * a.shape[1])
+    first = Comparison.from_accumulations(sa, ca, sb[0], None, **kw)
+    again = Comparison.from_accumulations(sa, ca, sb[1], None, reuse=first, **kw)
+    assert again._I1 is first._I1
+    fresh = Comparison.from_accumulations(sa, ca, sb[1], None, **kw)
+    np.testing.assert_array_equal(again.dist(centres), fresh.dist(centres))
+    # Another object with the same values, another count or another white: prepared anew.
+    for ref, cnt, white in ((sa.copy(), ca, 1.0), (sa, ca.copy(), 1.0), (sa, ca, 2.0)):
+        other = Comparison.from_accumulations(ref, cnt, sb[1], None, reuse=first, **{**kw, "white_luminance": white})
+        assert other._I1 is not first._I1
+    # Invalid test pixels leave the reference's targets and surrounds too.
+    bad = sb[1].copy()
+    bad[4, 5] = np.nan
+    reused = Comparison.from_accumulations(sa, ca, bad, None, reuse=first, **kw)
+    assert reused.invalid == 1
+    np.testing.assert_array_equal(reused.dist(centres), Comparison.from_accumulations(sa, ca, bad, None, **kw).dist(centres))
+    with pytest.raises(TypeError, match="reuse must be a Comparison or None, got dict"):
+        Comparison.from_accumulations(sa, ca, sb[1], None, reuse={}, **kw)
