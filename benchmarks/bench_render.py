@@ -64,8 +64,9 @@ def main() -> int:
         times = []
         while len(times) < args.repeats + 1:  # the first measured update also compiles
             r.render_pass(4)
+            total = r.sum, r.count  # the renderer's accumulation (sum of its halves), not the monitor's work
             t0 = time.perf_counter()
-            d = mon.update(r.sum, r.count)
+            d = mon.update(*total)
             if np.isfinite(d.distance):
                 times.append(time.perf_counter() - t0)
         rows[name] = float(np.median(times[1:]))

@@ -241,8 +241,9 @@ def passes(renderer, monitor, settings: RenderSettings, *, next_budget=None, ela
         budget = settings.pass_spp if next_budget is None else next_budget
         rec = renderer.render_pass(budget)
         half = (renderer.sum_even, renderer.count_even, renderer.sum_odd, renderer.count_odd)
+        total = renderer.sum, renderer.count  # the renderer's accumulation, not the monitor's work
         t0 = time.perf_counter()
-        decision = monitor.update(renderer.sum, renderer.count, half=half, elapsed=time.perf_counter() - t_start)
+        decision = monitor.update(*total, half=half, elapsed=time.perf_counter() - t_start)
         record = {**decision.to_dict(), "render_seconds": rec.seconds, "monitor_seconds": time.perf_counter() - t0,
                   "samples": int(rec.samples), "elapsed": time.perf_counter() - t_start}
         next_budget = decision.next_budget

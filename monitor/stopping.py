@@ -285,9 +285,10 @@ class ConvergenceMonitor:
     pass_spp
         Mean budget of the next pass; ``None`` repeats the last pass's mean.
     sequential
-        Evaluate a first batch of 250 of the ``n`` centres, and the rest only
-        when the decision is not yet clear (the mean within 4 standard errors of
-        the threshold); the draws are the same as without it, so it only skips work.
+        Evaluate a first batch of 250 of the ``n`` centres, and more only
+        while the decision is not yet clear (the mean within 4 standard errors
+        of the threshold), as many as the measured spread says it takes; the
+        draws are the same as without it, so it only skips work.
     """
 
     def __init__(
@@ -332,7 +333,8 @@ class ConvergenceMonitor:
             raise ValueError("give exactly one of fov_x (camera aperture, degrees) or ppd (pixels per degree)")
         self.policy, self.allocation = policy, allocation
         self.sequential = bool(sequential)
-        self.reference = None if reference is None else np.asarray(reference)
+        # A copy: the monitor reuses its prepared form from pass to pass (Comparison's ``reuse``).
+        self.reference = None if reference is None else np.array(reference, copy=True)
         if self.reference is not None and (self.reference.ndim != 3 or self.reference.shape[2] != 3):
             raise ValueError(f"reference must be an (H, W, 3) image, got shape {self.reference.shape}")
         self.ids = None if ids is None else np.asarray(ids)
@@ -351,6 +353,7 @@ class ConvergenceMonitor:
         self._area = None  # (viewing key, focus area per pixel, its mean)
         self._weights = None  # (the allocation map, its weights): made once per map
         self._counts_kept = []  # the last two (count array, shape, its focus sums)
+        self._last = None  # the last Comparison: its prepared reference serves the next while it is the same
         self._elapsed0 = 0.0
         self._t0 = time.monotonic()
 
@@ -407,7 +410,9 @@ class ConvergenceMonitor:
         cal_map = new_map = None
         if pair is not None:
             a, b, factor = pair
-            cmp = Comparison.from_accumulations(*a, *b, ids=ids, **self._metric)
+            # The split halves are the loop's own buffers, changed in place: never reused.
+            reuse = None if self.policy == "split" else self._last
+            cmp = Comparison.from_accumulations(*a, *b, ids=ids, reuse=reuse, **self._metric)
             centres = cmp.draw_centres(self.n, seed=self._seed("global"))
             f_centres = factor(cmp, centres) * self.scale
             values, distance, stderr = self._global(cmp, centres, f_centres)
@@ -430,6 +435,8 @@ class ConvergenceMonitor:
                 w = self._weights[1]
             budget = self.allocation.round(w, float(budget_spp), step=self._seed("allocation"))
         # Nothing above changed the monitor; from here on the update is committed.
+        if pair is not None:
+            self._last = cmp
         if new_map is not None:
             self._map = new_map
         if self.policy == "previous":
@@ -443,26 +450,50 @@ class ConvergenceMonitor:
         return decision
 
     def _global(self, cmp, centres, f):
-        """Section V-D with calibration ``f``, evaluated in two batches at most (sequential sampling).
+        """Section V-D with calibration ``f``, evaluated in stages (sequential sampling).
 
         The ``n`` centres are drawn up front from the pass's seed; with
-        ``sequential`` the first batch is the last if the calibrated mean lies more
-        than ``SEQUENTIAL_Z`` standard errors from the threshold, where more
-        centres cannot change the decision (far from convergence, a few hundred
-        suffice). ``f``: the calibration at each centre. Returns the values
-        evaluated (a prefix of the centres'), the mean and its stderr.
+        ``sequential`` a first batch of ``SEQUENTIAL_BATCH`` is evaluated, and
+        evaluation ends as soon as the calibrated mean lies more than
+        ``SEQUENTIAL_Z`` standard errors from the threshold, where more centres
+        cannot change the decision (far from convergence, a few hundred
+        suffice). Otherwise the next stage grows the prefix to the size the
+        measured spread says makes the decision clear (:meth:`_centres_needed`),
+        at least twice the last, at most ``n``. ``f``: the calibration at each
+        centre. Returns the values evaluated (a prefix of the centres'), the
+        mean and its stderr.
         """
         values = np.empty(0, dtype=np.float32)
         distance = stderr = float("nan")
+        stop = centres.size if not self.sequential else min(centres.size, SEQUENTIAL_BATCH)
         while values.size < centres.size:
-            # A first batch, then all the rest: each launch also costs its tracing.
-            stop = centres.size if (values.size or not self.sequential) else min(centres.size, SEQUENTIAL_BATCH)
+            # Each launch also costs its tracing: few stages, each sized by the last.
             values = np.concatenate([values, cmp.dist(centres[values.size:stop])])
             v = values.astype(np.float64) * f[: values.size]
-            distance, stderr = self._mean_stderr(v[np.isfinite(v)], cmp)
-            if abs(distance - self.threshold) > SEQUENTIAL_Z * stderr:
+            v = v[np.isfinite(v)]
+            distance, stderr = self._mean_stderr(v, cmp)
+            margin = abs(distance - self.threshold)
+            if margin > SEQUENTIAL_Z * stderr:
                 break
+            stop = min(centres.size, max(2 * stop, self._centres_needed(v, cmp, margin, values.size)))
         return values, distance, stderr
+
+    def _centres_needed(self, v, cmp, margin, drawn):
+        """Centres (of those drawn) after which ``margin`` would be ``SEQUENTIAL_Z`` standard errors.
+
+        The Monte Carlo part of the variance falls as 1/n; the images' part
+        (:meth:`_mean_stderr`) does not, and when it alone fills the margin no
+        number of centres makes the decision clear: all of them are evaluated.
+        """
+        if v.size < 2 or not math.isfinite(margin):
+            return 1 << 62
+        var = float(v.var(ddof=1))
+        rest = self._mean_stderr(v, cmp)[1] ** 2 - var / v.size
+        room = (margin / SEQUENTIAL_Z) ** 2 - rest
+        if not room > 0:
+            return 1 << 62
+        # A quarter more than the estimate: the spread of the next centres is not known yet.
+        return int(math.ceil(1.25 * var / room * drawn / v.size))
 
     def _mean_stderr(self, v, cmp):
         """Mean of the calibrated centre values and its standard error (module docstring)."""
