@@ -132,7 +132,9 @@ class Decision:
     the converged one (Delta E_L), ``raw_distance`` the distance actually
     measured between the compared images, ``spp`` the mean samples per pixel so
     far, ``eta_spp`` the mean spp at which ``distance`` would reach the threshold
-    if it falls like ``1 / sqrt(spp)``. ``next_budget`` is the (H, W) int32
+    if it falls like ``1 / sqrt(spp)``, ``centres`` the number of the ``n``
+    drawn centres evaluated (sequential sampling stops early when the decision
+    is clear). ``next_budget`` is the (H, W) int32
     budget of the next pass (``None`` without an allocator or when stopping);
     ``map`` the calibrated distance map it came from (``None`` when none was made).
     """
@@ -147,6 +149,7 @@ class Decision:
     streak: int
     eta_spp: float
     elapsed: float
+    centres: int = 0
     params: dict = field(repr=False, default_factory=dict)
     next_budget: np.ndarray | None = field(repr=False, default=None)
     map: np.ndarray | None = field(repr=False, default=None)
@@ -408,6 +411,7 @@ class ConvergenceMonitor:
         pair = self._pair(s, c, half)
         distance = stderr = raw = float("nan")
         cal_map = new_map = None
+        evaluated = 0
         if pair is not None:
             a, b, factor = pair
             # The split halves are the loop's own buffers, changed in place: never reused.
@@ -416,6 +420,7 @@ class ConvergenceMonitor:
             centres = cmp.draw_centres(self.n, seed=self._seed("global"))
             f_centres = factor(cmp, centres) * self.scale
             values, distance, stderr = self._global(cmp, centres, f_centres)
+            evaluated = int(values.size)
             done = np.isfinite(values)
             raw = float(values[done].mean()) if done.any() else float("nan")
             if self.allocation is not None and self.allocation.mode == "adaptive":
@@ -444,7 +449,7 @@ class ConvergenceMonitor:
         decision = self._decide(distance, stderr, raw, spp, elapsed)
         if decision.stop:
             budget = None
-        decision = replace(decision, params=self.params, next_budget=budget, map=cal_map)
+        decision = replace(decision, params=self.params, next_budget=budget, map=cal_map, centres=evaluated)
         self.pass_index += 1
         self.last_spp = spp
         return decision

@@ -209,6 +209,26 @@ def test_same_seed_same_decisions_and_another_seed_other_draws(world):
     assert a[3].distance != c[3].distance
 
 
+def test_sequential_sampling_evaluates_what_the_decision_needs_and_decides_alike(world):
+    truth, ids = world
+    counts = []
+    for seed in (3, 4):
+        seq = run(make("previous", truth, ids, seed=4, max_spp=4000), NoiseRenderer(truth, seed=seed))
+        full = run(make("previous", truth, ids, seed=4, max_spp=4000, sequential=False), NoiseRenderer(truth, seed=seed))
+        assert [(d.stop, d.reason) for d in seq] == [(d.stop, d.reason) for d in full]
+        assert all(d.centres == 2000 for d in full if np.isfinite(d.distance))
+        assert all(d.centres == 0 for d in seq if not np.isfinite(d.distance))
+        measured = [d for d in seq if np.isfinite(d.distance)]
+        # Each update stopped evaluating only once its decision was clear (or at n).
+        for d in measured:
+            assert d.centres == 2000 or abs(d.distance - 2.5) > 4.0 * d.stderr
+        counts += [d.centres for d in measured]
+        assert json.loads(record(seq[-1]))["centres"] == seq[-1].centres
+    # Far from the threshold the first batch; nearer, a stage sized by the spread or all of n.
+    assert counts[0] == 250 and all(250 <= c <= 2000 for c in counts)
+    assert any(250 < c < 2000 for c in counts) and 2000 in counts
+
+
 @pytest.mark.parametrize("policy,lag", [("previous", "half"), ("previous", 2), ("split", "half"), ("reference", "half")])
 def test_state_round_trip_resumes_with_identical_decisions(world, policy, lag):
     truth, ids = world
