@@ -41,19 +41,26 @@ ALLOCATION_N = 16
 
 
 def _filter1d(a: np.ndarray, radius: int, axis: int, reduce: str) -> np.ndarray:
-    """Max or mean over a window of ``2 radius + 1`` pixels along ``axis``, edges replicated."""
+    """Max or mean over a window of ``2 radius + 1`` pixels along ``axis``, edges replicated.
+
+    Shifted slices of the padded array, accumulated in place: no temporaries
+    beyond the pad (the windows are a few pixels wide).
+    """
     pad = [(0, 0)] * a.ndim
     pad[axis] = (radius, radius)
-    p = np.moveaxis(np.pad(a, pad, mode="edge"), axis, 0)
+    p = np.pad(a, pad, mode="edge")
     n = a.shape[axis]
-    if reduce == "max":
-        out = p[:n].copy()
-        for k in range(1, 2 * radius + 1):
-            np.maximum(out, p[k:k + n], out=out)
-    else:
-        c = np.concatenate([np.zeros((1,) + p.shape[1:]), np.cumsum(p, axis=0)])
-        out = (c[2 * radius + 1:] - c[:n]) / (2 * radius + 1)
-    return np.moveaxis(out, 0, axis)
+
+    def window(k):
+        return p[(slice(None),) * axis + (slice(k, k + n),)]
+
+    out = window(0).copy()
+    op = np.maximum if reduce == "max" else np.add
+    for k in range(1, 2 * radius + 1):
+        op(out, window(k), out=out)
+    if reduce != "max":
+        out /= 2 * radius + 1
+    return out
 
 
 def spread_map(distance_map, radius: int) -> np.ndarray:
@@ -91,17 +98,21 @@ def weights(distance_map, floor: float) -> np.ndarray:
     return floor + (1.0 - floor) * m / mean
 
 
-def stochastic_round(values, rng: np.random.Generator) -> np.ndarray:
-    """Round non-negative reals to int32 by systematic sampling on their running sum.
+def stochastic_round(values, rng: np.random.Generator, *, scale: float = 1.0, running=None) -> np.ndarray:
+    """Round non-negative reals ``scale * values`` to int32 by systematic sampling on their running sum.
 
     Each output is ``floor(v)`` or ``ceil(v)`` with expectation ``v``; the total
     is ``floor(sum + u)`` for one uniform ``u``, i.e. exactly the sum when the sum
-    is a whole number.
+    is a whole number. ``running``: ``np.cumsum(values.ravel())`` when the caller
+    keeps it (weights that serve several passes), which saves the sum.
     """
     v = np.asarray(values, dtype=np.float64)
     if v.size == 0:
         return np.zeros(v.shape, dtype=np.int32)
-    c = np.cumsum(v.ravel())
+    c = np.cumsum(v.ravel()) if running is None else np.asarray(running, dtype=np.float64)
+    if c.shape != (v.size,):
+        raise ValueError(f"running must be the running sum of the {v.size} values, got shape {c.shape}")
+    c = np.multiply(c, float(scale), out=c if running is None else None)
     total = float(c[-1])
     if abs(total - round(total)) < 1e-6 * max(1.0, total):
         c[-1] = round(total)  # float round-off must not cost or add a sample
@@ -219,13 +230,14 @@ class Allocator:
         """The (H, W) weights (mean 1) of a distance map: spread, then floored (steps 1-2)."""
         return weights(spread_map(distance_map, self.spread), self.floor)
 
-    def round(self, w, spp_per_pixel: float, *, step: int = 0) -> np.ndarray:
+    def round(self, w, spp_per_pixel: float, *, step: int = 0, running=None) -> np.ndarray:
         """Step 3: ``spp_per_pixel * w`` as int32 samples, seeded by ``(seed, step)``.
 
         With :meth:`weights`, the two halves of :meth:`budget`: a loop that keeps
-        one map for several passes computes its weights once.
+        one map for several passes computes its weights once, and may keep their
+        running sum ``np.cumsum(w.ravel())`` too (``running``; same budgets).
         """
-        return stochastic_round(np.asarray(w, dtype=np.float64) * float(spp_per_pixel), self._rng(step))
+        return stochastic_round(w, self._rng(step), scale=spp_per_pixel, running=running)
 
     def _map(self, source, step):
         """``(map or None, its shape or None)``; no map is made in uniform mode."""

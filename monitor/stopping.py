@@ -354,7 +354,7 @@ class ConvergenceMonitor:
         self._history: list = []  # (mean spp, sum, count) snapshots kept for `previous`
         self._map = None  # (mean spp, calibrated allocation map) last made
         self._area = None  # (viewing key, focus area per pixel, its mean)
-        self._weights = None  # (the allocation map, its weights): made once per map
+        self._weights = None  # (the allocation map, its weights, their running sum): made once per map
         self._counts_kept = []  # the last two (count array, shape, its focus sums)
         self._last = None  # the last Comparison: its prepared reference serves the next while it is the same
         self._elapsed0 = 0.0
@@ -432,16 +432,16 @@ class ConvergenceMonitor:
                 cal_map = (new_map or self._map)[1]
         budget = None
         if self.allocation is not None:
-            if cal_map is None:
-                w = np.ones(c.shape)
-            else:
-                if self._weights is None or self._weights[0] is not cal_map:
-                    self._weights = (cal_map, self.allocation.weights(cal_map))
-                w = self._weights[1]
-            budget = self.allocation.round(w, float(budget_spp), step=self._seed("allocation"))
+            kept = self._weights
+            if kept is None or kept[0] is not cal_map or kept[1].shape != c.shape:
+                w = np.ones(c.shape) if cal_map is None else self.allocation.weights(cal_map)
+                kept = (cal_map, w, np.cumsum(w.ravel()))
+            budget = self.allocation.round(kept[1], float(budget_spp), step=self._seed("allocation"), running=kept[2])
         # Nothing above changed the monitor; from here on the update is committed.
         if pair is not None:
             self._last = cmp
+        if self.allocation is not None:
+            self._weights = kept
         if new_map is not None:
             self._map = new_map
         if self.policy == "previous":

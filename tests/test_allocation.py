@@ -31,6 +31,18 @@ def test_stochastic_round_keeps_the_total_and_each_pixel_within_one_sample():
     assert int(b.sum()) in (3, 4)
 
 
+def test_a_kept_running_sum_gives_the_same_budgets_and_stays_intact():
+    w = Allocator().weights(step_map())
+    running = np.cumsum(w.ravel())
+    kept = running.copy()
+    a = Allocator(seed=3)
+    for step, spp in ((0, 4.0), (1, 6.5)):
+        np.testing.assert_array_equal(a.round(w, spp, step=step, running=running), a.round(w, spp, step=step))
+    np.testing.assert_array_equal(running, kept)
+    with pytest.raises(ValueError, match=r"running must be the running sum of the 1536 values, got shape \(3,\)"):
+        a.round(w, 4.0, running=np.ones(3))
+
+
 def test_stochastic_round_is_unbiased_per_pixel():
     v = np.array([0.1, 0.5, 1.25, 2.9, 0.0, 3.0])
     mean = np.mean([stochastic_round(v, np.random.default_rng(s)) for s in range(4000)], axis=0)
