@@ -1,12 +1,14 @@
 """Renderer coupling costs at 512x512 (issue 3): loop throughput and monitor cost per pass.
 
-    python benchmarks/bench_render.py [--resolution 512] [--spp 16] [--repeats 3]
+    python benchmarks/bench_render.py [--resolution 512] [--spp 16] [--repeats 5] [--whole-render]
 
 1. The custom progressive loop (uniform allocation) against ``mi.render`` at the
    same spp, box filter, same scene: throughput ratio (target >= 0.9).
 2. The monitor's cost per pass (Monte Carlo global distance plus the allocation
    map, i.e. one ``ConvergenceMonitor.update``) against the render time of one
-   4-spp pass (target <= 2%), on the first passes (far from the threshold).
+   4-spp pass (target <= 2%): the median over the first ``--repeats`` updates
+   of a render (far from the threshold), each setup run twice with the same
+   seeds and timed the second time (the first compiles the kernels).
 3. ``--whole-render``: one whole default render (``monitor.loop.render``: policy
    previous, adaptive allocation, 4-spp passes) at the same resolution, and the
    monitor's cost over every pass of it, from its log: median, 90th percentile and
@@ -30,7 +32,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--resolution", type=int, default=512)
     ap.add_argument("--spp", type=int, default=16)
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--whole-render", action="store_true")
     args = ap.parse_args()
 
@@ -56,20 +58,24 @@ def main() -> int:
     r4.render_pass(4)
     t_pass4, _ = median_time(lambda: r4.render_pass(4), args.repeats)
     rows = {}
-    for name, alloc in (("global only", None), ("global + quadtree allocation", Allocator(seed=0))):
-        r = ProgressiveRenderer(resolution=args.resolution, seed=2)
-        mon = ConvergenceMonitor(policy="previous", fov_x=r.fov_x, fov_y=r.fov_y, ids=r.ids,
-                                 white_luminance=r.white_luminance, allocation=alloc, pass_spp=4,
-                                 max_spp=1e9)
-        times = []
-        while len(times) < args.repeats + 1:  # the first measured update also compiles
-            r.render_pass(4)
-            total = r.sum, r.count  # the renderer's accumulation (sum of its halves), not the monitor's work
-            t0 = time.perf_counter()
-            d = mon.update(*total)
-            if np.isfinite(d.distance):
-                times.append(time.perf_counter() - t0)
-        rows[name] = float(np.median(times[1:]))
+    for name, make_alloc in (("global only", lambda: None), ("global + quadtree allocation", lambda: Allocator(seed=0))):
+        # Twice the same passes (same seeds): the first compiles every kernel variant they meet.
+        for timed in (False, True):
+            r = ProgressiveRenderer(resolution=args.resolution, seed=2)
+            mon = ConvergenceMonitor(policy="previous", fov_x=r.fov_x, fov_y=r.fov_y, ids=r.ids,
+                                     white_luminance=r.white_luminance, allocation=make_alloc(), pass_spp=4,
+                                     max_spp=1e9)
+            times = []
+            budget = 4
+            while len(times) < args.repeats:
+                r.render_pass(budget)
+                total = r.sum, r.count  # the renderer's accumulation (sum of its halves), not the monitor's work
+                t0 = time.perf_counter()
+                d = mon.update(*total)
+                if np.isfinite(d.distance):  # not the warm-up update, which compares nothing
+                    times.append(time.perf_counter() - t0)
+                budget = 4 if d.next_budget is None else d.next_budget
+        rows[name] = float(np.median(times))
     out = {
         "variant": mi.variant(), "resolution": args.resolution, "spp": args.spp,
         "loop_s": t_ours, "mi_render_s": t_mi, "throughput_ratio": t_mi / t_ours,

@@ -154,7 +154,10 @@ class Comparison:
         if ref.shape != tst.shape:
             raise ValueError(f"reference and test must have the same shape, got {ref.shape} and {tst.shape}")
         h, w = ref.shape[:2]
-        self.ids = _check_ids(ids, (h, w))
+        same_ids = reuse is not None and getattr(reuse, "_ids_source", None) is ids and ids is not None
+        # The same ids object as the reused pair's: validated and converted then.
+        self.ids = reuse.ids if same_ids else _check_ids(ids, (h, w))
+        self._ids_source = ids
         colour.check_space(colour_space)
         check_choice(pool, ("mean", "median"), "pool")
         check_choice(surround, llab.SURROUNDS, "surround")
@@ -181,18 +184,21 @@ class Comparison:
         self.pool, self.surround, self.chroma, self.luminance = pool, surround, chroma, float(luminance)
         # The reference as given, and how it was prepared: what a later pair may reuse.
         self._reference_key = (reference, None if counts is None else counts[0], matrix.tobytes())
-        image1 = None
+        image1 = ids_device = None
         if reuse is not None:
             if not isinstance(reuse, Comparison):
                 raise TypeError(f"reuse must be a Comparison or None, got {type(reuse).__name__}")
             k = reuse._reference_key
             if k[0] is reference and k[1] is self._reference_key[1] and k[2] == self._reference_key[2]:
                 image1 = reuse._I1
+            if same_ids and reuse.invalid == 0:
+                ids_device = reuse._F.ids
         counts = (None, None) if counts is None else tuple(
             None if c is None else kernels.to_device(c) for c in counts)
         self._F, self._I1, self._I2, self.invalid = kernels.prepare(
             kernels.to_device(ref), kernels.to_device(tst), shape=(h, w), matrix=matrix,
             field=self.field, ids=self.ids, count1=counts[0], count2=counts[1], image1=image1,
+            ids_device=ids_device,
         )
         self.prepare_seconds = time.perf_counter() - t0
         self.params = {
@@ -216,7 +222,8 @@ class Comparison:
         ``reference_sum`` and ``reference_count`` objects, unchanged since (a
         monitor comparing each pass against one kept estimate): its prepared
         reference is taken instead of preparing it again, when the white is the
-        same and both pairs are valid everywhere. Otherwise it is ignored.
+        same and both pairs are valid everywhere; and its ids, when ``ids`` is
+        the very object it was given. Otherwise it is ignored.
         """
         counts = []
         for name, c, img in (("reference", reference_count, reference_sum), ("test", test_count, test_sum)):

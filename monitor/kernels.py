@@ -181,7 +181,7 @@ def prepare_image(rgb, count, *, shape, matrix: np.ndarray, valid=None) -> Devic
 
 
 def prepare(rgb1, rgb2, *, shape, matrix: np.ndarray, field: VisualField, ids: np.ndarray | None,
-            count1=None, count2=None, image1: DeviceImage | None = None
+            count1=None, count2=None, image1: DeviceImage | None = None, ids_device=None
             ) -> tuple[DeviceField, DeviceImage, DeviceImage, int]:
     """Validate, convert and lay out a pair on the device (Section V-A, V-B steps 1-4).
 
@@ -189,12 +189,13 @@ def prepare(rgb1, rgb2, *, shape, matrix: np.ndarray, field: VisualField, ids: n
     A pixel invalid in either image is invalid in both: it gets
     :data:`INVALID_ID` and leaves every target and surround. ``image1``: the
     first image prepared earlier from the same arrays (its own validity), reused
-    when both images are valid everywhere. Returns the field, both images and
-    the number of invalid pixels.
+    when both images are valid everywhere; ``ids_device``: ``ids`` on the
+    device from such a pair (``DeviceField.ids`` of a pair with no invalid
+    pixel). Returns the field, both images and the number of invalid pixels.
     """
     m = jit()
     h, w = shape
-    if ids is not None and (ids == INVALID_ID).any():
+    if ids_device is None and ids is not None and (ids == INVALID_ID).any():
         raise ValueError(f"shape id {INVALID_ID} is reserved for invalid pixels")
     I1 = image1 if image1 is not None and image1.invalid == 0 else prepare_image(
         rgb1, count1, shape=shape, matrix=matrix)
@@ -202,7 +203,12 @@ def prepare(rgb1, rgb2, *, shape, matrix: np.ndarray, field: VisualField, ids: n
     invalid = I2.invalid  # I2.valid is both images' validity
     if invalid > I1.invalid:  # I2 has invalid pixels of its own: take them out of I1 too
         I1 = prepare_image(rgb1, count1, shape=shape, matrix=matrix, valid=I2.valid)
-    ids_d = m.UInt32(0) if ids is None else m.UInt32(np.ascontiguousarray(ids, dtype=np.uint32).ravel())
+    if ids is None:
+        ids_d = m.UInt32(0)
+    elif ids_device is not None and not invalid:
+        ids_d = ids_device
+    else:
+        ids_d = m.UInt32(np.ascontiguousarray(ids, dtype=np.uint32).ravel())
     V0 = V1 = None
     if invalid:
         ids_d = dr.select(I2.valid, ids_d, m.UInt32(INVALID_ID))

@@ -340,7 +340,7 @@ class ConvergenceMonitor:
         self.reference = None if reference is None else np.array(reference, copy=True)
         if self.reference is not None and (self.reference.ndim != 3 or self.reference.shape[2] != 3):
             raise ValueError(f"reference must be an (H, W, 3) image, got shape {self.reference.shape}")
-        self.ids = None if ids is None else np.asarray(ids)
+        self.ids = None if ids is None else np.array(ids, copy=True)  # reused from pass to pass, like the reference
         self._digests = {"reference_sha256": _digest(self.reference), "ids_sha256": _digest(self.ids)}
         self._metric = {
             "fov_x": fov_x, "fov_y": fov_y, "ppd": ppd, "colour_space": colour_space,

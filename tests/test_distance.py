@@ -317,7 +317,8 @@ def test_reuse_takes_the_prepared_reference_only_while_it_is_the_same():
     centres = np.arange(a.shape[0] * a.shape[1])
     first = Comparison.from_accumulations(sa, ca, sb[0], None, **kw)
     again = Comparison.from_accumulations(sa, ca, sb[1], None, reuse=first, **kw)
-    assert again._I1 is first._I1
+    assert again._I1 is first._I1 and again._F.ids is first._F.ids
+    assert Comparison.from_accumulations(sa, ca, sb[1], None, reuse=first, **{**kw, "ids": ids.copy()})._F.ids is not first._F.ids
     fresh = Comparison.from_accumulations(sa, ca, sb[1], None, **kw)
     np.testing.assert_array_equal(again.dist(centres), fresh.dist(centres))
     # Another object with the same values, another count or another white: prepared anew.
