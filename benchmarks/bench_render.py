@@ -13,7 +13,8 @@
    previous, adaptive allocation, 4-spp passes) at the same resolution, and the
    monitor's cost over every pass of it, from its log: median, 90th percentile and
    largest ratio to that pass's render time, and the total.
-Medians of ``--repeats`` runs, measured side by side in one process.
+Medians of ``--repeats`` runs, measured side by side in one process (the two
+renders of item 1 alternated).
 """
 
 from __future__ import annotations
@@ -51,8 +52,9 @@ def main() -> int:
         np.asarray(mi.render(r.scene, integrator=r.integrator, spp=args.spp, seed=r.pass_index))
 
     ours(), theirs()  # compile both
-    t_ours, _ = median_time(ours, args.repeats)
-    t_mi, _ = median_time(theirs, args.repeats)
+    # Alternated, so that a drift in the machine's speed hits both alike.
+    pairs = [(median_time(ours, 1)[0], median_time(theirs, 1)[0]) for _ in range(args.repeats)]
+    t_ours, t_mi = (float(np.median(v)) for v in zip(*pairs))
 
     r4 = ProgressiveRenderer(resolution=args.resolution, seed=1)
     r4.render_pass(4)
