@@ -61,6 +61,10 @@ LAYOUTS = ("auto", "centres", "columns")
 #: Floats per pixel in a Table I row's table (:func:`_row_table`): log f(Y1), log f(Y2), dC^2 + dH^2, pad.
 TABLE_STRIDE = 4
 
+#: A Table I row's table is made when its centres' focus pixels number at least this many
+#: times the image's pixels (:func:`dist`).
+TABLE_MIN_VISITS = 1.25
+
 #: Largest focus (pixels) the median scratch buffer accepts per centre.
 MEDIAN_MAX_FOCUS = 1 << 16
 
@@ -618,7 +622,7 @@ def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, 
         # A table costs about one full LLAB pass over the image and saves about 4/5 of
         # each focus pixel's: not worth it for a few centres (a monitor's first batch).
         n_r = np.count_nonzero(row == r)
-        if (int(r), float(luminance)) not in F.tables and 4 * n_r * F.max_focus < 5 * F.width * F.height:
+        if (int(r), float(luminance)) not in F.tables and n_r * F.max_focus < TABLE_MIN_VISITS * F.width * F.height:
             row[row == r] = -1
     out = np.empty(sorted_c.size, dtype=np.float32)
     for r in np.unique(row):
