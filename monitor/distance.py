@@ -23,6 +23,7 @@ from __future__ import annotations
 import inspect
 import math
 import time
+import weakref
 from dataclasses import asdict, dataclass, field
 from typing import Callable
 
@@ -109,6 +110,23 @@ def _check_ids(ids, shape) -> np.ndarray | None:
     return a.astype(np.uint32)
 
 
+def _ref(obj):
+    """A weak reference to ``obj`` (``None`` stays ``None``; objects without weak references give a dead one)."""
+    if obj is None:
+        return None
+    try:
+        return weakref.ref(obj)
+    except TypeError:
+        return lambda: None
+
+
+def _same(kept, obj) -> bool:
+    """Whether the weak reference ``kept`` (from :func:`_ref`) still points at ``obj`` itself."""
+    if kept is None or obj is None:
+        return kept is None and obj is None
+    return kept() is obj
+
+
 class Comparison:
     """A reference/test pair, prepared once for any number of distance queries.
 
@@ -154,10 +172,10 @@ class Comparison:
         if ref.shape != tst.shape:
             raise ValueError(f"reference and test must have the same shape, got {ref.shape} and {tst.shape}")
         h, w = ref.shape[:2]
-        same_ids = reuse is not None and getattr(reuse, "_ids_source", None) is ids and ids is not None
+        same_ids = ids is not None and reuse is not None and _same(getattr(reuse, "_ids_source", None), ids)
         # The same ids object as the reused pair's: validated and converted then.
         self.ids = reuse.ids if same_ids else _check_ids(ids, (h, w))
-        self._ids_source = ids
+        self._ids_source = _ref(ids)
         colour.check_space(colour_space)
         check_choice(pool, ("mean", "median"), "pool")
         check_choice(surround, llab.SURROUNDS, "surround")
@@ -182,14 +200,15 @@ class Comparison:
         t0 = time.perf_counter()
         self.shape = (h, w)
         self.pool, self.surround, self.chroma, self.luminance = pool, surround, chroma, float(luminance)
-        # The reference as given, and how it was prepared: what a later pair may reuse.
-        self._reference_key = (reference, None if counts is None else counts[0], matrix.tobytes())
+        # The reference as given (weakly: no copy is kept alive), and its white: what a later pair may reuse.
+        ref_count = None if counts is None else counts[0]
+        self._reference_key = (_ref(reference), _ref(ref_count), matrix.tobytes())
         image1 = ids_device = None
         if reuse is not None:
             if not isinstance(reuse, Comparison):
                 raise TypeError(f"reuse must be a Comparison or None, got {type(reuse).__name__}")
             k = reuse._reference_key
-            if k[0] is reference and k[1] is self._reference_key[1] and k[2] == self._reference_key[2]:
+            if _same(k[0], reference) and _same(k[1], ref_count) and k[2] == self._reference_key[2]:
                 image1 = reuse._I1
             if same_ids and reuse.invalid == 0:
                 ids_device = reuse._F.ids

@@ -283,16 +283,6 @@ class _Centres:
         self.fy1 = dr.minimum(cy + dr.gather(Int, F.fb, cy), H - 1)
 
 
-def _packets(P, base, pts):
-    """Y1, xY1, Y2, xY2 at the row's points (lists of 5; the centre's column, unused, is None).
-
-    One packet gather of four neighbouring float64 per point instead of four gathers.
-    """
-    m = jit()
-    q = [None if i == 2 else dr.gather(m.Array4f64, P, base + p) for i, p in enumerate(pts)]
-    return [[None if v is None else v[k] for v in q] for k in range(4)]
-
-
 @dr.syntax
 def _background(g: _Centres, F: DeviceField):
     """Pyramid-weighted sums of Y over the background window, one row at a time (O(1) per row)."""
