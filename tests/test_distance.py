@@ -1,5 +1,7 @@
 """The distance kernel against the plain loop, the three outputs, and bad input."""
 
+import gc
+import weakref
 from pathlib import Path
 
 import numpy as np
@@ -331,5 +333,12 @@ def test_reuse_takes_the_prepared_reference_only_while_it_is_the_same():
     reused = Comparison.from_accumulations(sa, ca, bad, None, reuse=first, **kw)
     assert reused.invalid == 1
     np.testing.assert_array_equal(reused.dist(centres), Comparison.from_accumulations(sa, ca, bad, None, **kw).dist(centres))
+    # The comparison does not keep the arrays it may be reused for alive.
+    gone = sa.copy()
+    kept = Comparison.from_accumulations(gone, ca, sb[0], None, **kw)
+    probe = weakref.ref(gone)
+    del gone
+    gc.collect()
+    assert probe() is None and kept._reference_key[0]() is None
     with pytest.raises(TypeError, match="reuse must be a Comparison or None, got dict"):
         Comparison.from_accumulations(sa, ca, sb[1], None, reuse={}, **kw)
