@@ -97,8 +97,7 @@ class DeviceField:
     bb: object
     ids: object  # UInt32 (H*W); INVALID_ID where a pixel is not valid
     P: object  # Float64 (H*(W+1)*4): both images' row prefix sums of Y and x*Y, interleaved
-    V0: object | None  # prefix sums of valid (None when every pixel is valid)
-    V1: object | None
+    V: object | None  # _row_prefix_pair of validity (None when every pixel is valid)
     max_focus: int
     focus_width: int  # widest focus (pixels)
     tables: dict = dc_field(default_factory=dict)  # (Table I row, luminance) -> _row_table
@@ -115,16 +114,6 @@ def to_device(a: np.ndarray):
     if a.dtype == np.float32:
         return m.Float(np.ascontiguousarray(a).ravel())
     return m.Float64(np.ascontiguousarray(a, dtype=np.float64).ravel())
-
-
-def _row_prefix(v, h: int, w: int):
-    """Per-row exclusive prefix sums (Float64, H*(W+1)) of the flat (H*W) ``v``: entry x of row y sums v[y, :x]."""
-    m = jit()
-    j = dr.arange(m.UInt32, h * (w + 1))
-    y = j // (w + 1)
-    x = j - y * (w + 1)
-    padded = dr.gather(m.Float64, m.Float64(v), y * w + dr.minimum(x, w - 1), x < w)
-    return dr.block_prefix_sum(padded, w + 1)
 
 
 def _row_prefix_pair(Y, h: int, w: int):
@@ -213,21 +202,19 @@ def prepare(rgb1, rgb2, *, shape, matrix: np.ndarray, field: VisualField, ids: n
         ids_d = ids_device
     else:
         ids_d = m.UInt32(np.ascontiguousarray(ids, dtype=np.uint32).ravel())
-    V0 = V1 = None
+    V = None
     if invalid:
         ids_d = dr.select(I2.valid, ids_d, m.UInt32(INVALID_ID))
-        valid_f = m.Float64(dr.select(I2.valid, 1.0, 0.0))
-        xs = m.Float64(dr.arange(m.UInt32, h * w) % w)
-        V0, V1 = _row_prefix(valid_f, h, w), _row_prefix(valid_f * xs, h, w)
+        V = _row_prefix_pair(m.Float64(dr.select(I2.valid, 1.0, 0.0)), h, w)
     i32 = lambda a: m.Int32(np.ascontiguousarray(a, dtype=np.int32))  # noqa: E731
     fx = np.minimum(field.focus_x[0] + field.focus_x[1] + 1, w)
     fy = np.minimum(field.focus_y[0] + field.focus_y[1] + 1, h)
     F = DeviceField(
         w, h, *(i32(a) for a in (*field.focus_x, *field.focus_y, *field.background_x, *field.background_y)),
-        ids=ids_d, P=_interleaved(I1.S, I2.S, h, w), V0=V0, V1=V1, max_focus=int(fx.max()) * int(fy.max()),
+        ids=ids_d, P=_interleaved(I1.S, I2.S, h, w), V=V, max_focus=int(fx.max()) * int(fy.max()),
         focus_width=int(fx.max()),
     )
-    dr.eval(F.ids, F.P, F.V0, F.V1)
+    dr.eval(F.ids, F.P, F.V)
     # The inputs may share the caller's buffers (to_device): finish reading them now.
     dr.sync_thread()
     return F, I1, I2, invalid
@@ -294,7 +281,7 @@ def _background(g: _Centres, F: DeviceField):
     x1 = dr.minimum(cx + g.br, W - 1)
     y1 = dr.minimum(cy + g.bb, g.H - 1)
     # Plain arrays, not the dataclasses, enter the loop's state (cheaper to trace).
-    P, V0, V1 = F.P, F.V0, F.V1
+    P, V = F.P, F.V
     S1 = F64(0)
     S2 = F64(0)
     Wsum = F64(0)
@@ -320,14 +307,15 @@ def _background(g: _Centres, F: DeviceField):
 
         S1 += row_sum(0)
         S2 += row_sum(1)
-        if V0 is None:
+        if V is None:
             # Every pixel valid: the weights' sum in closed form.
             xs = [F64(p) for p in pts]
             nL, nR = xs[1] - xs[0], xs[4] - xs[3]
             Wsum += (a * (xs[3] - xs[1]) + cl0 * nL + cl1 * nL * (xs[0] + xs[1] - 1.0) * 0.5
                      + cr0 * nR + cr1 * nR * (xs[3] + xs[4] - 1.0) * 0.5)
         else:
-            Wsum += combine([dr.gather(F64, V0, base + p) for p in pts], [dr.gather(F64, V1, base + p) for p in pts])
+            vrow = base + y * (W + 1)  # validity's sums of row y start at row 2y of V, x * validity's at 2y + 1
+            Wsum += combine([dr.gather(F64, V, vrow + p) for p in pts], [dr.gather(F64, V, vrow + W + 1 + p) for p in pts])
         y += 1
     return S1, S2, Wsum
 
