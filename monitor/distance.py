@@ -172,8 +172,9 @@ class Comparison:
         if ref.shape != tst.shape:
             raise ValueError(f"reference and test must have the same shape, got {ref.shape} and {tst.shape}")
         h, w = ref.shape[:2]
-        same_ids = ids is not None and reuse is not None and _same(getattr(reuse, "_ids_source", None), ids)
-        # The same ids object as the reused pair's: validated and converted then.
+        same_ids = (ids is not None and reuse is not None and getattr(reuse, "shape", None) == (h, w)
+                    and _same(getattr(reuse, "_ids_source", None), ids))
+        # The same ids object as the reused pair's, for the same image size: validated and converted then.
         self.ids = reuse.ids if same_ids else _check_ids(ids, (h, w))
         self._ids_source = _ref(ids)
         colour.check_space(colour_space)

@@ -340,5 +340,8 @@ def test_reuse_takes_the_prepared_reference_only_while_it_is_the_same():
     del gone
     gc.collect()
     assert probe() is None and kept._reference_key[0]() is None
+    # Ids reused for another image size are still checked against it.
+    with pytest.raises(ValueError, match="ids must have the image's shape"):
+        Comparison.from_accumulations(sa[:-1], ca[:-1], sb[1][:-1], None, reuse=first, **kw)
     with pytest.raises(TypeError, match="reuse must be a Comparison or None, got dict"):
         Comparison.from_accumulations(sa, ca, sb[1], None, reuse={}, **kw)
