@@ -583,17 +583,17 @@ def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, 
         layout = "columns" if pool == "mean" and 2 * runs < sorted_c.size else "centres"
     if layout == "columns" and pool != "mean":
         raise ValueError(f"layout 'columns' pools by mean only, got pool={pool!r}")
+    if pool == "median" and F.max_focus > MEDIAN_MAX_FOCUS:
+        raise ValueError(
+            f"median pooling holds the whole focus per centre; focus of {F.max_focus} pixels "
+            f"exceeds {MEDIAN_MAX_FOCUS}: use pool='mean' or a smaller image"
+        )
     c = m.UInt32(sorted_c)
     # Traced on every call (a few ms). Not dr.freeze: with Dr.Jit 1.5 a recording aborted the
     # process when Python's garbage collector freed arrays during it.
     Yb1, Yb2 = _background_at(c, F, I1, I2, layout)
     yb1, yb2 = Yb1.numpy(), Yb2.numpy()
     opts = dict(layout=layout, surround=surround, luminance=luminance, chroma=chroma)
-    if pool == "median" and F.max_focus > MEDIAN_MAX_FOCUS:
-        raise ValueError(
-            f"median pooling holds the whole focus per centre; focus of {F.max_focus} pixels "
-            f"exceeds {MEDIAN_MAX_FOCUS}: use pool='mean' or a smaller image"
-        )
     row1 = llab.constant_row(yb1, surround=surround)
     row = np.where((row1 == llab.constant_row(yb2, surround=surround)) & (chroma == "luo1996"), row1, -1)
     for r in np.unique(row[row >= 0]):

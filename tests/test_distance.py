@@ -196,6 +196,15 @@ def test_bad_queries():
         cmp.adaptive_map(alpha=120)
 
 
+def test_median_pooling_refuses_a_focus_beyond_its_scratch_buffer(monkeypatch):
+    from monitor import kernels
+
+    cmp = Comparison(np.ones((16, 16, 3)), np.ones((16, 16, 3)), fov_x=30.0, white_luminance=1.0, pool="median")
+    monkeypatch.setattr(kernels, "MEDIAN_MAX_FOCUS", cmp._F.max_focus - 1)
+    with pytest.raises(ValueError, match=rf"focus of {cmp._F.max_focus} pixels exceeds {cmp._F.max_focus - 1}: use pool='mean'"):
+        cmp.dist([0])
+
+
 def test_stratified_sampling_is_unbiased_and_tighter():
     from monitor.io import read_exr
     from pathlib import Path
