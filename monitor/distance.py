@@ -167,6 +167,8 @@ class Comparison:
 
     def _init(self, reference, test, counts, *, ids, fov_x, fov_y, ppd, colour_space, white_luminance,
               luminance, pool, surround, chroma, reuse=None):
+        if reuse is not None and not isinstance(reuse, Comparison):
+            raise TypeError(f"reuse must be a Comparison or None, got {type(reuse).__name__}")
         ref = _check_image("reference", reference)
         tst = _check_image("test", test)
         if ref.shape != tst.shape:
@@ -193,9 +195,18 @@ class Comparison:
         if fov_x is not None:
             if not (np.isfinite(fov_x) and 0 < fov_x < 180):
                 raise ValueError(f"fov_x must lie in (0, 180) degrees, got {fov_x}")
+            viewing = ("camera", w, h, float(fov_x), None if fov_y is None else float(fov_y))
+        else:
+            viewing = ("ppd", w, h, float(ppd))
+        # The same viewing as the reused pair's: its field (and its extents on the device) serve.
+        same_field = reuse is not None and getattr(reuse, "_viewing", None) == viewing
+        if same_field:
+            self.field = reuse.field
+        elif fov_x is not None:
             self.field = VisualField.from_camera(w, h, fov_x=float(fov_x), fov_y=fov_y)
         else:
             self.field = VisualField.from_ppd(w, h, ppd=float(ppd))
+        self._viewing = viewing
         matrix = colour.to_xyz_matrix(colour_space, white_luminance=white_luminance)
 
         t0 = time.perf_counter()
@@ -206,8 +217,6 @@ class Comparison:
         self._reference_key = (_ref(reference), _ref(ref_count), matrix.tobytes())
         image1 = ids_device = None
         if reuse is not None:
-            if not isinstance(reuse, Comparison):
-                raise TypeError(f"reuse must be a Comparison or None, got {type(reuse).__name__}")
             k = reuse._reference_key
             if _same(k[0], reference) and _same(k[1], ref_count) and k[2] == self._reference_key[2]:
                 image1 = reuse._I1
@@ -218,7 +227,7 @@ class Comparison:
         self._F, self._I1, self._I2, self.invalid = kernels.prepare(
             kernels.to_device(ref), kernels.to_device(tst), shape=(h, w), matrix=matrix,
             field=self.field, ids=self.ids, count1=counts[0], count2=counts[1], image1=image1,
-            ids_device=ids_device,
+            ids_device=ids_device, like=reuse._F if same_field else None,
         )
         self.prepare_seconds = time.perf_counter() - t0
         self.params = {

@@ -68,6 +68,10 @@ TABLE_MIN_VISITS = 1.25
 #: Largest focus (pixels) the median scratch buffer accepts per centre.
 MEDIAN_MAX_FOCUS = 1 << 16
 
+#: Centres of a launch from which the background reads the interleaved sums
+#: (:func:`_interleaved`, made once per pair): fewer read each image's own.
+INTERLEAVE_MIN = 1000
+
 
 @dataclass
 class DeviceImage:
@@ -96,11 +100,19 @@ class DeviceField:
     bt: object
     bb: object
     ids: object  # UInt32 (H*W); INVALID_ID where a pixel is not valid
-    P: object  # Float64 (H*(W+1)*4): both images' row prefix sums of Y and x*Y, interleaved
+    S: tuple  # both images' DeviceImage.S
     V: object | None  # _row_prefix_pair of validity (None when every pixel is valid)
     max_focus: int
     focus_width: int  # widest focus (pixels)
     tables: dict = dc_field(default_factory=dict)  # (Table I row, luminance) -> _row_table
+    _P: object = None  # the interleaved S, made on first use (:meth:`interleaved`)
+
+    def interleaved(self):
+        """Float64 (H*(W+1)*4): both images' row prefix sums of Y and x*Y, interleaved (made once)."""
+        if self._P is None:
+            self._P = _interleaved(*self.S, self.height, self.width)
+            dr.eval(self._P)
+        return self._P
 
 
 def to_device(a: np.ndarray):
@@ -174,8 +186,8 @@ def prepare_image(rgb, count, *, shape, matrix: np.ndarray, valid=None) -> Devic
 
 
 def prepare(rgb1, rgb2, *, shape, matrix: np.ndarray, field: VisualField, ids: np.ndarray | None,
-            count1=None, count2=None, image1: DeviceImage | None = None, ids_device=None
-            ) -> tuple[DeviceField, DeviceImage, DeviceImage, int]:
+            count1=None, count2=None, image1: DeviceImage | None = None, ids_device=None,
+            like: DeviceField | None = None) -> tuple[DeviceField, DeviceImage, DeviceImage, int]:
     """Validate, convert and lay out a pair on the device (Section V-A, V-B steps 1-4).
 
     ``rgb1``, ``rgb2`` (and ``count1``, ``count2``): as in :func:`prepare_image`.
@@ -184,7 +196,9 @@ def prepare(rgb1, rgb2, *, shape, matrix: np.ndarray, field: VisualField, ids: n
     first image prepared earlier from the same arrays (its own validity), reused
     when both images are valid everywhere; ``ids_device``: ``ids`` on the
     device from such a pair (``DeviceField.ids`` of a pair with no invalid
-    pixel). Returns the field, both images and the number of invalid pixels.
+    pixel). ``like``: a pair prepared earlier with this very ``field``: its
+    window extents on the device are taken. Returns the field, both images and
+    the number of invalid pixels.
     """
     m = jit()
     h, w = shape
@@ -206,15 +220,17 @@ def prepare(rgb1, rgb2, *, shape, matrix: np.ndarray, field: VisualField, ids: n
     if invalid:
         ids_d = dr.select(I2.valid, ids_d, m.UInt32(INVALID_ID))
         V = _row_prefix_pair(m.Float64(dr.select(I2.valid, 1.0, 0.0)), h, w)
-    i32 = lambda a: m.Int32(np.ascontiguousarray(a, dtype=np.int32))  # noqa: E731
-    fx = np.minimum(field.focus_x[0] + field.focus_x[1] + 1, w)
-    fy = np.minimum(field.focus_y[0] + field.focus_y[1] + 1, h)
-    F = DeviceField(
-        w, h, *(i32(a) for a in (*field.focus_x, *field.focus_y, *field.background_x, *field.background_y)),
-        ids=ids_d, P=_interleaved(I1.S, I2.S, h, w), V=V, max_focus=int(fx.max()) * int(fy.max()),
-        focus_width=int(fx.max()),
-    )
-    dr.eval(F.ids, F.P, F.V)
+    if like is not None:
+        extents = (like.fl, like.fr, like.ft, like.fb, like.bl, like.br, like.bt, like.bb)
+        max_focus, focus_width = like.max_focus, like.focus_width
+    else:
+        extents = tuple(m.Int32(np.ascontiguousarray(a, dtype=np.int32))
+                        for a in (*field.focus_x, *field.focus_y, *field.background_x, *field.background_y))
+        fx = np.minimum(field.focus_x[0] + field.focus_x[1] + 1, w)
+        fy = np.minimum(field.focus_y[0] + field.focus_y[1] + 1, h)
+        max_focus, focus_width = int(fx.max()) * int(fy.max()), int(fx.max())
+    F = DeviceField(w, h, *extents, ids=ids_d, S=(I1.S, I2.S), V=V, max_focus=max_focus, focus_width=focus_width)
+    dr.eval(F.ids, F.V)
     # The inputs may share the caller's buffers (to_device): finish reading them now.
     dr.sync_thread()
     return F, I1, I2, invalid
@@ -271,8 +287,12 @@ class _Centres:
 
 
 @dr.syntax
-def _background(g: _Centres, F: DeviceField):
-    """Pyramid-weighted sums of Y over the background window, one row at a time (O(1) per row)."""
+def _background(g: _Centres, F: DeviceField, P):
+    """Pyramid-weighted sums of Y over the background window, one row at a time (O(1) per row).
+
+    ``P``: :meth:`DeviceField.interleaved`, or None to read each image's sums
+    (``F.S``) on their own: a launch of few centres does not pay for interleaving.
+    """
     m = jit()
     Int, F64 = m.Int32, m.Float64
     W, cx, cy = g.W, g.cx, g.cy
@@ -281,7 +301,8 @@ def _background(g: _Centres, F: DeviceField):
     x1 = dr.minimum(cx + g.br, W - 1)
     y1 = dr.minimum(cy + g.bb, g.H - 1)
     # Plain arrays, not the dataclasses, enter the loop's state (cheaper to trace).
-    P, V = F.P, F.V
+    V = F.V
+    S = F.S
     S1 = F64(0)
     S2 = F64(0)
     Wsum = F64(0)
@@ -301,7 +322,10 @@ def _background(g: _Centres, F: DeviceField):
             return (a * (g0[3] - g0[1]) + cl0 * (g0[1] - g0[0]) + cl1 * (g1[1] - g1[0])
                     + cr0 * (g0[4] - g0[3]) + cr1 * (g1[4] - g1[3]))
 
-        def row_sum(k):  # image k's sums in P
+        def row_sum(k):  # image k's sums of Y and of x*Y at the row's points
+            if P is None:
+                at = [base * 2 + p for p in pts]
+                return combine([dr.gather(F64, S[k], i) for i in at], [dr.gather(F64, S[k], i + W + 1) for i in at])
             at = [(base + p) * 4 + 2 * k for p in pts]
             return combine([dr.gather(F64, P, i) for i in at], [dr.gather(F64, P, i + 1) for i in at])
 
@@ -487,7 +511,7 @@ def _pool_columns(k: _Columns, p1, p2, I1: DeviceImage, I2: DeviceImage, F: Devi
 def _background_at(c, F: DeviceField, I1: DeviceImage, I2: DeviceImage, layout: str):
     """Section IV-B step 6: both images' Y_b at the centres ``c`` (evaluated)."""
     g = _Centres(c, F)
-    S = _background(g, F)
+    S = _background(g, F, F.interleaved() if dr.width(c) >= INTERLEAVE_MIN else None)
     if layout == "columns":
         focus = _focus_sums_columns(_Columns(g, F.focus_width), F, I1, I2)
         # One launch per stage, not one per consumer.

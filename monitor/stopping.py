@@ -114,9 +114,10 @@ THRESHOLD = 2.5
 #: (true distance up to 2.52 at threshold 2.5); 1.05 stopped every tested setup in time.
 #: ``previous`` and ``split`` use it by default; ``reference`` needs none (1.0).
 DEFAULT_SCALE = 1.05
-#: Sequential sampling: centres of the first batch (the rest follow in one more launch
-#: unless the decision is already clear), and the margin (standard errors) that makes it clear.
-SEQUENTIAL_BATCH = 250
+#: Sequential sampling: the fewest centres of a first batch (later passes start from
+#: what the last one needed, scaled to the margin expected next), and the margin
+#: (standard errors) that makes a decision clear.
+SEQUENTIAL_BATCH = 64
 SEQUENTIAL_Z = 4.0
 #: The allocation map is made anew when the mean spp has grown by this factor since
 #: the last one (the map of where error is visible changes slowly; the budgets
@@ -235,12 +236,23 @@ def focus_sum(a: np.ndarray, comparison: Comparison) -> np.ndarray:
 
 
 def focus_sum_at(a: np.ndarray, comparison: Comparison, at: np.ndarray) -> np.ndarray:
-    """:func:`focus_sum` at the flat pixel indices ``at`` only (row prefix sums, one row of the focus at a time)."""
+    """:func:`focus_sum` at the flat pixel indices ``at`` only.
+
+    Few pixels: their windows' elements gathered directly (no pass over the
+    image); more: row prefix sums, one row of the focus at a time.
+    """
     ys, xs = np.divmod(np.asarray(at, dtype=np.int64), a.shape[1])
     y0, y1, x0, x1 = _focus_bounds(comparison, ys, xs)
+    fy, fx = int((y1 - y0).max(initial=0)), int((x1 - x0).max(initial=0))
+    if 2 * ys.size * fy * fx <= a.size:
+        ky = np.arange(fy)[None, :, None]
+        kx = np.arange(fx)[None, None, :]
+        inside = (ky < (y1 - y0)[:, None, None]) & (kx < (x1 - x0)[:, None, None])
+        idx = (y0[:, None, None] + ky) * a.shape[1] + x0[:, None, None] + kx
+        return np.where(inside, a.ravel()[np.where(inside, idx, 0)], 0.0).sum(axis=(1, 2))
     cx = _row_prefix(a)
     out = np.zeros(ys.shape)
-    for k in range(int((y1 - y0).max(initial=0))):
+    for k in range(fy):
         y = y0 + k
         ok = y < y1
         yk = np.where(ok, y, 0)
@@ -288,10 +300,11 @@ class ConvergenceMonitor:
     pass_spp
         Mean budget of the next pass; ``None`` repeats the last pass's mean.
     sequential
-        Evaluate a first batch of 250 of the ``n`` centres, and more only
-        while the decision is not yet clear (the mean within 4 standard errors
-        of the threshold), as many as the measured spread says it takes; the
-        draws are the same as without it, so it only skips work.
+        Evaluate a first batch of the ``n`` centres (64, or what the last
+        update needed), and more only while the decision is not yet clear (the
+        mean within 4 standard errors of the threshold), as many as the measured
+        spread says it takes; the draws are the same as without it, so it only
+        skips work.
     """
 
     def __init__(
@@ -357,6 +370,7 @@ class ConvergenceMonitor:
         self._weights = None  # (the allocation map, its weights, their running sum): made once per map
         self._counts_kept = []  # the last two (count array, shape, its focus sums)
         self._last = None  # the last Comparison: its prepared reference serves the next while it is the same
+        self._batch = SEQUENTIAL_BATCH  # centres of the next update's first batch (sequential sampling)
         self._elapsed0 = 0.0
         self._t0 = time.monotonic()
 
@@ -419,7 +433,8 @@ class ConvergenceMonitor:
             cmp = Comparison.from_accumulations(*a, *b, ids=ids, reuse=reuse, **self._metric)
             centres = cmp.draw_centres(self.n, seed=self._seed("global"))
             f_centres = factor(cmp, centres) * self.scale
-            values, distance, stderr = self._global(cmp, centres, f_centres)
+            values, distance, stderr, needed = self._global(cmp, centres, f_centres)
+            batch = self._next_batch(needed, distance, spp)
             evaluated = int(values.size)
             done = np.isfinite(values)
             raw = float(values[done].mean()) if done.any() else float("nan")
@@ -439,7 +454,7 @@ class ConvergenceMonitor:
             budget = self.allocation.round(kept[1], float(budget_spp), step=self._seed("allocation"), running=kept[2])
         # Nothing above changed the monitor; from here on the update is committed.
         if pair is not None:
-            self._last = cmp
+            self._last, self._batch = cmp, batch
         if self.allocation is not None:
             self._weights = kept
         if new_map is not None:
@@ -458,19 +473,21 @@ class ConvergenceMonitor:
         """Section V-D with calibration ``f``, evaluated in stages (sequential sampling).
 
         The ``n`` centres are drawn up front from the pass's seed; with
-        ``sequential`` a first batch of ``SEQUENTIAL_BATCH`` is evaluated, and
-        evaluation ends as soon as the calibrated mean lies more than
-        ``SEQUENTIAL_Z`` standard errors from the threshold, where more centres
-        cannot change the decision (far from convergence, a few hundred
-        suffice). Otherwise the next stage grows the prefix to the size the
-        measured spread says makes the decision clear (:meth:`_centres_needed`),
-        at least twice the last, at most ``n``. ``f``: the calibration at each
-        centre. Returns the values evaluated (a prefix of the centres'), the
-        mean and its stderr.
+        ``sequential`` a first batch is evaluated, and evaluation ends as soon
+        as the calibrated mean lies more than ``SEQUENTIAL_Z`` standard errors
+        from the threshold, where more centres cannot change the decision (far
+        from convergence, a few dozen suffice). Otherwise the next stage grows
+        the prefix to the size the measured spread says makes the decision clear
+        (:meth:`_centres_needed`), at least twice the last, at most ``n``. The
+        first batch is ``self._batch`` (:meth:`_next_batch`). ``f``: the
+        calibration at each centre. Returns the values evaluated (a prefix of
+        the centres'), the mean, its stderr and the centres the decision needed.
         """
         values = np.empty(0, dtype=np.float32)
         distance = stderr = float("nan")
-        stop = centres.size if not self.sequential else min(centres.size, SEQUENTIAL_BATCH)
+        stop = centres.size if not self.sequential else min(centres.size, self._batch)
+        v = values
+        margin = float("nan")
         while values.size < centres.size:
             # Each launch also costs its tracing: few stages, each sized by the last.
             values = np.concatenate([values, cmp.dist(centres[values.size:stop])])
@@ -481,7 +498,27 @@ class ConvergenceMonitor:
             if margin > SEQUENTIAL_Z * stderr:
                 break
             stop = min(centres.size, max(2 * stop, self._centres_needed(v, cmp, margin, values.size)))
-        return values, distance, stderr
+        return values, distance, stderr, self._centres_needed(v, cmp, margin, values.size)
+
+    def _next_batch(self, needed, distance, spp) -> int:
+        """The next update's first batch: what this one ``needed``, for the margin expected then.
+
+        The centres a decision needs grow like ``(distance / margin)^2`` (the
+        spread follows the distance); the next distance is foreseen as falling
+        like ``1 / sqrt(spp)`` over one more pass like the last. One launch
+        where two would do the same; at least ``SEQUENTIAL_BATCH``, at most ``n``.
+        """
+        if not math.isfinite(distance):
+            return SEQUENTIAL_BATCH
+        if needed >= self.n:
+            return self.n
+        step = spp - self.last_spp
+        ahead = distance * math.sqrt(spp / (spp + step)) if step > 0 else distance
+        margin, room = distance - self.threshold, ahead - self.threshold
+        if margin * room <= 0:  # foreseen at or across the threshold
+            return self.n
+        grow = max(1.0, (ahead * margin / (distance * room)) ** 2)
+        return int(min(self.n, max(SEQUENTIAL_BATCH, math.ceil(1.25 * needed * grow))))
 
     def _centres_needed(self, v, cmp, margin, drawn):
         """Centres (of those drawn) after which ``margin`` would be ``SEQUENTIAL_Z`` standard errors.
@@ -560,18 +597,20 @@ class ConvergenceMonitor:
 
         def previous_factor(cmp, at):
             # Focus sums are linear: the new samples' sum is the total's minus the old one's.
-            before = self._focus_counts(c_old, cmp, at)
+            before = self._focus_counts(c_old, cmp, at, kept=True)
             new = self._focus_counts(c, cmp, at) - before
             with np.errstate(invalid="ignore", divide="ignore"):
                 return np.where(new > 0, np.sqrt(before / new), np.nan)
 
         return (s_old, c_old), (s, c), previous_factor
 
-    def _focus_counts(self, count, cmp, at) -> np.ndarray:
+    def _focus_counts(self, count, cmp, at, *, kept: bool = False) -> np.ndarray:
         """Samples summed over the focus of each pixel (``at=None``) or of the flat indices ``at``.
 
         A uniform count needs no sums; the full sums of the last two counts are
-        kept (the snapshot ``previous`` compares against stays for several passes).
+        kept. ``kept``: ``count`` is one the monitor keeps unchanged (the snapshot
+        ``previous`` compares against stays for several passes): its full sums are
+        made even for a few pixels, once.
         """
         flat = count.ravel()
         if flat[0] == flat.min() == flat.max():
@@ -580,7 +619,7 @@ class ConvergenceMonitor:
         for kept in self._counts_kept:
             if kept[0] is count and kept[1] == cmp.shape:
                 return kept[2] if at is None else kept[2].ravel()[at]
-        if at is not None and at.size * 8 < flat.size:
+        if at is not None and at.size * 8 < flat.size and not kept:
             return focus_sum_at(count, cmp, at)
         sums = focus_sum(count, cmp)
         self._counts_kept = [(count, cmp.shape, sums), *self._counts_kept[:1]]
@@ -643,7 +682,7 @@ class ConvergenceMonitor:
         """
         return {
             "version": STATE_VERSION, "params": self.params, "pass_index": self.pass_index,
-            "streak": self.streak, "last_spp": self.last_spp,
+            "streak": self.streak, "last_spp": self.last_spp, "batch": self._batch,
             "elapsed": self._elapsed0 + time.monotonic() - self._t0,
             "history": [{"spp": t, "sum": encode_array(s), "count": encode_array(c)} for t, s, c in self._history],
             "map": None if self._map is None else {"spp": self._map[0], "map": encode_array(self._map[1])},
@@ -664,6 +703,7 @@ class ConvergenceMonitor:
         m = cls(**p, reference=reference, ids=ids, allocation=None if alloc is None else Allocator(**alloc))
         m.pass_index, m.streak, m.last_spp = int(state["pass_index"]), int(state["streak"]), float(state["last_spp"])
         m._elapsed0 = float(state["elapsed"])
+        m._batch = int(state.get("batch", SEQUENTIAL_BATCH))
         m._history = [(float(h["spp"]), decode_array(h["sum"]), decode_array(h["count"])) for h in state["history"]]
         if state.get("map") is not None:
             m._map = (float(state["map"]["spp"]), decode_array(state["map"]["map"]))

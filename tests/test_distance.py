@@ -332,6 +332,12 @@ def test_reuse_takes_the_prepared_reference_only_while_it_is_the_same():
     assert Comparison.from_accumulations(sa, ca, sb[1], None, reuse=first, **{**kw, "ids": ids.copy()})._F.ids is not first._F.ids
     fresh = Comparison.from_accumulations(sa, ca, sb[1], None, **kw)
     np.testing.assert_array_equal(again.dist(centres), fresh.dist(centres))
+    # The same viewing: the same field and device extents; another aperture: its own.
+    assert again.field is first.field and again._F.bl is first._F.bl
+    wider = Comparison.from_accumulations(sa, ca, sb[1], None, reuse=first, **{**kw, "fov_x": 10.0})
+    assert wider.field is not first.field and wider.field.params["fov_x"] == 10.0
+    np.testing.assert_array_equal(
+        wider.dist(centres), Comparison.from_accumulations(sa, ca, sb[1], None, **{**kw, "fov_x": 10.0}).dist(centres))
     # Another object with the same values, another count or another white: prepared anew.
     for ref, cnt, white in ((sa.copy(), ca, 1.0), (sa, ca.copy(), 1.0), (sa, ca, 2.0)):
         other = Comparison.from_accumulations(ref, cnt, sb[1], None, reuse=first, **{**kw, "white_luminance": white})

@@ -12,7 +12,7 @@ import pytest
 
 from monitor.allocation import Allocator
 from monitor.distance import Comparison
-from monitor.stopping import ConvergenceMonitor, Decision, focus_sum, focus_sum_at
+from monitor.stopping import SEQUENTIAL_BATCH, ConvergenceMonitor, Decision, focus_sum, focus_sum_at
 
 H = W = 48
 VIEW = dict(fov_x=40.0, white_luminance=1.0)
@@ -224,9 +224,27 @@ def test_sequential_sampling_evaluates_what_the_decision_needs_and_decides_alike
             assert d.centres == 2000 or abs(d.distance - 2.5) > 4.0 * d.stderr
         counts += [d.centres for d in measured]
         assert json.loads(record(seq[-1]))["centres"] == seq[-1].centres
-    # Far from the threshold the first batch; nearer, a stage sized by the spread or all of n.
-    assert counts[0] == 250 and all(250 <= c <= 2000 for c in counts)
-    assert any(250 < c < 2000 for c in counts) and 2000 in counts
+    # Far from the threshold the smallest first batch; nearer, a stage sized by the spread or all of n.
+    assert counts[0] == SEQUENTIAL_BATCH and all(SEQUENTIAL_BATCH <= c <= 2000 for c in counts)
+    assert any(SEQUENTIAL_BATCH < c < 2000 for c in counts) and 2000 in counts
+
+
+def test_an_update_starts_from_what_the_last_one_needed_and_resumes_with_it(world):
+    truth, ids = world
+    m = make("previous", truth, ids, seed=4, max_spp=4000)
+    proc = NoiseRenderer(truth, seed=3)
+    d = None
+    while d is None or d.centres <= SEQUENTIAL_BATCH:
+        assert d is None or not d.stop
+        proc.render_pass(8)
+        d = m.update(proc.sum, proc.count)
+    saved = json.loads(json.dumps(m.state()))
+    # The next first batch: what this update needed, with room to spare (1.5x), within n.
+    assert SEQUENTIAL_BATCH < saved["batch"] <= 2000
+    resumed = ConvergenceMonitor.from_state(saved, ids=ids)
+    proc.render_pass(8)
+    a, b = m.update(proc.sum, proc.count, elapsed=1.0), resumed.update(proc.sum, proc.count, elapsed=1.0)
+    assert record(a) == record(b) and a.centres >= min(saved["batch"], 2000)
 
 
 @pytest.mark.parametrize("policy,lag", [("previous", "half"), ("previous", 2), ("split", "half"), ("reference", "half")])
@@ -290,8 +308,9 @@ def test_factor_counts_match_a_plain_loop_over_each_focus(world):
     for y, x in [(0, 0), (5, 17), (H - 1, W - 1), (20, 0)]:
         y0, y1, x0, x1 = cmp.field.window(y, x)
         assert got[y, x] == a[y0:y1 + 1, x0:x1 + 1].sum()
-    at = np.array([0, 17 + 5 * W, H * W - 1, 20 * W, 123])
-    np.testing.assert_array_equal(focus_sum_at(a, cmp, at), got.ravel()[at])
+    # A few pixels (their windows gathered) and many (row prefix sums).
+    for at in (np.array([0, 17 + 5 * W, H * W - 1, 20 * W, 123]), np.arange(H * W)[::-3]):
+        np.testing.assert_array_equal(focus_sum_at(a, cmp, at), got.ravel()[at])
 
 
 def test_adaptive_budgets_follow_the_noise_and_keep_the_total(world):
