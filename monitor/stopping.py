@@ -555,7 +555,9 @@ class ConvergenceMonitor:
         """Focus area (pixels) per pixel, or its mean; it depends on the viewing only, so it is kept."""
         key = (cmp.shape, tuple(sorted(cmp.field.params.items())))
         if self._area is None or self._area[0] != key:
-            area = focus_sum(np.ones(cmp.shape), cmp)
+            # The clipped window's rows depend on the row only and its columns on the column only.
+            y0, y1, x0, x1 = _focus_bounds(cmp, np.arange(cmp.shape[0]), np.arange(cmp.shape[1]))
+            area = np.outer(y1 - y0, x1 - x0).astype(np.float64)
             self._area = (key, area, float(area.mean()))
         return self._area[2] if mean else self._area[1]
 

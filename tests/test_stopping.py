@@ -308,6 +308,8 @@ def test_factor_counts_match_a_plain_loop_over_each_focus(world):
     for y, x in [(0, 0), (5, 17), (H - 1, W - 1), (20, 0)]:
         y0, y1, x0, x1 = cmp.field.window(y, x)
         assert got[y, x] == a[y0:y1 + 1, x0:x1 + 1].sum()
+    # The focus area (uniform counts) is the product of the clipped window's height and width.
+    np.testing.assert_array_equal(make("previous", truth, ids)._focus_area(cmp, mean=False), focus_sum(np.ones((H, W)), cmp))
     # A few pixels (their windows gathered) and many (row prefix sums).
     for at in (np.array([0, 17 + 5 * W, H * W - 1, 20 * W, 123]), np.arange(H * W)[::-3]):
         np.testing.assert_array_equal(focus_sum_at(a, cmp, at), got.ravel()[at])
