@@ -599,20 +599,18 @@ class ConvergenceMonitor:
 
         def previous_factor(cmp, at):
             # Focus sums are linear: the new samples' sum is the total's minus the old one's.
-            before = self._focus_counts(c_old, cmp, at, kept=True)
+            before = self._focus_counts(c_old, cmp, at)
             new = self._focus_counts(c, cmp, at) - before
             with np.errstate(invalid="ignore", divide="ignore"):
                 return np.where(new > 0, np.sqrt(before / new), np.nan)
 
         return (s_old, c_old), (s, c), previous_factor
 
-    def _focus_counts(self, count, cmp, at, *, kept: bool = False) -> np.ndarray:
+    def _focus_counts(self, count, cmp, at) -> np.ndarray:
         """Samples summed over the focus of each pixel (``at=None``) or of the flat indices ``at``.
 
         A uniform count needs no sums; the full sums of the last two counts are
-        kept. ``kept``: ``count`` is one the monitor keeps unchanged (the snapshot
-        ``previous`` compares against stays for several passes): its full sums are
-        made even for a few pixels, once.
+        kept (the snapshot ``previous`` compares against stays for several passes).
         """
         flat = count.ravel()
         if flat[0] == flat.min() == flat.max():
@@ -621,7 +619,7 @@ class ConvergenceMonitor:
         for kept in self._counts_kept:
             if kept[0] is count and kept[1] == cmp.shape:
                 return kept[2] if at is None else kept[2].ravel()[at]
-        if at is not None and at.size * 8 < flat.size and not kept:
+        if at is not None and at.size * 8 < flat.size:
             return focus_sum_at(count, cmp, at)
         sums = focus_sum(count, cmp)
         self._counts_kept = [(count, cmp.shape, sums), *self._counts_kept[:1]]
