@@ -261,11 +261,14 @@ def _percentiles(full, glob):
     return {f"p{q}": _number(np.percentile(values, q)) for q in PERCENTILES}, "samples"
 
 
-def _write_outputs(out, full, adaptive, attributes, dispersion=None) -> list[str]:
-    """Write every output into a staging folder, then move them into ``out`` together."""
+def _write_outputs(out, full, adaptive, attributes, dispersion=None, images=()) -> list[str]:
+    """Write every output into a staging folder, then move them into ``out`` together.
+
+    ``images``: ``(label, linear sRGB)`` pairs shown beside the maps in ``summary.png``.
+    """
     import numpy as np
 
-    from monitor.display import colour_mapped, false_grey, quadtree_overlay, write_png
+    from monitor.display import colour_mapped, false_grey, plot_summary, quadtree_overlay, tonemap, write_png
     from monitor.io import write_dist, write_exr
 
     out = Path(out)
@@ -289,6 +292,11 @@ def _write_outputs(out, full, adaptive, attributes, dispersion=None) -> list[str
             from monitor.dispersion import write_dispersion
 
             write_dispersion(dispersion, staging)
+        panels = [(label, tonemap(rgb), "image") for label, rgb in images]
+        panels.append((f"full map, mean {full.mean:.2f}", dmap, "distance"))
+        if adaptive is not None:
+            panels.append((f"adaptive map, {len(adaptive.leaves)} leaves", amap, "distance"))
+        plot_summary(staging / "summary.png", panels)
         out.mkdir(parents=True, exist_ok=True)
         written = []
         for f in sorted(staging.iterdir()):
@@ -430,7 +438,11 @@ def run_compare(args) -> int:
     if args.out is not None:
         t_write = time.perf_counter()
         attributes = {"monitor.params": json.dumps(params, sort_keys=True)}
-        outputs = _write_outputs(args.out, full, adaptive, attributes, dispersion)
+        from monitor.colour import to_srgb_linear
+
+        images = [(f"{name}: {Path(exr.path).name}", to_srgb_linear(exr.rgb, colour_space=kwargs["colour_space"]))
+                  for name, exr in (("reference", ref), ("test", test))]
+        outputs = _write_outputs(args.out, full, adaptive, attributes, dispersion, images)
         seconds["write"] = time.perf_counter() - t_write
     seconds["total"] = time.perf_counter() - t_start
 

@@ -91,3 +91,12 @@ def to_xyz(rgb, *, colour_space: str = "srgb-linear", white_luminance: float) ->
     if rgb.shape[-1:] != (3,):
         raise ValueError(f"colour input must have 3 channels in its last axis, got shape {rgb.shape}")
     return rgb.astype(np.float64, copy=False) @ m.T
+
+
+def to_srgb_linear(rgb, *, colour_space: str = "srgb-linear") -> np.ndarray:
+    """Linear ``rgb`` (..., 3) in ``colour_space`` as linear sRGB in the same units (for display)."""
+    rgb = np.asarray(rgb, dtype=np.float64)
+    if check_space(colour_space) == "srgb-linear":
+        return rgb
+    to_srgb = np.linalg.inv(_matrix("srgb-linear")) @ _matrix(colour_space)
+    return rgb @ to_srgb.T

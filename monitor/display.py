@@ -28,6 +28,7 @@ __all__ = [
     "quadtree_overlay",
     "write_png",
     "plot_convergence",
+    "plot_summary",
 ]
 
 #: The paper's imperceptibility_threshold (Section V-B, Fig. 8).
@@ -257,6 +258,73 @@ def plot_convergence(
         ax.set_title(title)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(loc="best", fontsize="small")
+    fig.tight_layout()
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png")
+    return path
+
+
+#: Panel kinds of :func:`plot_summary`.
+PANEL_KINDS = ("image", "distance", "count")
+
+
+def plot_summary(path, panels, *, thresholds=(IMPERCEPTIBLE, ACCEPTABLE), title: str | None = None) -> Path:
+    """Panels side by side, each with its scale, written as one PNG, atomically.
+
+    ``panels``: ``(label, array, kind)`` triples. ``kind`` ``"image"``: an (H, W, 3)
+    uint8 picture (:func:`tonemap`); ``"distance"``: an (H, W) Delta E_L map in the
+    paper's false grey (black below ``thresholds[0]``, white above
+    ``thresholds[1]``, NaN in :data:`NAN_COLOUR`) with a colour bar in Delta E_L;
+    ``"count"``: an (H, W) map (samples per pixel) in viridis with its colour bar.
+    Pixels are drawn as blocks (no interpolation), so small renders stay legible.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.colors import ListedColormap
+    from matplotlib.figure import Figure
+
+    panels = list(panels)
+    if not panels:
+        raise ValueError("plot_summary needs at least one panel")
+    lo, hi = (float(v) for v in thresholds)
+    if not (0 <= lo < hi and np.isfinite(hi)):
+        raise ValueError(f"thresholds must be 0 <= imperceptible < acceptable, got {tuple(thresholds)}")
+    checked = []
+    for label, a, kind in panels:
+        if kind not in PANEL_KINDS:
+            raise ValueError(f"panel {label!r}: kind must be one of {PANEL_KINDS}, got {kind!r}")
+        a = np.asarray(a)
+        if kind == "image" and (a.dtype != np.uint8 or a.ndim != 3 or a.shape[2] != 3):
+            raise ValueError(f"panel {label!r}: an image panel needs (H, W, 3) uint8, got {a.shape} {a.dtype}")
+        if kind != "image":
+            a = _map2d(a, f"panel {label!r}")
+        checked.append((str(label), a, kind))
+    h, w = checked[0][1].shape[:2]
+    aspect = h / w
+    fig = Figure(figsize=(3.6 * len(checked), 3.6 * aspect + 0.6), dpi=100)
+    FigureCanvasAgg(fig)
+    grey = ListedColormap(np.linspace(0.0, 1.0, 256)[:, None].repeat(3, axis=1), name="false_grey").with_extremes(
+        bad=np.array(NAN_COLOUR) / 255.0)
+    for i, (label, a, kind) in enumerate(checked):
+        ax = fig.add_subplot(1, len(checked), i + 1)
+        if kind == "image":
+            ax.imshow(a, interpolation="nearest")
+        elif kind == "distance":
+            im = ax.imshow(np.ma.masked_invalid(a), cmap=grey, vmin=lo, vmax=hi, interpolation="nearest")
+            bar = fig.colorbar(im, ax=ax, fraction=0.046, pad=0.03, extend="both")
+            bar.set_label("\u0394E$_L$")
+        else:
+            finite = a[np.isfinite(a)]
+            vmax = float(finite.max()) if finite.size else 1.0
+            vmin = float(finite.min()) if finite.size else 0.0
+            im = ax.imshow(a, cmap="viridis", vmin=vmin, vmax=max(vmax, vmin + 1e-9), interpolation="nearest")
+            bar = fig.colorbar(im, ax=ax, fraction=0.046, pad=0.03)
+            bar.set_label("samples per pixel")
+        ax.set_title(label, fontsize="medium")
+        ax.set_xticks([])
+        ax.set_yticks([])
+    if title:
+        fig.suptitle(title)
     fig.tight_layout()
     path = Path(path)
     with atomic_path(path) as tmp:

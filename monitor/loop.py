@@ -15,7 +15,8 @@ Outputs in ``out_dir``: ``render.exr`` (RGB, ``shape_id``, ``spp``), ``render.pn
 (tone-mapped), ``distance.png`` (false grey of the last distance map),
 ``spp.png`` (the sample-count map), ``log.json`` (one record per pass and the
 resolved settings), ``convergence.png`` (distance against spp, thresholds
-drawn) and ``checkpoint.npz``.
+drawn), ``summary.png`` (render, last distance map and samples per pixel side
+by side, with their scales) and ``checkpoint.npz``.
 """
 
 from __future__ import annotations
@@ -251,7 +252,7 @@ def passes(renderer, monitor, settings: RenderSettings, *, next_budget=None, ela
 
 
 def _finish(settings, renderer, records, out: Path, monitor_map) -> RenderResult:
-    from .display import false_grey, plot_convergence, tonemap, write_png, colour_mapped
+    from .display import colour_mapped, false_grey, plot_convergence, plot_summary, tonemap, write_png
     from .io import write_exr, write_text
 
     image = renderer.image().astype(np.float32)
@@ -261,22 +262,33 @@ def _finish(settings, renderer, records, out: Path, monitor_map) -> RenderResult
         "monitor.colour_space": "srgb-linear", "monitor.spp": int(round(float(count.mean()))),
         "monitor.shape_names": json.dumps(list(renderer.shape_names)),
     }
+    shown = tonemap(image)
     outputs = [
         write_exr(out / "render.exr", {"RGB": image, "shape_id": renderer.ids.astype(np.uint32),
                                        "spp": count.astype(np.float32)}, attributes=attrs),
-        write_png(out / "render.png", tonemap(image)),
+        write_png(out / "render.png", shown),
         write_png(out / "spp.png", colour_mapped(count.astype(np.float32), cmap="viridis")),
     ]
+    panels = [(f"render, {float(count.mean()):.4g} spp", shown, "image")]
     if monitor_map is not None:
         outputs.append(write_png(out / "distance.png", false_grey(np.asarray(monitor_map, dtype=np.float32))))
+        panels.append(("last distance map", monitor_map, "distance"))
+    panels.append(("samples per pixel", count, "count"))
     spp = [r["spp"] for r in records if r.get("distance") is not None]
     dist = [r["distance"] for r in records if r.get("distance") is not None]
     err = [r["stderr"] for r in records if r.get("distance") is not None]
+    sampling = "adaptive" if settings.adaptive else "uniform"
     if dist:
         outputs.append(plot_convergence(
             spp, dist, out / "convergence.png", stderr=err, thresholds=(settings.threshold, 6.0),
-            title=f"policy {settings.policy}, {'adaptive' if settings.adaptive else 'uniform'} sampling",
+            title=f"policy {settings.policy}, {sampling} sampling",
         ))
+    last = records[-1] if records else {}
+    about = f"{last.get('reason', '')} at {last.get('spp', 0):.4g} spp" if records else ""
+    if last.get("distance") is not None:
+        about += f", distance {last['distance']:.2f} \u00b1 {last['stderr']:.2f}"
+    outputs.append(plot_summary(out / "summary.png", panels, thresholds=(settings.threshold, 6.0),
+                                title=f"policy {settings.policy}, {sampling} sampling: {about}"))
     log = {"settings": asdict(settings), "records": records}
     outputs.append(write_text(out / "log.json", json.dumps(log, indent=1) + "\n"))
     return RenderResult(settings, records, image, count, [str(p) for p in outputs], monitor_map)

@@ -95,7 +95,7 @@ def test_out_writes_every_file_consistently(files, tmp_path, capsys):
     assert main(argv) == 0
     summary = json.loads(capsys.readouterr().out)
     names = {"distance.exr", "distance.png", "distance-colour.png", "distance.dist",
-             "adaptive.exr", "adaptive.png", "adaptive-leaves.json"}
+             "adaptive.exr", "adaptive.png", "adaptive-leaves.json", "summary.png"}
     assert {p.name for p in out_dir.iterdir()} == names
     assert sorted(summary["outputs"]) == sorted(str(out_dir / n) for n in names)
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []  # staging removed
@@ -116,6 +116,8 @@ def test_out_writes_every_file_consistently(files, tmp_path, capsys):
         assert im.size == (W, H) and im.mode == "RGB"
     with Image.open(out_dir / "adaptive.png") as im:
         assert im.size == (W, H) and im.mode == "RGB"
+    with Image.open(out_dir / "summary.png") as im:  # reference, test, full and adaptive maps side by side
+        assert im.format == "PNG" and im.size[0] > 3 * im.size[1]
     leaves = json.loads((out_dir / "adaptive-leaves.json").read_text())["leaves"]
     assert len(leaves) == summary["adaptive_leaves"]
     assert sum(h * w for _, _, h, w, _ in leaves) == H * W

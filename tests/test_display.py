@@ -11,6 +11,7 @@ from monitor.display import (
     colour_mapped,
     false_grey,
     plot_convergence,
+    plot_summary,
     quadtree_overlay,
     tonemap,
     write_png,
@@ -141,3 +142,54 @@ def test_plot_convergence_errors(tmp_path):
     with pytest.raises(ValueError, match=r"stderr must have the shape of spp \(2,\), got \(3,\)"):
         plot_convergence([1, 2], [1, 2], tmp_path / "x.png", stderr=[1, 2, 3])
     assert not (tmp_path / "x.png").exists()
+
+
+def test_plot_summary_draws_each_panel_with_its_scale(tmp_path):
+    managers = _pylab_helpers.Gcf.get_num_fig_managers()
+    rng = np.random.default_rng(0)
+    image = rng.integers(0, 256, (16, 24, 3), dtype=np.uint8)
+    dist = np.linspace(0.0, 8.0, 16 * 24).reshape(16, 24)
+    dist[0, 0] = np.nan
+    count = rng.integers(4, 40, (16, 24))
+    one = plot_summary(tmp_path / "one.png", [("render", image, "image")])
+    three = plot_summary(tmp_path / "sub" / "three.png",
+                         [("render", image, "image"), ("distance", dist, "distance"), ("spp", count, "count")],
+                         title="Cornell box")
+    with Image.open(one) as a, Image.open(three) as b:
+        assert a.format == b.format == "PNG" and b.size[0] == 3 * a.size[0] and b.size[1] == a.size[1]
+        pixels = np.asarray(b.convert("RGB"))
+    assert len(np.unique(pixels.reshape(-1, 3), axis=0)) > 50  # three pictures and two colour bars
+    assert _pylab_helpers.Gcf.get_num_fig_managers() == managers
+
+
+def test_plot_summary_errors(tmp_path):
+    image = np.zeros((4, 4, 3), np.uint8)
+    with pytest.raises(ValueError, match="at least one panel"):
+        plot_summary(tmp_path / "x.png", [])
+    with pytest.raises(ValueError, match=r"panel 'a': kind must be one of \('image', 'distance', 'count'\), got 'map'"):
+        plot_summary(tmp_path / "x.png", [("a", image, "map")])
+    with pytest.raises(ValueError, match=r"panel 'a': an image panel needs \(H, W, 3\) uint8, got \(4, 4\) float64"):
+        plot_summary(tmp_path / "x.png", [("a", np.zeros((4, 4)), "image")])
+    with pytest.raises(ValueError, match=r"panel 'd' must be an \(H, W\) map, got shape \(4, 4, 3\)"):
+        plot_summary(tmp_path / "x.png", [("d", image, "distance")])
+    with pytest.raises(ValueError, match=r"thresholds must be 0 <= imperceptible < acceptable, got \(6.0, 2.5\)"):
+        plot_summary(tmp_path / "x.png", [("a", image, "image")], thresholds=(6.0, 2.5))
+    assert not (tmp_path / "x.png").exists()
+
+
+@pytest.mark.parametrize("space", ["srgb-linear", "cie-rgb", "xyz"])
+def test_display_conversion_keeps_the_colour(space):
+    from monitor.colour import to_srgb_linear, to_xyz
+
+    rgb = np.random.default_rng(1).random((4, 5, 3))
+    shown = to_srgb_linear(rgb, colour_space=space)
+    # The same XYZ, whichever space the input was declared in.
+    np.testing.assert_allclose(to_xyz(shown, white_luminance=1.0), to_xyz(rgb, colour_space=space, white_luminance=1.0),
+                               rtol=1e-12, atol=1e-12)
+    if space == "xyz":
+        colour = pytest.importorskip("colour")
+        # The standard's XYZ-to-sRGB matrix is published to 4 decimals, not as the exact inverse.
+        want = rgb @ np.asarray(colour.RGB_COLOURSPACES["sRGB"].matrix_XYZ_to_RGB).T
+        np.testing.assert_allclose(shown, want, atol=2e-4)
+    with pytest.raises(ValueError, match="colour_space must be one of"):
+        to_srgb_linear(rgb, colour_space="adobe")

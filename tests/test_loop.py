@@ -59,7 +59,7 @@ def test_render_writes_outputs(tmp_path):
     assert exr.fov_x == pytest.approx(39.3077, rel=1e-5) and exr.white_luminance > 0
     log = json.loads((tmp_path / "log.json").read_text())
     assert len(log["records"]) == 4 and log["settings"]["seed"] == 1
-    for name in ("render.png", "distance.png", "convergence.png", "spp.png"):
+    for name in ("render.png", "distance.png", "convergence.png", "spp.png", "summary.png"):
         assert (tmp_path / name).stat().st_size > 0
 
 
