@@ -199,10 +199,13 @@ def _accumulation(name, accum_sum, count):
         c = np.full(s.shape[:2], c)
     if c.shape != s.shape[:2] or not np.issubdtype(c.dtype, np.number):
         raise ValueError(f"{name} count must be a number or an {s.shape[:2]} array, got shape {c.shape}")
-    c = c.astype(np.float64)
-    if not (np.isfinite(c).all() and (c >= 0).all()):
+    if np.issubdtype(c.dtype, np.integer):  # finite by type: one reduction checks it
+        ok = c.size == 0 or c.min() >= 0
+    else:
+        ok = bool(np.isfinite(c).all() and (c >= 0).all())
+    if not ok:
         raise ValueError(f"{name} count must hold finite non-negative sample counts")
-    return s, c
+    return s, c.astype(np.float64)
 
 
 def _focus_bounds(comparison: Comparison, ys, xs):

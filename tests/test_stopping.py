@@ -385,8 +385,9 @@ def test_update_errors_are_one_line(world):
         m.update(proc.sum[..., 0], proc.count)
     with pytest.raises(ValueError, match=r"accumulation count must be a number or an \(48, 48\) array, got shape \(4, 4\)"):
         m.update(proc.sum, np.ones((4, 4)))
-    with pytest.raises(ValueError, match="count must hold finite non-negative sample counts"):
-        m.update(proc.sum, -proc.count)
+    for bad in (-proc.count, np.where(proc.count > 0, np.nan, 0.0), proc.count * np.inf):  # integer and float counts
+        with pytest.raises(ValueError, match="count must hold finite non-negative sample counts"):
+            m.update(proc.sum, bad)
     m.update(proc.sum, proc.count)
     with pytest.raises(ValueError, match="count decreased since an earlier update"):
         m.update(proc.sum, proc.count - 1)
