@@ -616,10 +616,18 @@ def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, 
     # Traced on every call (a few ms). Not dr.freeze: with Dr.Jit 1.5 a recording aborted the
     # process when Python's garbage collector freed arrays during it.
     Yb1, Yb2 = _background_at(c, F, I1, I2, layout)
-    yb1, yb2 = Yb1.numpy(), Yb2.numpy()
     opts = dict(layout=layout, surround=surround, luminance=luminance, chroma=chroma)
-    row1 = llab.constant_row(yb1, surround=surround)
-    row = np.where((row1 == llab.constant_row(yb2, surround=surround)) & (chroma == "luo1996"), row1, -1)
+    # Too few centres for a new table and none made: no need to see Y_b on the host before the
+    # second launch, which is then traced while the first runs.
+    tables = chroma == "luo1996" and (any(k[1] == float(luminance) for k in F.tables)
+                                      or sorted_c.size * F.max_focus >= TABLE_MIN_VISITS * F.width * F.height)
+    if not tables:
+        row = np.full(sorted_c.size, -1)
+        yb1 = yb2 = None
+    else:
+        yb1, yb2 = Yb1.numpy(), Yb2.numpy()
+        row1 = llab.constant_row(yb1, surround=surround)
+        row = np.where((row1 == llab.constant_row(yb2, surround=surround)) & (chroma == "luo1996"), row1, -1)
     for r in np.unique(row[row >= 0]):
         # A table costs about one full LLAB pass over the image and saves about 4/5 of
         # each focus pixel's: not worth it for a few centres (a monitor's first batch).
@@ -641,5 +649,7 @@ def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, 
     unsort = np.empty_like(order)
     unsort[order] = np.arange(order.size)
     if with_background:
+        if yb1 is None:
+            yb1, yb2 = Yb1.numpy(), Yb2.numpy()
         return out[unsort], yb1[unsort], yb2[unsort]
     return out[unsort]

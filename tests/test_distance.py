@@ -106,6 +106,19 @@ def test_kernel_without_ids_and_with_invalid_pixels():
     assert np.array_equal(np.isnan(cols), np.isnan(fast.map))
 
 
+def test_a_few_centres_without_a_host_round_trip_agree_with_a_whole_map():
+    # A few centres make no Table I table: their second launch does not wait for Y_b on the host.
+    a, b, ids = segmented_pair(seed=4)
+    cmp = Comparison(a, b, ids=ids, fov_x=25.0, white_luminance=1.0)
+    few = np.array([5, 77, 301])
+    d, y1, y2 = cmp.dist(few, with_background=True)
+    assert not cmp._F.tables
+    d_all, z1, z2 = cmp.dist(np.arange(a.shape[0] * a.shape[1]), with_background=True)
+    np.testing.assert_allclose(d, d_all[few], rtol=1e-5)
+    np.testing.assert_allclose(y1, z1[few], rtol=1e-6)
+    np.testing.assert_allclose(y2, z2[few], rtol=1e-6)
+
+
 def test_scattered_centres_agree_in_both_layouts():
     a, b, ids = segmented_pair(seed=2)
     cmp = Comparison(a, b, ids=ids, fov_x=25.0, white_luminance=1.0)
