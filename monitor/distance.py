@@ -174,8 +174,7 @@ class Comparison:
         if ref.shape != tst.shape:
             raise ValueError(f"reference and test must have the same shape, got {ref.shape} and {tst.shape}")
         h, w = ref.shape[:2]
-        same_ids = (ids is not None and reuse is not None and getattr(reuse, "shape", None) == (h, w)
-                    and _same(getattr(reuse, "_ids_source", None), ids))
+        same_ids = ids is not None and reuse is not None and reuse.shape == (h, w) and _same(reuse._ids_source, ids)
         # The same ids object as the reused pair's, for the same image size: validated and converted then.
         self.ids = reuse.ids if same_ids else _check_ids(ids, (h, w))
         self._ids_source = _ref(ids)
@@ -199,7 +198,7 @@ class Comparison:
         else:
             viewing = ("ppd", w, h, float(ppd))
         # The same viewing as the reused pair's: its field (and its extents on the device) serve.
-        same_field = reuse is not None and getattr(reuse, "_viewing", None) == viewing
+        same_field = reuse is not None and reuse._viewing == viewing
         if same_field:
             self.field = reuse.field
         elif fov_x is not None:

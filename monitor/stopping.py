@@ -119,6 +119,8 @@ DEFAULT_SCALE = 1.05
 #: (standard errors) that makes a decision clear.
 SEQUENTIAL_BATCH = 64
 SEQUENTIAL_Z = 4.0
+#: What :meth:`ConvergenceMonitor._centres_needed` says when no number of centres makes a decision clear.
+NEEDED_ALL = 1 << 62
 #: The allocation map is made anew when the mean spp has grown by this factor since
 #: the last one (the map of where error is visible changes slowly; the budgets
 #: follow it every pass).
@@ -489,8 +491,7 @@ class ConvergenceMonitor:
         values = np.empty(0, dtype=np.float32)
         distance = stderr = float("nan")
         stop = centres.size if not self.sequential else min(centres.size, self._batch)
-        v = values
-        margin = float("nan")
+        needed = NEEDED_ALL
         while values.size < centres.size:
             # Each launch also costs its tracing: few stages, each sized by the last.
             values = np.concatenate([values, cmp.dist(centres[values.size:stop])])
@@ -498,10 +499,11 @@ class ConvergenceMonitor:
             v = v[np.isfinite(v)]
             distance, stderr = self._mean_stderr(v, cmp)
             margin = abs(distance - self.threshold)
+            needed = self._centres_needed(v, stderr, margin, values.size)
             if margin > SEQUENTIAL_Z * stderr:
                 break
-            stop = min(centres.size, max(2 * stop, self._centres_needed(v, cmp, margin, values.size)))
-        return values, distance, stderr, self._centres_needed(v, cmp, margin, values.size)
+            stop = min(centres.size, max(2 * stop, needed))
+        return values, distance, stderr, needed
 
     def _next_batch(self, needed, distance, spp) -> int:
         """The next update's first batch: what this one ``needed``, for the margin expected then.
@@ -523,20 +525,21 @@ class ConvergenceMonitor:
         grow = max(1.0, (ahead * margin / (distance * room)) ** 2)
         return int(min(self.n, max(SEQUENTIAL_BATCH, math.ceil(1.25 * needed * grow))))
 
-    def _centres_needed(self, v, cmp, margin, drawn):
+    def _centres_needed(self, v, stderr, margin, drawn):
         """Centres (of those drawn) after which ``margin`` would be ``SEQUENTIAL_Z`` standard errors.
 
-        The Monte Carlo part of the variance falls as 1/n; the images' part
-        (:meth:`_mean_stderr`) does not, and when it alone fills the margin no
-        number of centres makes the decision clear: all of them are evaluated.
+        ``stderr``: :meth:`_mean_stderr` of the values ``v``. Its Monte Carlo part
+        falls as 1/n; the images' part does not, and when it alone fills the
+        margin no number of centres makes the decision clear: all of them are
+        evaluated.
         """
         if v.size < 2 or not math.isfinite(margin):
-            return 1 << 62
+            return NEEDED_ALL
         var = float(v.var(ddof=1))
-        rest = self._mean_stderr(v, cmp)[1] ** 2 - var / v.size
+        rest = stderr ** 2 - var / v.size
         room = (margin / SEQUENTIAL_Z) ** 2 - rest
         if not room > 0:
-            return 1 << 62
+            return NEEDED_ALL
         # A quarter more than the estimate: the spread of the next centres is not known yet.
         return int(math.ceil(1.25 * var / room * drawn / v.size))
 
