@@ -62,7 +62,7 @@ LAYOUTS = ("auto", "centres", "columns")
 TABLE_STRIDE = 4
 
 #: A Table I row's table is made when its centres' focus pixels number at least this many
-#: times the image's pixels (:func:`dist`).
+#: times the image's pixels (:func:`_table_pays`).
 TABLE_MIN_VISITS = 1.25
 
 #: Largest focus (pixels) the median scratch buffer accepts per centre.
@@ -566,6 +566,15 @@ def _row_table(F: DeviceField, I1: DeviceImage, I2: DeviceImage, row: int, lumin
     return table
 
 
+def _table_pays(centres: int, F: DeviceField) -> bool:
+    """Whether a new Table I row table pays for itself over ``centres`` centres (:data:`TABLE_MIN_VISITS`).
+
+    A table costs about one full LLAB pass over the image and saves about 4/5 of
+    each focus pixel's: not worth it for a few centres (a monitor's first batch).
+    """
+    return centres * F.max_focus >= TABLE_MIN_VISITS * F.width * F.height
+
+
 def _pooled_values(acc, cnt, scratch, max_focus: int) -> np.ndarray:
     """dist per centre from the target sums and counts, or (median) from each target's values."""
     if scratch is None:
@@ -620,19 +629,16 @@ def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, 
     # Too few centres for a new table and none made: no need to see Y_b on the host before the
     # second launch, which is then traced while the first runs.
     tables = chroma == "luo1996" and (any(k[1] == float(luminance) for k in F.tables)
-                                      or sorted_c.size * F.max_focus >= TABLE_MIN_VISITS * F.width * F.height)
+                                      or _table_pays(sorted_c.size, F))
     if not tables:
         row = np.full(sorted_c.size, -1)
         yb1 = yb2 = None
     else:
         yb1, yb2 = Yb1.numpy(), Yb2.numpy()
         row1 = llab.constant_row(yb1, surround=surround)
-        row = np.where((row1 == llab.constant_row(yb2, surround=surround)) & (chroma == "luo1996"), row1, -1)
+        row = np.where(row1 == llab.constant_row(yb2, surround=surround), row1, -1)
     for r in np.unique(row[row >= 0]):
-        # A table costs about one full LLAB pass over the image and saves about 4/5 of
-        # each focus pixel's: not worth it for a few centres (a monitor's first batch).
-        n_r = np.count_nonzero(row == r)
-        if (int(r), float(luminance)) not in F.tables and n_r * F.max_focus < TABLE_MIN_VISITS * F.width * F.height:
+        if (int(r), float(luminance)) not in F.tables and not _table_pays(np.count_nonzero(row == r), F):
             row[row == r] = -1
     out = np.empty(sorted_c.size, dtype=np.float32)
     for r in np.unique(row):

@@ -40,6 +40,8 @@ EPSILON = 0.008856
 SURROUNDS = ("smooth", "table")
 #: Table I rows (F_S, F_L, F_C): dark (Yb < 1), dim (1 <= Yb < 20), average (Yb >= 20).
 TABLE_I = ((4.2, 1.0, 0.95), (3.5, 1.0, 1.15), (3.0, 1.0, 1.0))
+#: Where Table I's dim and average rows begin (Y_b in percent).
+YB_DIM, YB_AVERAGE = 1.0, 20.0
 CHROMAS = ("luo1996", "fairchild2013")
 
 _NP = SimpleNamespace(
@@ -82,13 +84,13 @@ def surround_factors(Y_b, *, surround: str = "smooth"):
     check_choice(surround, SURROUNDS, "surround")
     xp = _ops(Y_b)
     (dk_S, _, dk_C), (dm_S, _, dm_C), (av_S, _, av_C) = TABLE_I
-    dark = Y_b < 1.0
-    average = Y_b >= 20.0
+    dark = Y_b < YB_DIM
+    average = Y_b >= YB_AVERAGE
     F_C = xp.select(dark, dk_C, xp.select(average, av_C, dm_C))
     if surround == "table":
         F_S = xp.select(dark, dk_S, xp.select(average, av_S, dm_S))
     else:
-        F_S = dk_S + (xp.minimum(xp.maximum(Y_b, 1.0), 20.0) - 1.0) * ((av_S - dk_S) / 19.0)
+        F_S = dk_S + (xp.minimum(xp.maximum(Y_b, YB_DIM), YB_AVERAGE) - YB_DIM) * ((av_S - dk_S) / (YB_AVERAGE - YB_DIM))
     F_L = 1.0 + 0.0 * Y_b
     return F_S, F_L, F_C
 
@@ -101,7 +103,7 @@ def constant_row(Y_b, *, surround: str = "smooth") -> np.ndarray:
     """
     check_choice(surround, SURROUNDS, "surround")
     Y_b = np.asarray(Y_b)
-    row = np.where(Y_b < 1.0, 0, np.where(Y_b >= 20.0, 2, 1))
+    row = np.where(Y_b < YB_DIM, 0, np.where(Y_b >= YB_AVERAGE, 2, 1))
     return row if surround == "table" else np.where(row == 1, -1, row)
 
 

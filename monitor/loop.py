@@ -252,7 +252,7 @@ def passes(renderer, monitor, settings: RenderSettings, *, next_budget=None, ela
 
 
 def _finish(settings, renderer, records, out: Path, monitor_map) -> RenderResult:
-    from .display import colour_mapped, false_grey, plot_convergence, plot_summary, tonemap, write_png
+    from .display import ACCEPTABLE, colour_mapped, false_grey, plot_convergence, plot_summary, tonemap, write_png
     from .io import write_exr, write_text
 
     image = renderer.image().astype(np.float32)
@@ -277,18 +277,17 @@ def _finish(settings, renderer, records, out: Path, monitor_map) -> RenderResult
     spp = [r["spp"] for r in records if r.get("distance") is not None]
     dist = [r["distance"] for r in records if r.get("distance") is not None]
     err = [r["stderr"] for r in records if r.get("distance") is not None]
-    sampling = "adaptive" if settings.adaptive else "uniform"
+    title = f"policy {settings.policy}, {'adaptive' if settings.adaptive else 'uniform'} sampling"
+    thresholds = (settings.threshold, ACCEPTABLE)
     if dist:
-        outputs.append(plot_convergence(
-            spp, dist, out / "convergence.png", stderr=err, thresholds=(settings.threshold, 6.0),
-            title=f"policy {settings.policy}, {sampling} sampling",
-        ))
-    last = records[-1] if records else {}
-    about = f"{last.get('reason', '')} at {last.get('spp', 0):.4g} spp" if records else ""
-    if last.get("distance") is not None:
-        about += f", distance {last['distance']:.2f} \u00b1 {last['stderr']:.2f}"
-    outputs.append(plot_summary(out / "summary.png", panels, thresholds=(settings.threshold, 6.0),
-                                title=f"policy {settings.policy}, {sampling} sampling: {about}"))
+        outputs.append(plot_convergence(spp, dist, out / "convergence.png", stderr=err, thresholds=thresholds,
+                                        title=title))
+    if records:
+        last = records[-1]
+        title += f": {last['reason']} at {last['spp']:.4g} spp"
+        if last.get("distance") is not None:
+            title += f", distance {last['distance']:.2f} \u00b1 {last['stderr']:.2f}"
+    outputs.append(plot_summary(out / "summary.png", panels, thresholds=thresholds, title=title))
     log = {"settings": asdict(settings), "records": records}
     outputs.append(write_text(out / "log.json", json.dumps(log, indent=1) + "\n"))
     return RenderResult(settings, records, image, count, [str(p) for p in outputs], monitor_map)
