@@ -167,14 +167,15 @@ def prepare_image(rgb, count, *, shape, matrix: np.ndarray, valid=None) -> Devic
     ok = m.Bool(True) if valid is None else m.Bool(valid)
     if count is not None:
         n = m.Float64(dr.gather(type(count), count, idx))
-        ch = [v / n for v in ch]
+        inv = 1.0 / n  # one float64 division, not three (they cost as much as the rest of the kernel)
+        ch = [v * inv for v in ch]
         ok &= n > 0
     for v in ch:
         # NaN fails ">= 0"; infinities fail the finiteness test.
         ok &= (v >= 0.0) & dr.isfinite(v)
     M = np.asarray(matrix, dtype=np.float64).tolist()  # Python floats: numpy scalars would pull lanes to the host
     xyz = [dr.select(ok, M[k][0] * ch[0] + M[k][1] * ch[1] + M[k][2] * ch[2], 0.0) for k in range(3)]
-    rel = tuple(m.Float(xyz[k] / llab.XYZ_N[k]) for k in range(3))
+    rel = tuple(m.Float(xyz[k] * (1.0 / llab.XYZ_N[k])) for k in range(3))
     log_rel = tuple(dr.log(r) for r in rel)
     Y = m.Float(xyz[1])
     dr.eval(Y, rel, log_rel, ok)
