@@ -268,10 +268,12 @@ class Comparison:
         obj._init(reference_sum, test_sum, tuple(counts), reuse=reuse, **options)
         return obj
 
-    def dist(self, centres, *, with_background: bool = False, layout: str = "auto"):
+    def dist(self, centres, *, with_background: bool = False, with_counts: bool = False, layout: str = "auto"):
         """dist(p) at the flat pixel indices ``centres`` (row-major), float32.
 
-        With ``with_background`` also returns both images' Y_b (percent) there.
+        With ``with_background`` also returns both images' Y_b (percent) there;
+        with ``with_counts`` (a pair from :meth:`from_accumulations` with both
+        counts) the two counts summed over each centre's focus window, float64.
         ``layout`` only changes the speed (see :func:`monitor.kernels.dist`).
         """
         c = np.asarray(centres)
@@ -279,7 +281,8 @@ class Comparison:
             raise ValueError(f"centres must be flat pixel indices in [0, {self.shape[0] * self.shape[1]})")
         return kernels.dist(
             c, self._F, self._I1, self._I2, pool=self.pool, surround=self.surround,
-            luminance=self.luminance, chroma=self.chroma, with_background=with_background, layout=layout,
+            luminance=self.luminance, chroma=self.chroma, with_background=with_background,
+            with_counts=with_counts, layout=layout,
         )
 
     def draw_centres(self, n: int, *, seed: int = 0, sampling: str = "uniform") -> np.ndarray:

@@ -83,6 +83,7 @@ class DeviceImage:
     S: object  # Float64 (H*2*(W+1)): per-row prefix sums of Y, then of x*Y, row after row
     valid: object  # Bool (H*W)
     invalid: int  # pixels not valid
+    count: object = None  # Float (H*W): the sample counts an accumulation was divided by, or None
 
 
 @dataclass
@@ -173,15 +174,17 @@ def prepare_image(rgb, count, *, shape, matrix: np.ndarray, valid=None) -> Devic
     for v in ch:
         # NaN fails ">= 0"; infinities fail the finiteness test.
         ok &= (v >= 0.0) & dr.isfinite(v)
+    # The device's own copy (exact below 2^24 samples): ``count`` may map the caller's buffer.
+    kept = None if count is None else m.Float(n)
     M = np.asarray(matrix, dtype=np.float64).tolist()  # Python floats: numpy scalars would pull lanes to the host
     xyz = [dr.select(ok, M[k][0] * ch[0] + M[k][1] * ch[1] + M[k][2] * ch[2], 0.0) for k in range(3)]
     rel = tuple(m.Float(xyz[k] * (1.0 / llab.XYZ_N[k])) for k in range(3))
     log_rel = tuple(dr.log(r) for r in rel)
     Y = m.Float(xyz[1])
-    dr.eval(Y, rel, log_rel, ok)
+    dr.eval(Y, rel, log_rel, ok, kept)
     # The background's sums from the same float32 Y as the focus's (Section IV-B step 6).
     im = DeviceImage(Y=Y, rel=rel, log_rel=log_rel, S=_row_prefix_pair(m.Float64(Y), h, w), valid=ok,
-                     invalid=h * w - int(dr.count(ok)[0]))
+                     invalid=h * w - int(dr.count(ok)[0]), count=kept)
     dr.eval(im.S)
     return im
 
@@ -416,9 +419,19 @@ class _Columns:
         return dr.gather(type(v), v, self.ci)
 
 
+def _count_terms(q, counts):
+    """Both images' sample counts at pixel q, for their sums over the focus (float64: exact)."""
+    m = jit()
+    return tuple(m.Float64(dr.gather(m.Float, C, q)) for C in counts)
+
+
 @dr.syntax
-def _focus_sums(g: _Centres, F: DeviceField, I1: DeviceImage, I2: DeviceImage):
-    """Focus (a lane per centre): weight 1 instead of the pyramid; the target leaves the surround."""
+def _focus_sums(g: _Centres, F: DeviceField, I1: DeviceImage, I2: DeviceImage, counts=None):
+    """Focus (a lane per centre): weight 1 instead of the pyramid; the target leaves the surround.
+
+    With ``counts`` (both images' :attr:`DeviceImage.count`) also their sums over
+    the (clipped) focus, every pixel of it: two more sums after the six.
+    """
     m = jit()
     Int, Float = m.Int32, m.Float
     # Plain arrays, not the dataclasses, enter the loops' state (cheaper to trace).
@@ -428,35 +441,41 @@ def _focus_sums(g: _Centres, F: DeviceField, I1: DeviceImage, I2: DeviceImage):
     ids, Y1, Y2 = F.ids, I1.Y, I2.Y
     # Float32 is enough over a focus of at most a few thousand pixels.
     sums = tuple(Float(0) for _ in range(6))
+    totals = () if counts is None else (m.Float64(0), m.Float64(0))
     y = Int(fy0)
     while y <= fy1:
         dyf = dr.abs(Float(y - cy)) / dr.select(y < cy, ht, hb)
         x = Int(fx0)
         while x <= fx1:
             dxf = dr.abs(Float(x - cx)) / dr.select(x < cx, hl, hr)
-            terms = _weight_terms(m.UInt32(y * W + x), dxf, dyf, cid, ids, Y1, Y2)
-            sums = _added(sums, terms)
+            q = m.UInt32(y * W + x)
+            sums = _added(sums, _weight_terms(q, dxf, dyf, cid, ids, Y1, Y2))
+            if counts is not None:
+                totals = _added(totals, _count_terms(q, counts))
             x += 1
         y += 1
-    return sums
+    return sums + totals
 
 
 @dr.syntax
-def _focus_sums_columns(k: _Columns, F: DeviceField, I1: DeviceImage, I2: DeviceImage):
-    """:func:`_focus_sums` with a lane per focus column, summed per centre."""
+def _focus_sums_columns(k: _Columns, F: DeviceField, I1: DeviceImage, I2: DeviceImage, counts=None):
+    """:func:`_focus_sums` with a lane per focus column (sums per column; the caller adds them up)."""
     m = jit()
     Int, Float = m.Int32, m.Float
     W, x, cy, cid, fy1, active = k.W, k.x, k.cy, k.cid, k.fy1, k.active
     ht, hb, dxf = k.ht, k.hb, k.dxf
     ids, Y1, Y2 = F.ids, I1.Y, I2.Y
     sums = tuple(Float(0) for _ in range(6))
+    totals = () if counts is None else (m.Float64(0), m.Float64(0))
     y = Int(k.fy0)
     while active & (y <= fy1):
         dyf = dr.abs(Float(y - cy)) / dr.select(y < cy, ht, hb)
-        terms = _weight_terms(m.UInt32(y * W + x), dxf, dyf, cid, ids, Y1, Y2)
-        sums = _added(sums, terms)
+        q = m.UInt32(y * W + x)
+        sums = _added(sums, _weight_terms(q, dxf, dyf, cid, ids, Y1, Y2))
+        if counts is not None:
+            totals = _added(totals, _count_terms(q, counts))
         y += 1
-    return sums
+    return sums + totals
 
 
 @dr.syntax
@@ -509,20 +528,23 @@ def _pool_columns(k: _Columns, p1, p2, I1: DeviceImage, I2: DeviceImage, F: Devi
     return acc, n
 
 
-def _background_at(c, F: DeviceField, I1: DeviceImage, I2: DeviceImage, layout: str):
-    """Section IV-B step 6: both images' Y_b at the centres ``c`` (evaluated)."""
+def _background_at(c, F: DeviceField, I1: DeviceImage, I2: DeviceImage, layout: str, counts=None):
+    """Section IV-B step 6: both images' Y_b at the centres ``c`` (evaluated).
+
+    With ``counts`` (as in :func:`_focus_sums`) also returns their focus sums, from the same launch.
+    """
     g = _Centres(c, F)
     S = _background(g, F, F.interleaved() if dr.width(c) >= INTERLEAVE_MIN else None)
     if layout == "columns":
-        focus = _focus_sums_columns(_Columns(g, F.focus_width), F, I1, I2)
+        focus = _focus_sums_columns(_Columns(g, F.focus_width), F, I1, I2, counts)
         # One launch per stage, not one per consumer.
         dr.eval(focus, S)
         focus = tuple(dr.block_sum(v, F.focus_width) for v in focus)
     else:
-        focus = _focus_sums(g, F, I1, I2)
-    Yb1, Yb2 = _background_luminance(S, focus)
-    dr.eval(Yb1, Yb2)
-    return Yb1, Yb2
+        focus = _focus_sums(g, F, I1, I2, counts)
+    Yb1, Yb2 = _background_luminance(S, focus[:6])
+    dr.eval(Yb1, Yb2, focus[6:])
+    return Yb1, Yb2, focus[6:]
 
 
 def _pooled(c, Yb1, Yb2, F: DeviceField, I1: DeviceImage, I2: DeviceImage, *, layout, surround, luminance,
@@ -590,11 +612,14 @@ def _pooled_values(acc, cnt, scratch, max_focus: int) -> np.ndarray:
 
 def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, *,
          pool: str = "mean", surround: str = "smooth", luminance: float = llab.L_PAPER,
-         chroma: str = "luo1996", with_background: bool = False, layout: str = "auto"):
+         chroma: str = "luo1996", with_background: bool = False, with_counts: bool = False,
+         layout: str = "auto"):
     """dist(p) for the flat pixel indices ``centres`` (Section V-B step 10).
 
     Returns a float32 array (NaN where the target holds no valid pixel), and with
-    ``with_background`` also the two images' ``Y_b`` (percent) at each centre.
+    ``with_background`` also the two images' ``Y_b`` (percent) at each centre,
+    and with ``with_counts`` the two images' sample counts summed over each
+    centre's focus (float64; both images prepared from accumulations).
     ``layout``: ``"centres"`` (a lane per centre: best for runs of neighbouring
     centres, and the one median pooling uses), ``"columns"`` (a lane per focus
     column of each centre: best for scattered centres), ``"auto"`` (columns for
@@ -607,6 +632,8 @@ def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, 
     pooling takes either path.
     """
     check_choice(layout, LAYOUTS, "layout")
+    if with_counts and (I1.count is None or I2.count is None):
+        raise ValueError("with_counts needs both images prepared from accumulations (sums and sample counts)")
     m = jit()
     centres = np.asarray(centres)
     # Sorted centres walk memory in order (neighbouring lanes share cache lines).
@@ -625,7 +652,7 @@ def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, 
     c = m.UInt32(sorted_c)
     # Traced on every call (a few ms). Not dr.freeze: with Dr.Jit 1.5 a recording aborted the
     # process when Python's garbage collector freed arrays during it.
-    Yb1, Yb2 = _background_at(c, F, I1, I2, layout)
+    Yb1, Yb2, counts = _background_at(c, F, I1, I2, layout, (I1.count, I2.count) if with_counts else None)
     opts = dict(layout=layout, surround=surround, luminance=luminance, chroma=chroma)
     # Too few centres for a new table and none made: no need to see Y_b on the host before the
     # second launch, which is then traced while the first runs.
@@ -655,8 +682,10 @@ def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, 
         out[sel] = _pooled_values(acc.numpy(), n.numpy(), None if scratch is None else scratch.numpy(), F.max_focus)
     unsort = np.empty_like(order)
     unsort[order] = np.arange(order.size)
+    result = [out[unsort]]
     if with_background:
         if yb1 is None:
             yb1, yb2 = Yb1.numpy(), Yb2.numpy()
-        return out[unsort], yb1[unsort], yb2[unsort]
-    return out[unsort]
+        result += [yb1[unsort], yb2[unsort]]
+    result += [v.numpy()[unsort] for v in counts]
+    return result[0] if len(result) == 1 else tuple(result)

@@ -240,29 +240,17 @@ def focus_sum(a: np.ndarray, comparison: Comparison) -> np.ndarray:
     return cy[y1] - cy[y0]
 
 
-def focus_sum_at(a: np.ndarray, comparison: Comparison, at: np.ndarray) -> np.ndarray:
-    """:func:`focus_sum` at the flat pixel indices ``at`` only.
+def _previous_factor(before, total):
+    """``previous``: ``sqrt(S / M)`` from the focus sums of the old count (S) and the current (S + M)."""
+    new = total - before
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(new > 0, np.sqrt(before / new), np.nan)
 
-    Few pixels: their windows' elements gathered directly (no pass over the
-    image); more: row prefix sums, one row of the focus at a time.
-    """
-    ys, xs = np.divmod(np.asarray(at, dtype=np.int64), a.shape[1])
-    y0, y1, x0, x1 = _focus_bounds(comparison, ys, xs)
-    fy, fx = int((y1 - y0).max(initial=0)), int((x1 - x0).max(initial=0))
-    if 2 * ys.size * fy * fx <= a.size:
-        ky = np.arange(fy)[None, :, None]
-        kx = np.arange(fx)[None, None, :]
-        inside = (ky < (y1 - y0)[:, None, None]) & (kx < (x1 - x0)[:, None, None])
-        idx = (y0[:, None, None] + ky) * a.shape[1] + x0[:, None, None] + kx
-        return np.where(inside, a.ravel()[np.where(inside, idx, 0)], 0.0).sum(axis=(1, 2))
-    cx = _row_prefix(a)
-    out = np.zeros(ys.shape)
-    for k in range(fy):
-        y = y0 + k
-        ok = y < y1
-        yk = np.where(ok, y, 0)
-        out += np.where(ok, cx[yk, x1] - cx[yk, x0], 0.0)
-    return out
+
+def _split_factor(ne, no):
+    """``split``: ``sqrt(N_e N_o) / (N_e + N_o)`` from the halves' focus sums."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where((ne > 0) & (no > 0), np.sqrt(ne * no) / (ne + no), np.nan)
 
 
 class ConvergenceMonitor:
@@ -437,8 +425,7 @@ class ConvergenceMonitor:
             reuse = None if self.policy == "split" else self._last
             cmp = Comparison.from_accumulations(*a, *b, ids=ids, reuse=reuse, **self._metric)
             centres = cmp.draw_centres(self.n, seed=self._seed("global"))
-            f_centres = factor(cmp, centres) * self.scale
-            values, distance, stderr, needed = self._global(cmp, centres, f_centres)
+            values, distance, stderr, needed = self._global(cmp, centres, factor)
             batch = self._next_batch(needed, distance, spp)
             evaluated = int(values.size)
             done = np.isfinite(values)
@@ -447,7 +434,9 @@ class ConvergenceMonitor:
                 if self._map is None or spp >= REFRESH * self._map[0]:
                     known = (centres[: values.size], values)
                     fresh = self.allocation.distance_map(cmp, step=self._seed("allocation"), initial=known)
-                    fresh *= factor(cmp, None) * self.scale
+                    if factor is not None:
+                        fresh *= factor(self._focus_counts(a[1], cmp), self._focus_counts(b[1], cmp))
+                    fresh *= self.scale
                     new_map = (spp, fresh)
                 cal_map = (new_map or self._map)[1]
         budget = None
@@ -474,8 +463,8 @@ class ConvergenceMonitor:
         self.last_spp = spp
         return decision
 
-    def _global(self, cmp, centres, f):
-        """Section V-D with calibration ``f``, evaluated in stages (sequential sampling).
+    def _global(self, cmp, centres, factor):
+        """Section V-D with the calibration ``factor``, evaluated in stages (sequential sampling).
 
         The ``n`` centres are drawn up front from the pass's seed; with
         ``sequential`` a first batch is evaluated, and evaluation ends as soon
@@ -484,18 +473,27 @@ class ConvergenceMonitor:
         from convergence, a few dozen suffice). Otherwise the next stage grows
         the prefix to the size the measured spread says makes the decision clear
         (:meth:`_centres_needed`), at least twice the last, at most ``n``. The
-        first batch is ``self._batch`` (:meth:`_next_batch`). ``f``: the
-        calibration at each centre. Returns the values evaluated (a prefix of
-        the centres'), the mean, its stderr and the centres the decision needed.
+        first batch is ``self._batch`` (:meth:`_next_batch`). ``factor``: the
+        policy's calibration from both accumulations' counts summed over each
+        centre's focus (which the kernel sums in the same launch), or None (1).
+        Returns the values evaluated (a prefix of the centres'), the mean, its
+        stderr and the centres the decision needed.
         """
         values = np.empty(0, dtype=np.float32)
+        f = np.empty(0)
         distance = stderr = float("nan")
         stop = centres.size if not self.sequential else min(centres.size, self._batch)
         needed = NEEDED_ALL
         while values.size < centres.size:
             # Each launch also costs its tracing: few stages, each sized by the last.
-            values = np.concatenate([values, cmp.dist(centres[values.size:stop])])
-            v = values.astype(np.float64) * f[: values.size]
+            batch = centres[values.size:stop]
+            if factor is None:
+                d, fb = cmp.dist(batch), np.ones(batch.size)
+            else:
+                d, n_a, n_b = cmp.dist(batch, with_counts=True)
+                fb = factor(n_a, n_b)
+            values, f = np.concatenate([values, d]), np.concatenate([f, fb * self.scale])
+            v = values.astype(np.float64) * f
             v = v[np.isfinite(v)]
             distance, stderr = self._mean_stderr(v, cmp)
             margin = abs(distance - self.threshold)
@@ -573,9 +571,13 @@ class ConvergenceMonitor:
         return int(np.random.SeedSequence([self.seed, self.pass_index, tag]).generate_state(1)[0])
 
     def _pair(self, s, c, half):
-        """``((sum, count) a, (sum, count) b, factor(comparison) -> (H, W))`` to compare, or None (warm-up)."""
+        """``((sum, count) a, (sum, count) b, factor)`` to compare, or None (warm-up).
+
+        ``factor(n_a, n_b)``: the policy's calibration (module docstring) from the
+        counts of ``a`` and ``b`` summed over each focus; None where it is 1.
+        """
         if self.policy == "reference":
-            return (self.reference, None), (s, c), lambda cmp, at: np.ones(c.shape if at is None else at.shape)
+            return (self.reference, None), (s, c), None
         if self.policy == "split":
             if half is None or len(half) != 4:
                 raise ValueError("policy='split' needs half=(sum_even, count_even, sum_odd, count_odd)")
@@ -586,12 +588,7 @@ class ConvergenceMonitor:
             if not (ce.any() and co.any()):
                 return None
 
-            def split_factor(cmp, at):
-                ne, no = self._focus_counts(ce, cmp, at), self._focus_counts(co, cmp, at)
-                with np.errstate(invalid="ignore", divide="ignore"):
-                    return np.where((ne > 0) & (no > 0), np.sqrt(ne * no) / (ne + no), np.nan)
-
-            return (se, ce), (so, co), split_factor
+            return (se, ce), (so, co), _split_factor
         if self._history:
             latest = self._history[-1][2]
             if latest.shape != c.shape:
@@ -601,35 +598,23 @@ class ConvergenceMonitor:
         old = self._reference_snapshot(float(c.mean()))
         if old is None:
             return None
-        s_old, c_old = old
+        return old, (s, c), _previous_factor
 
-        def previous_factor(cmp, at):
-            # Focus sums are linear: the new samples' sum is the total's minus the old one's.
-            before = self._focus_counts(c_old, cmp, at)
-            new = self._focus_counts(c, cmp, at) - before
-            with np.errstate(invalid="ignore", divide="ignore"):
-                return np.where(new > 0, np.sqrt(before / new), np.nan)
+    def _focus_counts(self, count, cmp) -> np.ndarray:
+        """(H, W) samples summed over each pixel's focus, for a whole map's calibration.
 
-        return (s_old, c_old), (s, c), previous_factor
-
-    def _focus_counts(self, count, cmp, at) -> np.ndarray:
-        """Samples summed over the focus of each pixel (``at=None``) or of the flat indices ``at``.
-
-        A uniform count needs no sums; the full sums of the last two counts are
-        kept (the snapshot ``previous`` compares against stays for several passes).
+        A uniform count needs no sums; the sums of the last two counts are kept
+        (the snapshot ``previous`` compares against stays for several passes).
         """
         flat = count.ravel()
         if flat[0] == flat.min() == flat.max():
-            area = self._focus_area(cmp, mean=False)
-            return flat[0] * (area if at is None else area.ravel()[at])
+            return flat[0] * self._focus_area(cmp, mean=False)
         for kept in self._counts_kept:
             if kept[0] is count and kept[1] == cmp.shape:
-                return kept[2] if at is None else kept[2].ravel()[at]
-        if at is not None and at.size * 8 < flat.size:
-            return focus_sum_at(count, cmp, at)
+                return kept[2]
         sums = focus_sum(count, cmp)
         self._counts_kept = [(count, cmp.shape, sums), *self._counts_kept[:1]]
-        return sums if at is None else sums.ravel()[at]
+        return sums
 
     def _reference_snapshot(self, spp):
         """The kept (sum, count) that ``previous`` compares against now, or None."""

@@ -12,7 +12,7 @@ import pytest
 
 from monitor.allocation import Allocator
 from monitor.distance import Comparison
-from monitor.stopping import SEQUENTIAL_BATCH, ConvergenceMonitor, Decision, focus_sum, focus_sum_at
+from monitor.stopping import SEQUENTIAL_BATCH, ConvergenceMonitor, Decision, focus_sum
 
 H = W = 48
 VIEW = dict(fov_x=40.0, white_luminance=1.0)
@@ -310,9 +310,16 @@ def test_factor_counts_match_a_plain_loop_over_each_focus(world):
         assert got[y, x] == a[y0:y1 + 1, x0:x1 + 1].sum()
     # The focus area (uniform counts) is the product of the clipped window's height and width.
     np.testing.assert_array_equal(make("previous", truth, ids)._focus_area(cmp, mean=False), focus_sum(np.ones((H, W)), cmp))
-    # A few pixels (their windows gathered) and many (row prefix sums).
-    for at in (np.array([0, 17 + 5 * W, H * W - 1, 20 * W, 123]), np.arange(H * W)[::-3]):
-        np.testing.assert_array_equal(focus_sum_at(a, cmp, at), got.ravel()[at])
+    # The kernel's sums at the centres it evaluates (both layouts), of both accumulations' counts.
+    b = a + np.random.default_rng(1).integers(1, 5, size=(H, W))
+    acc = Comparison.from_accumulations(truth * a[..., None], a, truth * b[..., None], b, ids=ids, **VIEW)
+    at = np.array([0, 17 + 5 * W, H * W - 1, 20 * W, 123, 124])
+    for layout in ("centres", "columns"):
+        _, n_a, n_b = acc.dist(at, with_counts=True, layout=layout)
+        np.testing.assert_array_equal(n_a, got.ravel()[at])
+        np.testing.assert_array_equal(n_b, focus_sum(b, cmp).ravel()[at])
+    with pytest.raises(ValueError, match="with_counts needs both images prepared from accumulations"):
+        cmp.dist(at, with_counts=True)
 
 
 def test_adaptive_budgets_follow_the_noise_and_keep_the_total(world):
