@@ -118,7 +118,8 @@ def stochastic_round(values, rng: np.random.Generator, *, scale: float = 1.0, ru
         c[-1] = round(total)  # float round-off must not cost or add a sample
     if c.size > 1 and c[-1] < c[-2]:
         c = np.maximum.accumulate(c)  # (a running sum of non-negative values is already monotone)
-    edges = np.floor(c + rng.random(), out=c)
+    c += rng.random()  # c is this call's own array by now
+    edges = np.floor(c, out=c)
     out = np.empty(v.size, dtype=np.int32)
     out[0] = edges[0]  # floor(0 + u) = 0
     np.subtract(edges[1:], edges[:-1], out=out[1:], casting="unsafe")

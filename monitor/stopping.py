@@ -415,7 +415,7 @@ class ConvergenceMonitor:
                     f"the next pass's mean budget must be positive, got {budget_spp} (the count did not "
                     "grow since the last update); give next_spp or pass_spp"
                 )
-        pair = self._pair(s, c, half)
+        pair = self._pair(s, c, half, spp)
         distance = stderr = raw = float("nan")
         cal_map = new_map = None
         evaluated = 0
@@ -454,7 +454,7 @@ class ConvergenceMonitor:
         if new_map is not None:
             self._map = new_map
         if self.policy == "previous":
-            self._remember(s, c)
+            self._remember(s, c, spp)
         decision = self._decide(distance, stderr, raw, spp, elapsed)
         if decision.stop:
             budget = None
@@ -570,7 +570,7 @@ class ConvergenceMonitor:
         tag = {"global": 0, "allocation": 1}[what]
         return int(np.random.SeedSequence([self.seed, self.pass_index, tag]).generate_state(1)[0])
 
-    def _pair(self, s, c, half):
+    def _pair(self, s, c, half, spp):
         """``((sum, count) a, (sum, count) b, factor)`` to compare, or None (warm-up).
 
         ``factor(n_a, n_b)``: the policy's calibration (module docstring) from the
@@ -595,7 +595,7 @@ class ConvergenceMonitor:
                 raise ValueError(f"accumulation shape changed from {latest.shape} to {c.shape} between updates")
             if np.any(c < latest):
                 raise ValueError("count decreased since an earlier update: give the running accumulation, not one pass")
-        old = self._reference_snapshot(float(c.mean()))
+        old = self._reference_snapshot(spp)
         if old is None:
             return None
         return old, (s, c), _previous_factor
@@ -623,9 +623,8 @@ class ConvergenceMonitor:
             return older[-1][1:] if older else None
         return self._history[0][1:] if len(self._history) >= self.lag else None
 
-    def _remember(self, s, c):
-        """Keep a copy of this accumulation if a later update may compare against it."""
-        spp = float(c.mean())
+    def _remember(self, s, c, spp):
+        """Keep a copy of this accumulation (``spp`` its mean count) if a later update may compare against it."""
         h = self._history
         if self.lag == "half":
             # Snapshots at doubling spp; those older than the one used now are never used again.
