@@ -62,8 +62,9 @@ LAYOUTS = ("auto", "centres", "columns")
 TABLE_STRIDE = 4
 
 #: A Table I row's table is made when its centres' focus pixels number at least this many
-#: times the image's pixels (:func:`_table_pays`).
-TABLE_MIN_VISITS = 1.25
+#: times the image's pixels (:func:`_table_pays`). Measured on new 512² pairs, scattered
+#: centres: tables cost 1 ms more at 1.4, break even near 3, save 5 ms at 6.4 and 9 ms at 9.6.
+TABLE_MIN_VISITS = 3.0
 
 #: Largest focus (pixels) the median scratch buffer accepts per centre.
 MEDIAN_MAX_FOCUS = 1 << 16
@@ -592,8 +593,8 @@ def _row_table(F: DeviceField, I1: DeviceImage, I2: DeviceImage, row: int, lumin
 def _table_pays(centres: int, F: DeviceField) -> bool:
     """Whether a new Table I row table pays for itself over ``centres`` centres (:data:`TABLE_MIN_VISITS`).
 
-    A table costs about one full LLAB pass over the image and saves about 4/5 of
-    each focus pixel's: not worth it for a few centres (a monitor's first batch).
+    A table costs about one full LLAB pass over the image and saves most of each
+    focus pixel's: not worth it for a few hundred centres (a monitor's batches).
     """
     return centres * F.max_focus >= TABLE_MIN_VISITS * F.width * F.height
 

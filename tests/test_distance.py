@@ -64,9 +64,11 @@ def _darken_left(a, b):
         (0.3, _darken_left, "smooth", {-1, 0}),  # centres of both kinds in one call
     ],
 )
-def test_constant_surround_rows_match_plain_loop(scale, transform, surround, rows):
-    from monitor import llab
+def test_constant_surround_rows_match_plain_loop(scale, transform, surround, rows, monkeypatch):
+    from monitor import kernels, llab
 
+    # Every constant row met takes its table, however few its centres on these small images.
+    monkeypatch.setattr(kernels, "TABLE_MIN_VISITS", 0.0)
     a, b, ids = segmented_pair(scale=scale, noise=0.2 * scale)
     if transform is not None:
         a, b = transform(a, b)
