@@ -14,8 +14,9 @@ and to take the target out of the surround, once for Delta E_L over the target
 with the centre's viewing conditions.
 
 Two launches per call: Y_b at every centre (:func:`_background_at`: Section
-IV-B step 6), then Delta E_L pooled over each target (:func:`_pooled`: steps
-8-10). Where both images' Y_b fall in one constant row of Table I (dark or
+IV-B step 6; on request also both accumulations' sample counts summed over the
+focus, which the monitor's calibration needs), then Delta E_L pooled over each
+target (:func:`_pooled`: steps 8-10). Where both images' Y_b fall in one constant row of Table I (dark or
 average; dim too with the stepped table), f(X), f(Y), f(Z) and C_L do not depend
 on the centre: a per-pixel table (:func:`_row_table`) leaves two exponentials
 per focus pixel instead of two whole LLABs (paper chroma only).
