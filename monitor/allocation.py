@@ -43,24 +43,28 @@ ALLOCATION_N = 16
 def _filter1d(a: np.ndarray, radius: int, axis: int, reduce: str) -> np.ndarray:
     """Max or mean over a window of ``2 radius + 1`` pixels along ``axis``, edges replicated.
 
-    Shifted slices of the padded array, accumulated in place: no temporaries
-    beyond the pad (the windows are a few pixels wide).
+    The shifts ``d = -radius .. radius`` are taken in turn from slices of ``a``:
+    pixel i reads ``a[i + d]``, or the edge's value past an edge, in the order a
+    padded copy would give them (the same sums, bit for bit, without the copy).
     """
-    pad = [(0, 0)] * a.ndim
-    pad[axis] = (radius, radius)
-    p = np.pad(a, pad, mode="edge")
-    n = a.shape[axis]
-
-    def window(k):
-        return p[(slice(None),) * axis + (slice(k, k + n),)]
-
-    out = window(0).copy()
+    a = np.moveaxis(a, axis, 0)
+    n = a.shape[0]
     op = np.maximum if reduce == "max" else np.add
-    for k in range(1, 2 * radius + 1):
-        op(out, window(k), out=out)
+    out = np.empty_like(a)
+    k = min(radius, n)
+    out[:k] = a[0]
+    out[k:] = a[:n - k]
+    for d in range(1 - radius, radius + 1):
+        k = min(abs(d), n)
+        if d < 0:
+            op(out[:k], a[0], out=out[:k])
+            op(out[k:], a[:n - k], out=out[k:])
+        else:
+            op(out[:n - k], a[k:], out=out[:n - k])
+            op(out[n - k:], a[n - 1], out=out[n - k:])
     if reduce != "max":
         out /= 2 * radius + 1
-    return out
+    return np.moveaxis(out, 0, axis)
 
 
 def spread_map(distance_map, radius: int) -> np.ndarray:
