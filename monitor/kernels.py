@@ -13,13 +13,14 @@ walked directly, twice: once to move its pixels from pyramid weight to weight 1
 and to take the target out of the surround, once for Delta E_L over the target
 with the centre's viewing conditions.
 
-Two launches per call: Y_b at every centre (:func:`_background_at`: Section
-IV-B step 6; on request also both accumulations' sample counts summed over the
-focus, which the monitor's calibration needs), then Delta E_L pooled over each
-target (:func:`_pooled`: steps 8-10). Where both images' Y_b fall in one constant row of Table I (dark or
-average; dim too with the stepped table), f(X), f(Y), f(Z) and C_L do not depend
-on the centre: a per-pixel table (:func:`_row_table`) leaves two exponentials
-per focus pixel instead of two whole LLABs (paper chroma only).
+Two launches per call: Y_b at every centre (:func:`_background_at`: Section IV-B
+step 6; on request also both accumulations' sample counts summed over the focus,
+which the monitor's calibration needs), then Delta E_L pooled over each target
+(:func:`_pooled`: steps 8-10). Where both images' Y_b fall in one constant row
+of Table I (dark or average; dim too with the stepped table), f(X), f(Y), f(Z)
+and C_L do not depend on the centre: a per-pixel table (:func:`_row_table`)
+leaves two exponentials per focus pixel instead of two whole LLABs (paper chroma
+only).
 
 Each step is written once and laid out on SIMD lanes two ways: a lane per
 centre (neighbouring centres read neighbouring pixels, as in the full map) or a
@@ -170,7 +171,7 @@ def prepare_image(rgb, count, *, shape, matrix: np.ndarray, valid=None) -> Devic
     ok = m.Bool(True) if valid is None else m.Bool(valid)
     if count is not None:
         n = m.Float64(dr.gather(type(count), count, idx))
-        inv = 1.0 / n  # one float64 division, not three (they cost as much as the rest of the kernel)
+        inv = 1.0 / n  # one float64 division, not three: the slowest vector instruction here
         ch = [v * inv for v in ch]
         ok &= n > 0
     for v in ch:
