@@ -218,13 +218,6 @@ def _focus_bounds(comparison: Comparison, ys, xs):
             np.maximum(xs - f.focus_x[0][xs], 0), np.minimum(xs + f.focus_x[1][xs], w - 1) + 1)
 
 
-def _row_prefix(a: np.ndarray) -> np.ndarray:
-    """(H, W + 1) per-row prefix sums of ``a``: entry x of row y sums ``a[y, :x]``."""
-    cx = np.zeros((a.shape[0], a.shape[1] + 1))
-    np.cumsum(a, axis=1, out=cx[:, 1:])
-    return cx
-
-
 def focus_sum(a: np.ndarray, comparison: Comparison) -> np.ndarray:
     """Sum of the (H, W) array ``a`` over each pixel's focus window (Section IV-A), clipped.
 
@@ -233,7 +226,8 @@ def focus_sum(a: np.ndarray, comparison: Comparison) -> np.ndarray:
     """
     h, w = a.shape
     y0, y1, x0, x1 = _focus_bounds(comparison, np.arange(h), np.arange(w))
-    cx = _row_prefix(a)
+    cx = np.zeros((h, w + 1))
+    np.cumsum(a, axis=1, out=cx[:, 1:])
     rows = cx[:, x1] - cx[:, x0]
     cy = np.zeros((h + 1, w))
     np.cumsum(rows, axis=0, out=cy[1:])
