@@ -653,8 +653,8 @@ def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, 
             f"exceeds {MEDIAN_MAX_FOCUS}: use pool='mean' or a smaller image"
         )
     c = m.UInt32(sorted_c)
-    # Traced on every call (a few ms). Not dr.freeze: with Dr.Jit 1.5 a recording aborted the
-    # process when Python's garbage collector freed arrays during it.
+    # Traced on every call (a few ms). Not dr.freeze: each new number of centres needs its own
+    # recording (35 ms and more at 512²), and a monitor's batch sizes change from update to update.
     Yb1, Yb2, counts = _background_at(c, F, I1, I2, layout, (I1.count, I2.count) if with_counts else None)
     opts = dict(layout=layout, surround=surround, luminance=luminance, chroma=chroma)
     # Too few centres for a new table and none made: no need to see Y_b on the host before the
