@@ -81,8 +81,7 @@ class DeviceImage:
     """One image on the device: scaled luminance, the LLAB inputs and the background's prefix sums."""
 
     Y: object  # Float (H*W), percent of the white; 0 where a pixel is not valid
-    rel: tuple  # Float x3: X/X_N, Y/Y_N, Z/Z_N
-    log_rel: tuple  # Float x3: their logarithms
+    enc: tuple  # Float x3: llab.encode of X/X_N, Y/Y_N, Z/Z_N (one gather per value for f)
     S: object  # Float64 (H*2*(W+1)): per-row prefix sums of Y, then of x*Y, row after row
     valid: object  # Bool (H*W)
     invalid: int  # pixels not valid
@@ -181,12 +180,11 @@ def prepare_image(rgb, count, *, shape, matrix: np.ndarray, valid=None) -> Devic
     kept = None if count is None else m.Float(n)
     M = np.asarray(matrix, dtype=np.float64).tolist()  # Python floats: numpy scalars would pull lanes to the host
     xyz = [dr.select(ok, M[k][0] * ch[0] + M[k][1] * ch[1] + M[k][2] * ch[2], 0.0) for k in range(3)]
-    rel = tuple(m.Float(xyz[k] * (1.0 / llab.XYZ_N[k])) for k in range(3))
-    log_rel = tuple(dr.log(r) for r in rel)
+    enc = tuple(llab.encode(m.Float(xyz[k] * (1.0 / llab.XYZ_N[k]))) for k in range(3))
     Y = m.Float(xyz[1])
-    dr.eval(Y, rel, log_rel, ok, kept)
+    dr.eval(Y, enc, ok, kept)
     # The background's sums from the same float32 Y as the focus's (Section IV-B step 6).
-    im = DeviceImage(Y=Y, rel=rel, log_rel=log_rel, S=_row_prefix_pair(m.Float64(Y), h, w), valid=ok,
+    im = DeviceImage(Y=Y, enc=enc, S=_row_prefix_pair(m.Float64(Y), h, w), valid=ok,
                      invalid=h * w - int(dr.count(ok)[0]), count=kept)
     dr.eval(im.S)
     return im
@@ -249,11 +247,10 @@ def _params(Y_b, surround, luminance, chroma):
     return s, slope, llab.lightness_exponent(Y_b, F_L), F_C * llab.S_C(luminance)
 
 
-def _f_at(rel, log_rel, q, s, slope):
+def _f_at(enc, q, s, slope):
     """f(X/X_N), f(Y/Y_N), f(Z/Z_N) at pixel q under the constants of :func:`llab.f_coefficients`."""
     m = jit()
-    return [llab.f_from(dr.gather(m.Float, rel[k], q), dr.gather(m.Float, log_rel[k], q), s, slope)
-            for k in range(3)]
+    return [llab.f_encoded(dr.gather(m.Float, enc[k], q), s, slope) for k in range(3)]
 
 
 def _llab_from_f(fs, z, fcsc, chroma):
@@ -263,9 +260,9 @@ def _llab_from_f(fs, z, fcsc, chroma):
     return L_L, A, B, C, llab.colourfulness(C, fcsc, L_L=L_L, chroma=chroma)
 
 
-def _llab_at(rel, log_rel, q, s, slope, z, fcsc, chroma):
+def _llab_at(enc, q, s, slope, z, fcsc, chroma):
     """LLAB correlates at pixel q under one centre's viewing conditions."""
-    return _llab_from_f(_f_at(rel, log_rel, q, s, slope), z, fcsc, chroma)
+    return _llab_from_f(_f_at(enc, q, s, slope), z, fcsc, chroma)
 
 
 class _Centres:
@@ -372,7 +369,7 @@ def _added(sums, terms):
 def _delta_e_at(q, im1, im2, p1, p2, chroma, table):
     """Delta E_L (eq. 2) at pixel q under the centre's viewing conditions ``p1``, ``p2``.
 
-    ``im1``, ``im2``: each image's ``(rel, log_rel)``.
+    ``im1``, ``im2``: each image's :attr:`DeviceImage.enc`.
     With a ``table`` (:func:`_row_table`, both images under one Table I row) only
     the lightnesses depend on the centre: two exponentials instead of two LLABs.
     """
@@ -382,8 +379,8 @@ def _delta_e_at(q, im1, im2, p1, p2, chroma, table):
         lf1, lf2, K = (dr.gather(m.Float, table, base + k) for k in range(3))
         dL = 116.0 * (dr.exp(p2[2] * lf2) - dr.exp(p1[2] * lf1))
         return dr.sqrt(dL * dL + K)
-    L1, Aa1, Bb1, C1, CL1 = _llab_at(*im1, q, *p1, chroma)
-    L2, Aa2, Bb2, C2, CL2 = _llab_at(*im2, q, *p2, chroma)
+    L1, Aa1, Bb1, C1, CL1 = _llab_at(im1, q, *p1, chroma)
+    L2, Aa2, Bb2, C2, CL2 = _llab_at(im2, q, *p2, chroma)
     return llab.delta_E_L_opponent(L1, Aa1, Bb1, C1, CL1, L2, Aa2, Bb2, C2, CL2)
 
 
@@ -489,7 +486,7 @@ def _pool(g: _Centres, p1, p2, I1: DeviceImage, I2: DeviceImage, F: DeviceField,
     Int, Float = m.Int32, m.Float
     W, cid, ids = g.W, g.cid, F.ids
     fx0, fx1, fy0, fy1 = g.fx0, g.fx1, g.fy0, g.fy1
-    im1, im2 = (I1.rel, I1.log_rel), (I2.rel, I2.log_rel)
+    im1, im2 = I1.enc, I2.enc
     acc = Float(0)
     n = Int(0)
     lane = dr.arange(m.UInt32, dr.width(cid))
@@ -517,7 +514,7 @@ def _pool_columns(k: _Columns, p1, p2, I1: DeviceImage, I2: DeviceImage, F: Devi
     W, x, cid, fy1, active, ids = k.W, k.x, k.cid, k.fy1, k.active, F.ids
     p1 = tuple(k.at(v) for v in p1)
     p2 = tuple(k.at(v) for v in p2)
-    im1, im2 = (I1.rel, I1.log_rel), (I2.rel, I2.log_rel)
+    im1, im2 = I1.enc, I2.enc
     acc = Float(0)
     n = Float(0)
     y = Int(k.fy0)
@@ -579,7 +576,7 @@ def _row_table(F: DeviceField, I1: DeviceImage, I2: DeviceImage, row: int, lumin
     s, slope = (float(v) for v in llab.f_coefficients(F_S))  # Python floats keep the arrays float32
     fcsc = float(F_C * llab.S_C(luminance))
     q = dr.arange(m.UInt32, F.width * F.height)
-    f1, f2 = (_f_at(I.rel, I.log_rel, q, s, slope) for I in (I1, I2))
+    f1, f2 = (_f_at(I.enc, q, s, slope) for I in (I1, I2))
     z = m.Float(1.0)  # any z: L_L is not kept
     (_, A1, B1, C1, CL1), (_, A2, B2, C2, CL2) = (_llab_from_f(f, z, fcsc, "luo1996") for f in (f1, f2))
     lf = [dr.log(f[1]) for f in (f1, f2)]

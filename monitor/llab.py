@@ -120,6 +120,27 @@ def f_from(w, log_w, s, slope):
     return xp.select(w > EPSILON, xp.exp(log_w * s), slope * w + 16.0 / 116.0)
 
 
+#: Where :func:`encode`'s linear-segment values begin: below ``log(EPSILON)`` (about -4.73).
+ENCODED_LINEAR = -5.0
+
+
+def encode(w):
+    """One float per relative tristimulus value for :func:`f_encoded`: ``log(w)`` above EPSILON, else ``-5 - w/EPSILON``.
+
+    Both segments of f from one value (a kernel then reads one array, not two);
+    the linear segment's values fill [-6, -5], where float32 keeps ``w`` to
+    about 2e-9 (one ulp of f).
+    """
+    xp = _ops(w)
+    return xp.select(w > EPSILON, xp.log(xp.maximum(w, EPSILON)), ENCODED_LINEAR - w * (1.0 / EPSILON))
+
+
+def f_encoded(v, s, slope):
+    """:func:`f` from ``v = encode(w)`` and the constants of :func:`f_coefficients` (for kernels)."""
+    xp = _ops(v)
+    return xp.select(v > ENCODED_LINEAR, xp.exp(v * s), 16.0 / 116.0 - (slope * EPSILON) * (v - ENCODED_LINEAR))
+
+
 def f(w, F_S):
     """The LLAB compressive function f of a relative tristimulus value ``w`` (X/X_N ...).
 

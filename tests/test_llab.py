@@ -87,3 +87,16 @@ def test_bad_choices_raise():
         llab.XYZ_to_LLAB(np.ones(3), 20.0, chroma="ciecam")
     with pytest.raises(ValueError, match="surround must be one of"):
         llab.surround_factors(np.ones(1), surround="bright")
+
+
+@pytest.mark.parametrize("F_S", [3.0, 3.5, 3.77, 4.2])
+def test_encoded_f_matches_f_in_float32(F_S):
+    # The kernels read one float32 per value (log above EPSILON, a code in [-6, -5] below).
+    e = llab.EPSILON
+    w = np.array([0.0, 1e-9, 1e-6, 1e-4, 0.5 * e, e * (1 - 1e-6), e, e * (1 + 1e-6), 0.01, 0.5, 1.0, 3.0])
+    v = llab.encode(w.astype(np.float32))
+    assert v.dtype == np.float32
+    assert np.all((v > llab.ENCODED_LINEAR) == (w.astype(np.float32) > e))
+    assert np.all(v[w <= e] >= llab.ENCODED_LINEAR - 1.0)
+    s, slope = llab.f_coefficients(np.float32(F_S))
+    np.testing.assert_allclose(llab.f_encoded(v, s, slope), llab.f(w, F_S), rtol=2e-6)
