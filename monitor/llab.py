@@ -135,10 +135,18 @@ def encode(w):
     return xp.select(w > EPSILON, xp.log(xp.maximum(w, EPSILON)), ENCODED_LINEAR - w * (1.0 / EPSILON))
 
 
+def f_linear_encoded(v, slope):
+    """:func:`f`'s linear segment from ``v = encode(w)`` (meaningful where ``v <= ENCODED_LINEAR``)."""
+    return 16.0 / 116.0 - (slope * EPSILON) * (v - ENCODED_LINEAR)
+
+
 def f_encoded(v, s, slope):
-    """:func:`f` from ``v = encode(w)`` and the constants of :func:`f_coefficients` (for kernels)."""
+    """:func:`f` from ``v = encode(w)`` and the constants of :func:`f_coefficients` (for kernels).
+
+    Above EPSILON ``log f = s v``: a kernel needs no logarithm for the lightness there.
+    """
     xp = _ops(v)
-    return xp.select(v > ENCODED_LINEAR, xp.exp(v * s), 16.0 / 116.0 - (slope * EPSILON) * (v - ENCODED_LINEAR))
+    return xp.select(v > ENCODED_LINEAR, xp.exp(v * s), f_linear_encoded(v, slope))
 
 
 def f(w, F_S):
@@ -163,10 +171,14 @@ def S_C(L):
     return 1.0 + 0.47 * lg - 0.057 * lg * lg
 
 
-def opponent(fX, fY, fZ, z):
-    """L_L, A, B from f(X), f(Y), f(Z) and the exponent ``z``: ``L_L = 116 f(Y)^z - 16``."""
+def opponent(fX, fY, fZ, z, *, log_fY=None):
+    """L_L, A, B from f(X), f(Y), f(Z) and the exponent ``z``: ``L_L = 116 f(Y)^z - 16``.
+
+    ``log_fY``: ``log f(Y)`` where the caller has it (see :func:`f_encoded`).
+    """
     xp = _ops(fY)
-    return 116.0 * xp.exp(z * xp.log(fY)) - 16.0, 500.0 * (fX - fY), 200.0 * (fY - fZ)
+    lf = xp.log(fY) if log_fY is None else log_fY
+    return 116.0 * xp.exp(z * lf) - 16.0, 500.0 * (fX - fY), 200.0 * (fY - fZ)
 
 
 def colourfulness(C, F_C_S_C, *, L_L=None, chroma: str = "luo1996"):

@@ -82,7 +82,9 @@ def test_json_output_parses_and_matches_the_python_api(files, capsys):
     assert summary["percentiles"]["p90"] == pytest.approx(np.percentile(full.map, 90), rel=1e-6)
     a = adaptive_map(ref, test, seed=0, **kw)
     assert summary["adaptive_leaves"] == len(a.leaves)
-    assert summary["adaptive_mean"] == pytest.approx(a.mean, rel=1e-12)
+    # The CLI's pair holds the Table I table its global distance made, this fresh one none:
+    # the two paths agree to float32 rounding.
+    assert summary["adaptive_mean"] == pytest.approx(a.mean, rel=1e-6)
     p = summary["params"]
     assert (p["fov_x"], p["white_luminance"], p["colour_space"]) == (FOV, 1.0, "srgb-linear")
     assert (p["pool"], p["surround"], p["chroma"], p["luminance"]) == ("mean", "smooth", "luo1996", 6.83e5)
