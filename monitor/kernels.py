@@ -683,7 +683,7 @@ def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, 
     for r in np.unique(row[row >= 0]):
         if (int(r), float(luminance)) not in F.tables and not _table_pays(np.count_nonzero(row == r), F):
             row[row == r] = -1
-    out = np.empty(sorted_c.size, dtype=np.float32)
+    launched = []
     for r in np.unique(row):
         sel = np.flatnonzero(row == r)
         if sel.size == sorted_c.size:
@@ -694,6 +694,10 @@ def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, 
         scratch = None if pool == "mean" else dr.full(m.Float, np.inf, sel.size * F.max_focus)
         acc, n = _pooled(cs, b1, b2, F, I1, I2, table=table, scratch=scratch, **opts)
         dr.eval(acc, n, scratch)
+        launched.append((sel, acc, n, scratch))
+    # Read back only once every group is launched: the next group is traced while one runs.
+    out = np.empty(sorted_c.size, dtype=np.float32)
+    for sel, acc, n, scratch in launched:
         out[sel] = _pooled_values(acc.numpy(), n.numpy(), None if scratch is None else scratch.numpy(), F.max_focus)
     unsort = np.empty_like(order)
     unsort[order] = np.arange(order.size)
