@@ -252,8 +252,8 @@ def _log_f(v, s, slope):
     """log f from its code ``v`` (:func:`llab.encode`): ``s v`` above EPSILON.
 
     The linear segment's logarithm is a branch: a SIMD packet with no pixel
-    below EPSILON (dark pixels come in regions) skips it. Measured: the whole
-    LLAB path 22 % faster than with a logarithm on every lane.
+    below EPSILON (dark pixels come in regions) skips it. Measured at 512²: the
+    launch of the whole LLAB 10-20 % faster than with a logarithm on every lane.
     """
     out = v * s
     if v <= llab.ENCODED_LINEAR:
@@ -262,7 +262,7 @@ def _log_f(v, s, slope):
 
 
 def _f_at(enc, q, s, slope):
-    """f(X/X_N), f(Y/Y_N), f(Z/Z_N) at pixel q under the constants of :func:`llab.f_coefficients`, and log f(Y/Y_N)."""
+    """f(X/X_N), f(Y/Y_N), f(Z/Z_N) at pixel q under :func:`llab.f_coefficients`' constants, and log f(Y/Y_N)."""
     m = jit()
     v = [dr.gather(m.Float, enc[k], q) for k in range(3)]
     return [llab.f_encoded(x, s, slope) for x in v], _log_f(v[1], s, slope)

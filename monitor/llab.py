@@ -125,11 +125,11 @@ ENCODED_LINEAR = -5.0
 
 
 def encode(w):
-    """One float per relative tristimulus value for :func:`f_encoded`: ``log(w)`` above EPSILON, else ``-5 - w/EPSILON``.
+    """One float per relative tristimulus value for :func:`f_encoded`: log above EPSILON, a code below.
 
-    Both segments of f from one value (a kernel then reads one array, not two);
-    the linear segment's values fill [-6, -5], where float32 keeps ``w`` to
-    about 2e-9 (one ulp of f).
+    ``log(w)`` above EPSILON; below it ``ENCODED_LINEAR - w / EPSILON``, in
+    [-6, -5], where float32 keeps ``w`` to about 2e-9 (one ulp of f). Both
+    segments of f from one value: a kernel reads one array, not two.
     """
     xp = _ops(w)
     return xp.select(w > EPSILON, xp.log(xp.maximum(w, EPSILON)), ENCODED_LINEAR - w * (1.0 / EPSILON))
