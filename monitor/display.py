@@ -29,6 +29,7 @@ __all__ = [
     "write_png",
     "plot_convergence",
     "plot_summary",
+    "save_figure",
 ]
 
 #: The paper's imperceptibility_threshold (Section V-B, Fig. 8).
@@ -258,6 +259,11 @@ def plot_convergence(
         ax.set_title(title)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(loc="best", fontsize="small")
+    return save_figure(fig, path)
+
+
+def save_figure(fig, path) -> Path:
+    """Lay out a matplotlib ``Figure`` and write it to ``path`` as PNG, atomically."""
     fig.tight_layout()
     path = Path(path)
     with atomic_path(path) as tmp:
@@ -325,8 +331,4 @@ def plot_summary(path, panels, *, thresholds=(IMPERCEPTIBLE, ACCEPTABLE), title:
         ax.set_yticks([])
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png")
-    return path
+    return save_figure(fig, path)

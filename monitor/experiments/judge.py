@@ -311,7 +311,7 @@ def plot_agreement(judgement: Judgement, path, *, mode: str = "LDR") -> Path:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from monitor.io import atomic_path
+    from monitor.display import save_figure
 
     judgement._check_mode(mode)
     x = np.array([p.llab for p in judgement.pairs])
@@ -330,8 +330,4 @@ def plot_agreement(judgement: Judgement, path, *, mode: str = "LDR") -> Path:
     ax.set_ylabel(f"mean {mode}-FLIP error")
     ax.set_title(f"Rank agreement: Spearman $\\rho$ = {judgement.spearman[mode]:.3f} ({len(x)} pairs)")
     ax.grid(True, which="both", alpha=0.3)
-    fig.tight_layout()
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png")
-    return path
+    return save_figure(fig, path)

@@ -619,12 +619,9 @@ def _figure(width=6.4, height=4.0, ncols=1):
 
 
 def _save(fig, path: Path) -> str:
-    from monitor.io import atomic_path
+    from monitor.display import save_figure
 
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png")
-    return str(path)
+    return str(save_figure(fig, path))
 
 
 def _series(rows, field_name):
