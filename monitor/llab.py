@@ -114,12 +114,6 @@ def f_coefficients(F_S):
     return s, (xp.exp(math.log(EPSILON) * s) - 16.0 / 116.0) / EPSILON
 
 
-def f_from(w, log_w, s, slope):
-    """:func:`f` from ``log(w)`` and the constants of :func:`f_coefficients` (for kernels)."""
-    xp = _ops(w)
-    return xp.select(w > EPSILON, xp.exp(log_w * s), slope * w + 16.0 / 116.0)
-
-
 #: Where :func:`encode`'s linear-segment values begin: below ``log(EPSILON)`` (about -4.73).
 ENCODED_LINEAR = -5.0
 
@@ -157,7 +151,7 @@ def f(w, F_S):
     """
     xp = _ops(w)
     s, slope = f_coefficients(F_S)
-    return f_from(w, xp.log(xp.maximum(w, 1e-30)), s, slope)
+    return xp.select(w > EPSILON, xp.exp(xp.log(xp.maximum(w, 1e-30)) * s), slope * w + 16.0 / 116.0)
 
 
 def lightness_exponent(Y_b, F_L):
