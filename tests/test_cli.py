@@ -56,7 +56,7 @@ def _error(capture, argv, match):
 
 
 def test_json_output_parses_and_matches_the_python_api(files, capsys):
-    from monitor.distance import adaptive_map, distance_map, global_distance
+    from monitor.distance import Comparison, distance_map, global_distance
 
     ref_path, test_path = files
     assert main(["compare", ref_path, test_path, "--full", "--adaptive", "--json"]) == 0
@@ -80,11 +80,14 @@ def test_json_output_parses_and_matches_the_python_api(files, capsys):
     full = distance_map(ref, test, **kw)
     assert summary["full_mean"] == pytest.approx(float(np.nanmean(full.map)), rel=1e-6)
     assert summary["percentiles"]["p90"] == pytest.approx(np.percentile(full.map, 90), rel=1e-6)
-    a = adaptive_map(ref, test, seed=0, **kw)
+    # The CLI's steps on one pair: the Table I table its global distance makes serves the
+    # adaptive map too (a fresh pair's table path and LLAB path agree to float32 rounding only).
+    cmp = Comparison(ref, test, **kw)
+    cmp.global_distance(n=2000, seed=0)
+    cmp.full_map()
+    a = cmp.adaptive_map(seed=0)
     assert summary["adaptive_leaves"] == len(a.leaves)
-    # The CLI's pair holds the Table I table its global distance made, this fresh one none:
-    # the two paths agree to float32 rounding.
-    assert summary["adaptive_mean"] == pytest.approx(a.mean, rel=1e-6)
+    assert summary["adaptive_mean"] == pytest.approx(a.mean, rel=1e-12)
     p = summary["params"]
     assert (p["fov_x"], p["white_luminance"], p["colour_space"]) == (FOV, 1.0, "srgb-linear")
     assert (p["pool"], p["surround"], p["chroma"], p["luminance"]) == ("mean", "smooth", "luo1996", 6.83e5)
