@@ -127,6 +127,33 @@ def _same(kept, obj) -> bool:
     return kept() is obj
 
 
+@dataclass(frozen=True)
+class Prepared:
+    """One image of a :class:`Comparison` on the device, and weak references to the arrays it came from."""
+
+    source: Callable
+    count: Callable | None
+    white: bytes  # the RGB-to-XYZ matrix (with the white's scale) it was converted with
+    image: kernels.DeviceImage
+
+    def holds(self, source, count, matrix: np.ndarray) -> bool:
+        """Whether it was prepared from these very objects, with this matrix, and is valid everywhere."""
+        return (_same(self.source, source) and _same(self.count, count) and self.white == matrix.tobytes()
+                and self.image.invalid == 0)
+
+
+def _reusable(reuse) -> list:
+    """``reuse`` as a list of Comparison and Prepared objects (None: empty)."""
+    if reuse is None:
+        return []
+    items = list(reuse) if isinstance(reuse, (list, tuple)) else [reuse]
+    for r in items:
+        if not isinstance(r, (Comparison, Prepared)):
+            raise TypeError(f"reuse must be a Comparison, a Comparison.prepared() image or a list of them, "
+                            f"got {type(r).__name__}")
+    return items
+
+
 class Comparison:
     """A reference/test pair, prepared once for any number of distance queries.
 
@@ -167,8 +194,8 @@ class Comparison:
 
     def _init(self, reference, test, counts, *, ids, fov_x, fov_y, ppd, colour_space, white_luminance,
               luminance, pool, surround, chroma, reuse=None):
-        if reuse is not None and not isinstance(reuse, Comparison):
-            raise TypeError(f"reuse must be a Comparison or None, got {type(reuse).__name__}")
+        kept = _reusable(reuse)
+        reuse = next((r for r in kept if isinstance(r, Comparison)), None)
         ref = _check_image("reference", reference)
         tst = _check_image("test", test)
         if ref.shape != tst.shape:
@@ -211,16 +238,14 @@ class Comparison:
         t0 = time.perf_counter()
         self.shape = (h, w)
         self.pool, self.surround, self.chroma, self.luminance = pool, surround, chroma, float(luminance)
-        # The reference as given (weakly: no copy is kept alive), and its white: what a later pair may reuse.
-        ref_count = None if counts is None else counts[0]
-        self._reference_key = (_ref(reference), _ref(ref_count), matrix.tobytes())
+        ref_count, test_count = (None, None) if counts is None else counts
         image1 = ids_device = None
-        if reuse is not None:
-            k = reuse._reference_key
-            if _same(k[0], reference) and _same(k[1], ref_count) and k[2] == self._reference_key[2]:
-                image1 = reuse._I1
-            if same_ids and reuse.invalid == 0:
-                ids_device = reuse._F.ids
+        for p in kept:
+            for q in ((p.prepared("reference"), p.prepared("test")) if isinstance(p, Comparison) else (p,)):
+                if image1 is None and q.holds(reference, ref_count, matrix):
+                    image1 = q.image
+        if reuse is not None and same_ids and reuse.invalid == 0:
+            ids_device = reuse._F.ids
         counts = (None, None) if counts is None else tuple(
             None if c is None else kernels.to_device(c) for c in counts)
         self._F, self._I1, self._I2, self.invalid = kernels.prepare(
@@ -229,11 +254,23 @@ class Comparison:
             ids_device=ids_device, like=reuse._F if same_field else None,
         )
         self.prepare_seconds = time.perf_counter() - t0
+        # Each image as given (weakly: no copy is kept alive), with its white: what a later pair may reuse.
+        self._prepared = tuple(Prepared(_ref(a), _ref(n), matrix.tobytes(), im) for a, n, im in (
+            (reference, ref_count, self._I1), (test, test_count, self._I2)))
         self.params = {
             "shape": [h, w], "colour_space": colour_space, "white_luminance": float(white_luminance),
             "luminance": self.luminance, "pool": pool, "surround": surround, "chroma": chroma,
             "ids": self.ids is not None, "invalid_pixels": self.invalid, **self.field.params,
         }
+
+    def prepared(self, which: str) -> "Prepared":
+        """The ``"reference"`` or ``"test"`` image as laid out on the device, for a later pair's ``reuse``.
+
+        It holds the device arrays only, not the comparison (a monitor keeps the
+        estimate it will compare against for several passes).
+        """
+        check_choice(which, ("reference", "test"), "which")
+        return self._prepared[1 if which == "test" else 0]
 
     @classmethod
     def from_accumulations(cls, reference_sum, reference_count, test_sum, test_count, *,
@@ -246,12 +283,14 @@ class Comparison:
         the images on the host: the division runs in the kernel that prepares them.
         Keyword options are those of :class:`Comparison`.
 
-        ``reuse``: an earlier comparison whose reference was these very
-        ``reference_sum`` and ``reference_count`` objects, unchanged since (a
-        monitor comparing each pass against one kept estimate): its prepared
-        reference is taken instead of preparing it again, when the white is the
-        same and both pairs are valid everywhere; and its ids, when ``ids`` is
-        the very object it was given. Otherwise it is ignored.
+        ``reuse``: an earlier comparison, or a sequence of comparisons and
+        :meth:`prepared` images, one of which holds these very
+        ``reference_sum`` and ``reference_count`` objects, unchanged since, as
+        its reference or its test (a monitor comparing each pass against one
+        kept estimate): that prepared image is taken instead of preparing it
+        again, when the white is the same and it is valid everywhere. The first
+        comparison also gives its ids, when ``ids`` is the very object it was
+        given, and its viewing field. What matches nothing is ignored.
         """
         counts = []
         for name, c, img in (("reference", reference_count, reference_sum), ("test", test_count, test_sum)):

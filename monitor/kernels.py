@@ -82,7 +82,7 @@ class DeviceImage:
 
     Y: object  # Float (H*W), percent of the white; 0 where a pixel is not valid
     enc: tuple  # Float x3: llab.encode of X/X_N, Y/Y_N, Z/Z_N (one gather per value for f)
-    S: object  # Float64 (H*2*(W+1)): per-row prefix sums of Y, then of x*Y, row after row
+    S: object  # Float64 (H*(W+1)*2): per-row prefix sums of Y and of x*Y, paired per column (_row_prefix_pair)
     valid: object  # Bool (H*W)
     invalid: int  # pixels not valid
     count: object = None  # Float (H*W): the sample counts an accumulation was divided by, or None
@@ -131,25 +131,39 @@ def to_device(a: np.ndarray):
     return m.Float64(np.ascontiguousarray(a, dtype=np.float64).ravel())
 
 
+@dr.syntax
 def _row_prefix_pair(Y, h: int, w: int):
-    """Per-row exclusive prefix sums of ``Y`` and ``x * Y`` (Float64, H*2*(W+1); row y's at 2y and 2y+1)."""
+    """Per-row exclusive prefix sums of ``Y`` and ``x * Y`` (Float64, H*(W+1)*2): row y, column x at ``2 (y (W+1) + x)``.
+
+    The pair a background row reads at one column shares a cache line. A lane per
+    row walks its columns: one launch, and it writes the pairs in place (a block
+    prefix sum would need the two sums laid out apart, and a gather to pair them).
+    """
     m = jit()
-    # Both sums of a row side by side, so one block prefix sum makes them.
-    j = dr.arange(m.UInt32, h * (w + 1) * 2)
-    row = j // (w + 1)
-    x = j - row * (w + 1)
-    v = dr.gather(m.Float64, Y, (row >> 1) * w + dr.minimum(x, w - 1), x < w)
-    return dr.block_prefix_sum(dr.select((row & 1) == 1, m.Float64(x) * v, v), w + 1)
+    out = dr.empty(m.Float64, h * (w + 1) * 2)  # every entry is written
+    row = dr.arange(m.UInt32, h)
+    at = row * (2 * (w + 1))
+    src = row * w
+    s0 = m.Float64(0)
+    s1 = m.Float64(0)
+    x = m.UInt32(0)
+    while x <= w:
+        dr.scatter(out, s0, at)
+        dr.scatter(out, s1, at + 1)
+        v = m.Float64(dr.gather(type(Y), Y, src + x, x < w))
+        s0 += v
+        s1 += m.Float64(x) * v
+        at += 2
+        x += 1
+    return out
 
 
 def _interleaved(S1, S2, h: int, w: int):
     """Both images' sums of :func:`_row_prefix_pair` as Y1, xY1, Y2, xY2 per column: one cache line a background row reads."""
     m = jit()
     j = dr.arange(m.UInt32, h * (w + 1) * 4)
-    x = (j >> 2) % (w + 1)
-    y = (j >> 2) // (w + 1)
     k = j & 3
-    at = (y * 2 + (k & 1)) * (w + 1) + x
+    at = (j >> 2) * 2 + (k & 1)
     return dr.select(k < 2, dr.gather(m.Float64, S1, at, k < 2), dr.gather(m.Float64, S2, at, k >= 2))
 
 
@@ -184,10 +198,9 @@ def prepare_image(rgb, count, *, shape, matrix: np.ndarray, valid=None) -> Devic
     Y = m.Float(xyz[1])
     dr.eval(Y, enc, ok, kept)
     # The background's sums from the same float32 Y as the focus's (Section IV-B step 6).
-    im = DeviceImage(Y=Y, enc=enc, S=_row_prefix_pair(m.Float64(Y), h, w), valid=ok,
-                     invalid=h * w - int(dr.count(ok)[0]), count=kept)
-    dr.eval(im.S)
-    return im
+    S = _row_prefix_pair(Y, h, w)
+    dr.eval(S)
+    return DeviceImage(Y=Y, enc=enc, S=S, valid=ok, invalid=h * w - int(dr.count(ok)[0]), count=kept)
 
 
 def prepare(rgb1, rgb2, *, shape, matrix: np.ndarray, field: VisualField, ids: np.ndarray | None,
@@ -224,7 +237,7 @@ def prepare(rgb1, rgb2, *, shape, matrix: np.ndarray, field: VisualField, ids: n
     V = None
     if invalid:
         ids_d = dr.select(I2.valid, ids_d, m.UInt32(INVALID_ID))
-        V = _row_prefix_pair(m.Float64(dr.select(I2.valid, 1.0, 0.0)), h, w)
+        V = _row_prefix_pair(dr.select(I2.valid, m.Float(1.0), 0.0), h, w)
     if like is not None:
         extents = (like.fl, like.fr, like.ft, like.fb, like.bl, like.br, like.bt, like.bb)
         max_focus, focus_width = like.max_focus, like.focus_width
@@ -343,8 +356,8 @@ def _background(g: _Centres, F: DeviceField, P):
 
         def row_sum(k):  # image k's sums of Y and of x*Y at the row's points
             if P is None:
-                at = [base * 2 + p for p in pts]
-                return combine([dr.gather(F64, S[k], i) for i in at], [dr.gather(F64, S[k], i + W + 1) for i in at])
+                at = [(base + p) * 2 for p in pts]
+                return combine([dr.gather(F64, S[k], i) for i in at], [dr.gather(F64, S[k], i + 1) for i in at])
             at = [(base + p) * 4 + 2 * k for p in pts]
             return combine([dr.gather(F64, P, i) for i in at], [dr.gather(F64, P, i + 1) for i in at])
 
@@ -357,8 +370,8 @@ def _background(g: _Centres, F: DeviceField, P):
             Wsum += (a * (xs[3] - xs[1]) + cl0 * nL + cl1 * nL * (xs[0] + xs[1] - 1.0) * 0.5
                      + cr0 * nR + cr1 * nR * (xs[3] + xs[4] - 1.0) * 0.5)
         else:
-            vrow = base + y * (W + 1)  # validity's sums of row y start at row 2y of V, x * validity's at 2y + 1
-            Wsum += combine([dr.gather(F64, V, vrow + p) for p in pts], [dr.gather(F64, V, vrow + W + 1 + p) for p in pts])
+            at = [(base + p) * 2 for p in pts]
+            Wsum += combine([dr.gather(F64, V, i) for i in at], [dr.gather(F64, V, i + 1) for i in at])
         y += 1
     return S1, S2, Wsum
 

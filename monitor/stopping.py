@@ -410,13 +410,20 @@ class ConvergenceMonitor:
                     "grow since the last update); give next_spp or pass_spp"
                 )
         pair = self._pair(s, c, half, spp)
+        # Copied before it is compared (the caller's loop keeps accumulating into its own buffers),
+        # so that the copy's prepared image serves when a later update compares against it.
+        keep = self._keeps(spp)
+        if keep:
+            s = np.array(s, copy=True)
         distance = stderr = raw = float("nan")
         cal_map = new_map = None
         evaluated = 0
         if pair is not None:
-            a, b, factor = pair
+            a, b, factor, prepared = pair
+            if keep:
+                b = (s, c)
             # The split halves are the loop's own buffers, changed in place: never reused.
-            reuse = None if self.policy == "split" else self._last
+            reuse = None if self.policy == "split" else [r for r in (self._last, prepared) if r is not None]
             cmp = Comparison.from_accumulations(*a, *b, ids=ids, reuse=reuse, **self._metric)
             centres = cmp.draw_centres(self.n, seed=self._seed("global"))
             values, distance, stderr, needed = self._global(cmp, centres, factor)
@@ -448,7 +455,7 @@ class ConvergenceMonitor:
         if new_map is not None:
             self._map = new_map
         if self.policy == "previous":
-            self._remember(s, c, spp)
+            self._remember(s, c, spp, keep, None if pair is None else cmp.prepared("test"))
         decision = self._decide(distance, stderr, raw, spp, elapsed)
         if decision.stop:
             budget = None
@@ -565,13 +572,15 @@ class ConvergenceMonitor:
         return int(np.random.SeedSequence([self.seed, self.pass_index, tag]).generate_state(1)[0])
 
     def _pair(self, s, c, half, spp):
-        """``((sum, count) a, (sum, count) b, factor)`` to compare, or None (warm-up).
+        """``((sum, count) a, (sum, count) b, factor, prepared)`` to compare, or None (warm-up).
 
         ``factor(n_a, n_b)``: the policy's calibration (module docstring) from the
         counts of ``a`` and ``b`` summed over each focus; None where it is 1.
+        ``prepared``: ``a`` as laid out on the device when it was compared as
+        the test of an earlier update, or None.
         """
         if self.policy == "reference":
-            return (self.reference, None), (s, c), None
+            return (self.reference, None), (s, c), None, None
         if self.policy == "split":
             if half is None or len(half) != 4:
                 raise ValueError("policy='split' needs half=(sum_even, count_even, sum_odd, count_odd)")
@@ -582,7 +591,7 @@ class ConvergenceMonitor:
             if not (ce.any() and co.any()):
                 return None
 
-            return (se, ce), (so, co), _split_factor
+            return (se, ce), (so, co), _split_factor, None
         if self._history:
             latest = self._history[-1][2]
             if latest.shape != c.shape:
@@ -592,7 +601,7 @@ class ConvergenceMonitor:
         old = self._reference_snapshot(spp)
         if old is None:
             return None
-        return old, (s, c), _previous_factor
+        return old[:2], (s, c), _previous_factor, old[2]
 
     def _focus_counts(self, count, cmp) -> np.ndarray:
         """(H, W) samples summed over each pixel's focus, for a whole map's calibration.
@@ -611,24 +620,29 @@ class ConvergenceMonitor:
         return sums
 
     def _reference_snapshot(self, spp):
-        """The kept (sum, count) that ``previous`` compares against now, or None."""
+        """The kept (sum, count, prepared image or None) that ``previous`` compares against now, or None."""
         if self.lag == "half":
             older = [h for h in self._history if h[0] <= spp / 2 * (1 + 1e-9)]
             return older[-1][1:] if older else None
         return self._history[0][1:] if len(self._history) >= self.lag else None
 
-    def _remember(self, s, c, spp):
-        """Keep a copy of this accumulation (``spp`` its mean count) if a later update may compare against it."""
+    def _keeps(self, spp) -> bool:
+        """Whether ``previous`` keeps this accumulation (``spp`` its mean count): a later update may compare against it."""
+        if self.policy != "previous":
+            return False
+        # With lag "half": snapshots at doubling spp.
+        return self.lag != "half" or not self._history or spp >= 2 * self._history[-1][0]
+
+    def _remember(self, s, c, spp, keep, prepared):
+        """Keep the monitor's own copies ``s``, ``c`` when ``keep`` (:meth:`_keeps`), with their prepared image."""
         h = self._history
         if self.lag == "half":
-            # Snapshots at doubling spp; those older than the one used now are never used again.
-            older = [i for i, (t, _, _) in enumerate(h) if t <= spp / 2 * (1 + 1e-9)]
+            # Those older than the snapshot used now are never used again.
+            older = [i for i, (t, *_) in enumerate(h) if t <= spp / 2 * (1 + 1e-9)]
             if older:
                 del h[:older[-1]]
-            if h and spp < 2 * h[-1][0]:
-                return
-        # Copies: the caller's loop keeps accumulating into its own buffers.
-        h.append((spp, np.array(s, copy=True), c.copy()))
+        if keep:
+            h.append((spp, s, c, prepared))
         if self.lag != "half":
             del h[:-self.lag]
 
@@ -668,7 +682,7 @@ class ConvergenceMonitor:
             "version": STATE_VERSION, "params": self.params, "pass_index": self.pass_index,
             "streak": self.streak, "last_spp": self.last_spp, "batch": self._batch,
             "elapsed": self._elapsed0 + time.monotonic() - self._t0,
-            "history": [{"spp": t, "sum": encode_array(s), "count": encode_array(c)} for t, s, c in self._history],
+            "history": [{"spp": t, "sum": encode_array(s), "count": encode_array(c)} for t, s, c, _ in self._history],
             "map": None if self._map is None else {"spp": self._map[0], "map": encode_array(self._map[1])},
         }
 
@@ -688,7 +702,7 @@ class ConvergenceMonitor:
         m.pass_index, m.streak, m.last_spp = int(state["pass_index"]), int(state["streak"]), float(state["last_spp"])
         m._elapsed0 = float(state["elapsed"])
         m._batch = int(state.get("batch", SEQUENTIAL_BATCH))
-        m._history = [(float(h["spp"]), decode_array(h["sum"]), decode_array(h["count"])) for h in state["history"]]
+        m._history = [(float(h["spp"]), decode_array(h["sum"]), decode_array(h["count"]), None) for h in state["history"]]
         if state.get("map") is not None:
             m._map = (float(state["map"]["spp"]), decode_array(state["map"]["map"]))
         return m

@@ -369,9 +369,16 @@ def test_reuse_takes_the_prepared_reference_only_while_it_is_the_same():
     probe = weakref.ref(gone)
     del gone
     gc.collect()
-    assert probe() is None and kept._reference_key[0]() is None
+    assert probe() is None and kept.prepared("reference").source() is None
+    # A test accumulation compared as a later reference (a monitor's kept estimate): its image serves,
+    # from the comparison itself or from its prepared test alone, not when it had invalid pixels.
+    later = [Comparison.from_accumulations(sb[0], None, sa, ca, reuse=r, **kw) for r in (first, [first.prepared("test")])]
+    assert all(c._I1 is first._I2 for c in later)
+    np.testing.assert_array_equal(later[0].dist(centres), Comparison.from_accumulations(sb[0], None, sa, ca, **kw).dist(centres))
+    assert Comparison.from_accumulations(bad, None, sa, ca, reuse=reused, **kw)._I1 is not reused._I2
     # Ids reused for another image size are still checked against it.
     with pytest.raises(ValueError, match="ids must have the image's shape"):
         Comparison.from_accumulations(sa[:-1], ca[:-1], sb[1][:-1], None, reuse=first, **kw)
-    with pytest.raises(TypeError, match="reuse must be a Comparison or None, got dict"):
-        Comparison.from_accumulations(sa, ca, sb[1], None, reuse={}, **kw)
+    for wrong in ({}, [first, "x"]):
+        with pytest.raises(TypeError, match="reuse must be a Comparison, a Comparison.prepared.. image or a list of them, got"):
+            Comparison.from_accumulations(sa, ca, sb[1], None, reuse=wrong, **kw)
