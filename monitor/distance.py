@@ -193,7 +193,7 @@ class Comparison:
                    pool=pool, surround=surround, chroma=chroma)
 
     def _init(self, reference, test, counts, *, ids, fov_x, fov_y, ppd, colour_space, white_luminance,
-              luminance, pool, surround, chroma, reuse=None):
+              luminance, pool, surround, chroma, reuse=None, defer=False):
         kept = _reusable(reuse)
         reuse = next((r for r in kept if isinstance(r, Comparison)), None)
         ref = _check_image("reference", reference)
@@ -248,20 +248,51 @@ class Comparison:
             ids_device = reuse._F.ids
         counts = (None, None) if counts is None else tuple(
             None if c is None else kernels.to_device(c) for c in counts)
-        self._F, self._I1, self._I2, self.invalid = kernels.prepare(
-            kernels.to_device(ref), kernels.to_device(tst), shape=(h, w), matrix=matrix,
-            field=self.field, ids=self.ids, count1=counts[0], count2=counts[1], image1=image1,
-            ids_device=ids_device, like=reuse._F if same_field else None,
-        )
+        args = dict(rgb1=kernels.to_device(ref), rgb2=kernels.to_device(tst), shape=(h, w), matrix=matrix,
+                    field=self.field, ids=self.ids, count1=counts[0], count2=counts[1], image1=image1,
+                    ids_device=ids_device, like=reuse._F if same_field else None)
+        self._F, self._I1, self._I2, self._invalid = kernels.prepare(**args, settle=not defer)
+        # A deferred pair taken to be valid everywhere: checked at the first query (:meth:`_settle`).
+        self._pending = args if self._invalid is None else None
         self.prepare_seconds = time.perf_counter() - t0
         # Each image as given (weakly: no copy is kept alive), with its white: what a later pair may reuse.
-        self._prepared = tuple(Prepared(_ref(a), _ref(n), matrix.tobytes(), im) for a, n, im in (
-            (reference, ref_count, self._I1), (test, test_count, self._I2)))
-        self.params = {
+        self._sources = ((_ref(reference), _ref(ref_count)), (_ref(test), _ref(test_count)), matrix.tobytes())
+        self._prepared = None
+        self._params = {
             "shape": [h, w], "colour_space": colour_space, "white_luminance": float(white_luminance),
             "luminance": self.luminance, "pool": pool, "surround": surround, "chroma": chroma,
-            "ids": self.ids is not None, "invalid_pixels": self.invalid, **self.field.params,
+            "ids": self.ids is not None,
         }
+
+    def _settle(self) -> bool:
+        """Check a deferred pair (``from_accumulations(defer=True)``); True where it was prepared again.
+
+        Waits for the device: after it the inputs are no longer read. Where the
+        test turns out to hold invalid pixels, the pair is prepared again as an
+        undeferred one would be, and earlier results must be computed again.
+        """
+        args = self._pending
+        if args is None:
+            return False
+        self._pending = None
+        invalid = self._I2.invalid
+        kernels.sync()
+        if invalid == 0:
+            self._invalid = 0
+            return False
+        self._F, self._I1, self._I2, self._invalid = kernels.prepare(**args)
+        return True
+
+    @property
+    def invalid(self) -> int:
+        """Pixels invalid in either image (excluded from every target and surround)."""
+        self._settle()
+        return self._invalid
+
+    @property
+    def params(self) -> dict:
+        """Resolved parameters of the pair, JSON-serialisable."""
+        return {**self._params, "invalid_pixels": self.invalid, **self.field.params}
 
     def prepared(self, which: str) -> "Prepared":
         """The ``"reference"`` or ``"test"`` image as laid out on the device, for a later pair's ``reuse``.
@@ -270,11 +301,15 @@ class Comparison:
         estimate it will compare against for several passes).
         """
         check_choice(which, ("reference", "test"), "which")
+        self._settle()
+        if self._prepared is None:
+            (a, n), (b, m), white = self._sources
+            self._prepared = (Prepared(a, n, white, self._I1), Prepared(b, m, white, self._I2))
         return self._prepared[1 if which == "test" else 0]
 
     @classmethod
     def from_accumulations(cls, reference_sum, reference_count, test_sum, test_count, *,
-                           reuse: "Comparison | None" = None, **options) -> "Comparison":
+                           reuse: "Comparison | None" = None, defer: bool = False, **options) -> "Comparison":
         """The pair as progressive accumulations: each pixel's image is ``sum / count``.
 
         ``*_sum`` are (H, W, 3) radiance sums, ``*_count`` (H, W) sample counts or
@@ -291,6 +326,13 @@ class Comparison:
         again, when the white is the same and it is valid everywhere. The first
         comparison also gives its ids, when ``ids`` is the very object it was
         given, and its viewing field. What matches nothing is ignored.
+
+        ``defer``: return without waiting for the device to prepare the pair,
+        taking the test to be valid everywhere when the reference is; the first
+        query (or ``invalid``, ``params``) checks it, preparing the pair again
+        where it was not. The device then prepares the images while the caller
+        traces its first query. The arrays given must stay unchanged until that
+        query returns (a render loop's monitor: the update returns after it).
         """
         counts = []
         for name, c, img in (("reference", reference_count, reference_sum), ("test", test_count, test_sum)):
@@ -304,7 +346,7 @@ class Comparison:
         if unknown:
             raise TypeError(f"unknown options {sorted(unknown)}; the options are those of Comparison")
         obj = cls.__new__(cls)
-        obj._init(reference_sum, test_sum, tuple(counts), reuse=reuse, **options)
+        obj._init(reference_sum, test_sum, tuple(counts), reuse=reuse, defer=bool(defer), **options)
         return obj
 
     def dist(self, centres, *, with_background: bool = False, with_counts: bool = False, layout: str = "auto"):
@@ -318,11 +360,14 @@ class Comparison:
         c = np.asarray(centres)
         if c.size and (c.min() < 0 or c.max() >= self.shape[0] * self.shape[1]):
             raise ValueError(f"centres must be flat pixel indices in [0, {self.shape[0] * self.shape[1]})")
-        return kernels.dist(
-            c, self._F, self._I1, self._I2, pool=self.pool, surround=self.surround,
-            luminance=self.luminance, chroma=self.chroma, with_background=with_background,
-            with_counts=with_counts, layout=layout,
-        )
+        while True:
+            out = kernels.dist(
+                c, self._F, self._I1, self._I2, pool=self.pool, surround=self.surround,
+                luminance=self.luminance, chroma=self.chroma, with_background=with_background,
+                with_counts=with_counts, layout=layout,
+            )
+            if not self._settle():
+                return out
 
     def draw_centres(self, n: int, *, seed: int = 0, sampling: str = "uniform") -> np.ndarray:
         """The flat indices of the pixels :meth:`global_distance` evaluates (same arguments)."""

@@ -84,8 +84,17 @@ class DeviceImage:
     enc: tuple  # Float x3: llab.encode of X/X_N, Y/Y_N, Z/Z_N (one gather per value for f)
     S: object  # Float64 (H*(W+1)*2): per-row prefix sums of Y and of x*Y, paired per column (_row_prefix_pair)
     valid: object  # Bool (H*W)
-    invalid: int  # pixels not valid
+    valid_count: object  # UInt32 (1): pixels valid, read on the first use of ``invalid``
+    pixels: int
     count: object = None  # Float (H*W): the sample counts an accumulation was divided by, or None
+    _invalid: int | None = None
+
+    @property
+    def invalid(self) -> int:
+        """Pixels not valid (reading it waits for the launch that prepared the image)."""
+        if self._invalid is None:
+            self._invalid = self.pixels - int(self.valid_count[0])
+        return self._invalid
 
 
 @dataclass
@@ -118,16 +127,23 @@ class DeviceField:
         return self._P
 
 
+def sync() -> None:
+    """Wait for every launch queued on the device (inputs mapped from host buffers are read by then)."""
+    dr.sync_thread()
+
+
 def to_device(a: np.ndarray):
-    """A numeric (H, W[, C]) array as a flat device array (float32 stays float32, others float64).
+    """A numeric (H, W[, C]) array as a flat device array (float32, int32, uint32 and int64 as they are, others float64).
 
     On the CPU backend this may share the numpy buffer: :func:`prepare` reads it
     and synchronises before it returns, so the caller may then overwrite it.
     """
     m = jit()
     a = np.asarray(a)
-    if a.dtype == np.float32:
-        return m.Float(np.ascontiguousarray(a).ravel())
+    kind = {np.dtype(np.float32): m.Float, np.dtype(np.int32): m.Int32, np.dtype(np.uint32): m.UInt32,
+            np.dtype(np.int64): m.Int64}.get(a.dtype)
+    if kind is not None:
+        return kind(np.ascontiguousarray(a).ravel())
     return m.Float64(np.ascontiguousarray(a, dtype=np.float64).ravel())
 
 
@@ -200,12 +216,12 @@ def prepare_image(rgb, count, *, shape, matrix: np.ndarray, valid=None) -> Devic
     # The background's sums from the same float32 Y as the focus's (Section IV-B step 6).
     S = _row_prefix_pair(Y, h, w)
     dr.eval(S)
-    return DeviceImage(Y=Y, enc=enc, S=S, valid=ok, invalid=h * w - int(dr.count(ok)[0]), count=kept)
+    return DeviceImage(Y=Y, enc=enc, S=S, valid=ok, valid_count=dr.count(ok), pixels=h * w, count=kept)
 
 
 def prepare(rgb1, rgb2, *, shape, matrix: np.ndarray, field: VisualField, ids: np.ndarray | None,
             count1=None, count2=None, image1: DeviceImage | None = None, ids_device=None,
-            like: DeviceField | None = None) -> tuple[DeviceField, DeviceImage, DeviceImage, int]:
+            like: DeviceField | None = None, settle: bool = True) -> tuple[DeviceField, DeviceImage, DeviceImage, int | None]:
     """Validate, convert and lay out a pair on the device (Section V-A, V-B steps 1-4).
 
     ``rgb1``, ``rgb2`` (and ``count1``, ``count2``): as in :func:`prepare_image`.
@@ -217,6 +233,12 @@ def prepare(rgb1, rgb2, *, shape, matrix: np.ndarray, field: VisualField, ids: n
     pixel). ``like``: a pair prepared earlier with this very ``field``: its
     window extents on the device are taken. Returns the field, both images and
     the number of invalid pixels.
+
+    ``settle=False``, with the first image valid everywhere: the second is taken
+    to be valid everywhere too, without waiting for the device to count (the
+    launches run on while the caller traces its queries); the count is None and
+    the inputs are still being read. The caller checks ``I2.invalid`` before it
+    uses any result, and prepares the pair again, settled, where it is not 0.
     """
     m = jit()
     h, w = shape
@@ -225,7 +247,8 @@ def prepare(rgb1, rgb2, *, shape, matrix: np.ndarray, field: VisualField, ids: n
     I1 = image1 if image1 is not None and image1.invalid == 0 else prepare_image(
         rgb1, count1, shape=shape, matrix=matrix)
     I2 = prepare_image(rgb2, count2, shape=shape, matrix=matrix, valid=None if I1.invalid == 0 else I1.valid)
-    invalid = I2.invalid  # I2.valid is both images' validity
+    speculate = not settle and I1.invalid == 0
+    invalid = 0 if speculate else I2.invalid  # I2.valid is both images' validity
     if invalid > I1.invalid:  # I2 has invalid pixels of its own: take them out of I1 too
         I1 = prepare_image(rgb1, count1, shape=shape, matrix=matrix, valid=I2.valid)
     if ids is None:
@@ -249,6 +272,8 @@ def prepare(rgb1, rgb2, *, shape, matrix: np.ndarray, field: VisualField, ids: n
         max_focus, focus_width = int(fx.max()) * int(fy.max()), int(fx.max())
     F = DeviceField(w, h, *extents, ids=ids_d, S=(I1.S, I2.S), V=V, max_focus=max_focus, focus_width=focus_width)
     dr.eval(F.ids, F.V)
+    if speculate:
+        return F, I1, I2, None
     # The inputs may share the caller's buffers (to_device): finish reading them now.
     dr.sync_thread()
     return F, I1, I2, invalid

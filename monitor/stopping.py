@@ -189,8 +189,12 @@ def _check_number(name, value, *, low=None, allow_none=False, integer=False, low
     return int(value) if integer else float(value)
 
 
-def _accumulation(name, accum_sum, count):
-    """Validated (sum (H,W,3) float64, count (H,W) float64) of one accumulation."""
+def _accumulation(name, accum_sum, count, *, floor=None):
+    """Validated (sum (H, W, 3), count (H, W)) of one accumulation, as given (no copies).
+
+    ``floor``: the validated count of an earlier update; the count must not be
+    below it anywhere (one comparison then shows it non-negative too).
+    """
     s = np.asarray(accum_sum)
     if s.ndim != 3 or s.shape[2] != 3 or not np.issubdtype(s.dtype, np.number):
         raise ValueError(f"{name} sum must be an (H, W, 3) numeric array, got shape {s.shape}")
@@ -201,13 +205,24 @@ def _accumulation(name, accum_sum, count):
         c = np.full(s.shape[:2], c)
     if c.shape != s.shape[:2] or not np.issubdtype(c.dtype, np.number):
         raise ValueError(f"{name} count must be a number or an {s.shape[:2]} array, got shape {c.shape}")
+    if floor is not None and floor.shape != c.shape:
+        raise ValueError(f"accumulation shape changed from {floor.shape} to {c.shape} between updates")
+    if floor is not None and np.issubdtype(c.dtype, np.integer) and not np.any(c < floor):
+        return s, c
     if np.issubdtype(c.dtype, np.integer):  # finite by type: one reduction checks it
         ok = c.size == 0 or c.min() >= 0
     else:
         ok = bool(np.isfinite(c).all() and (c >= 0).all())
     if not ok:
         raise ValueError(f"{name} count must hold finite non-negative sample counts")
-    return s, c.astype(np.float64)
+    if floor is not None and np.any(c < floor):
+        raise ValueError("count decreased since an earlier update: give the running accumulation, not one pass")
+    return s, c
+
+
+def _mean(c) -> float:
+    """Mean of a count array (integer counts summed exactly)."""
+    return int(c.sum()) / c.size if np.issubdtype(c.dtype, np.integer) else float(c.mean())
 
 
 def _focus_bounds(comparison: Comparison, ys, xs):
@@ -393,14 +408,16 @@ class ConvergenceMonitor:
         next_spp
             Mean budget of the next pass (default: ``pass_spp``, else the last pass's).
         """
-        s, c = _accumulation("accumulation", accum_sum, count)
+        # ``previous`` checks growth against its latest snapshot.
+        floor = self._history[-1][2] if self.policy == "previous" and self._history else None
+        s, c = _accumulation("accumulation", accum_sum, count, floor=floor)
         ids = self.ids if ids is None else np.asarray(ids)
         if self.reference is not None and self.reference.shape != s.shape:
             raise ValueError(f"reference has shape {self.reference.shape} but the accumulation has {s.shape}")
         if elapsed is None:
             elapsed = self._elapsed0 + time.monotonic() - self._t0
         elapsed = _check_number("elapsed", elapsed, low=0)
-        spp = float(c.mean())
+        spp = _mean(c)
         budget_spp = None
         if self.allocation is not None:
             budget_spp = next_spp if next_spp is not None else (self.pass_spp or spp - self.last_spp)
@@ -414,7 +431,7 @@ class ConvergenceMonitor:
         # so that the copy's prepared image serves when a later update compares against it.
         keep = self._keeps(spp)
         if keep:
-            s = np.array(s, copy=True)
+            s, c = np.array(s, copy=True), np.array(c, copy=True)
         distance = stderr = raw = float("nan")
         cal_map = new_map = None
         evaluated = 0
@@ -424,7 +441,9 @@ class ConvergenceMonitor:
                 b = (s, c)
             # The split halves are the loop's own buffers, changed in place: never reused.
             reuse = None if self.policy == "split" else [r for r in (self._last, prepared) if r is not None]
-            cmp = Comparison.from_accumulations(*a, *b, ids=ids, reuse=reuse, **self._metric)
+            # Deferred: the device prepares the new estimate while the first batch is traced; the
+            # batch's dist checks the pair before the update returns.
+            cmp = Comparison.from_accumulations(*a, *b, ids=ids, reuse=reuse, defer=True, **self._metric)
             centres = cmp.draw_centres(self.n, seed=self._seed("global"))
             values, distance, stderr, needed = self._global(cmp, centres, factor)
             batch = self._next_batch(needed, distance, spp)
@@ -592,12 +611,6 @@ class ConvergenceMonitor:
                 return None
 
             return (se, ce), (so, co), _split_factor, None
-        if self._history:
-            latest = self._history[-1][2]
-            if latest.shape != c.shape:
-                raise ValueError(f"accumulation shape changed from {latest.shape} to {c.shape} between updates")
-            if np.any(c < latest):
-                raise ValueError("count decreased since an earlier update: give the running accumulation, not one pass")
         old = self._reference_snapshot(spp)
         if old is None:
             return None
@@ -606,8 +619,9 @@ class ConvergenceMonitor:
     def _focus_counts(self, count, cmp) -> np.ndarray:
         """(H, W) samples summed over each pixel's focus, for a whole map's calibration.
 
-        A uniform count needs no sums; the sums of the last two counts are kept
-        (the snapshot ``previous`` compares against stays for several passes).
+        A uniform count needs no sums; the sums of the last two snapshots'
+        counts are kept (the one ``previous`` compares against stays for several
+        passes); the caller's own count may change in place between updates.
         """
         flat = count.ravel()
         if flat[0] == flat.min() == flat.max():
@@ -616,7 +630,8 @@ class ConvergenceMonitor:
             if kept[0] is count and kept[1] == cmp.shape:
                 return kept[2]
         sums = focus_sum(count, cmp)
-        self._counts_kept = [(count, cmp.shape, sums), *self._counts_kept[:1]]
+        if any(h[2] is count for h in self._history):
+            self._counts_kept = [(count, cmp.shape, sums), *self._counts_kept[:1]]
         return sums
 
     def _reference_snapshot(self, spp):

@@ -333,6 +333,27 @@ def test_accumulation_errors_are_one_line():
         Comparison.from_accumulations(a, None, b, None, fovx=20.0, white_luminance=1.0)
 
 
+def test_deferred_pair_is_checked_at_its_first_query():
+    a, b, ids = segmented_pair(seed=4)
+    ca = np.full(a.shape[:2], 3)
+    kw = dict(ids=ids, fov_x=20.0, white_luminance=1.0)
+    centres = np.arange(a.shape[0] * a.shape[1])
+    sa = a * 3
+    first = Comparison.from_accumulations(sa, ca, b, None, **kw)
+    bad = b * 1.1
+    bad[2, 3] = np.nan
+    for test, invalid in ((b * 1.1, 0), (bad, 1)):
+        plain = Comparison.from_accumulations(sa, ca, test, None, **kw)
+        # Reusing a reference valid everywhere: the test is taken to be valid until the first query checks it.
+        deferred = Comparison.from_accumulations(sa, ca, test, None, reuse=first, defer=True, **kw)
+        assert deferred._I1 is first._I1
+        np.testing.assert_array_equal(deferred.dist(centres), plain.dist(centres))
+        assert deferred.invalid == plain.invalid == invalid
+        assert deferred.params == plain.params
+    lazy = Comparison.from_accumulations(sa, ca, bad, None, reuse=first, defer=True, **kw)
+    assert lazy.params["invalid_pixels"] == 1 and lazy.prepared("test").image.invalid == 1
+
+
 def test_reuse_takes_the_prepared_reference_only_while_it_is_the_same():
     a, b, ids = segmented_pair(seed=2)
     rng = np.random.default_rng(3)
