@@ -31,9 +31,14 @@ import math
 
 import numpy as np
 
+from . import kernels
 from .validation import check_choice
 
 MODES = ("adaptive", "uniform")
+#: Values from which :func:`stochastic_round` with a kept running sum rounds on the device:
+#: one launch instead of four host passes over the (cache-cold) sum. Measured at 512²
+#: with the caches flushed: 0.36 ms against 1.24 ms.
+DEVICE_MIN = 1 << 16
 SOURCES = ("quadtree", "full")
 QUADTREE_KEYS = ("alpha", "k", "min_size", "n")
 #: Draws per quadtree region for allocation maps (the display default is 64).
@@ -116,6 +121,14 @@ def stochastic_round(values, rng: np.random.Generator, *, scale: float = 1.0, ru
     c = np.cumsum(v.ravel()) if running is None else np.asarray(running, dtype=np.float64)
     if c.shape != (v.size,):
         raise ValueError(f"running must be the running sum of the {v.size} values, got shape {c.shape}")
+    if running is not None and v.size >= DEVICE_MIN:
+        total = float(c[-1]) * float(scale)
+        last = round(total) if abs(total - round(total)) < 1e-6 * max(1.0, total) else None
+        # (A last value the fix lowers below its neighbour takes the host's monotone pass.)
+        if last is None or last >= float(c[-2]) * float(scale):
+            u = rng.random()
+            edge = None if last is None else math.floor(last + u)
+            return kernels.systematic_round(c, float(scale), u, last_edge=edge).reshape(v.shape)
     c = np.multiply(c, float(scale), out=c if running is None else None)
     total = float(c[-1])
     if abs(total - round(total)) < 1e-6 * max(1.0, total):

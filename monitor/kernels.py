@@ -279,6 +279,27 @@ def prepare(rgb1, rgb2, *, shape, matrix: np.ndarray, field: VisualField, ids: n
     return F, I1, I2, invalid
 
 
+def systematic_round(running: np.ndarray, scale: float, u: float, *, last_edge: int | None = None) -> np.ndarray:
+    """``floor(scale R_i + u) - floor(scale R_(i-1) + u)`` as int32, ``R`` a running sum (float64).
+
+    The edges as :func:`monitor.allocation.stochastic_round` makes them on the
+    host (a product, then a sum, each rounded; no fused multiply-add), in one
+    launch. ``last_edge``: the last edge when the caller fixes it (a whole total).
+    """
+    m = jit()
+    R = to_device(np.ascontiguousarray(running, dtype=np.float64))
+    n = dr.width(R)
+    # Opaque: new values each pass, one compiled kernel.
+    scale, u = dr.opaque(m.Float64, scale), dr.opaque(m.Float64, u)
+    i = dr.arange(m.UInt32, n)
+    edge = dr.floor(R * scale + u)
+    if last_edge is not None:
+        edge = dr.select(i == n - 1, dr.opaque(m.Float64, last_edge), edge)
+    # floor(0 * scale + u) = 0 before the first value.
+    before = dr.select(i > 0, dr.floor(dr.gather(m.Float64, R, i - 1, i > 0) * scale + u), 0.0)
+    return m.Int32(edge - before).numpy()
+
+
 def _params(Y_b, surround, luminance, chroma):
     F_S, F_L, F_C = llab.surround_factors(Y_b, surround=surround)
     s, slope = llab.f_coefficients(F_S)

@@ -1,9 +1,10 @@
-"""Distance-steered sample budgets (numpy only, plus one real Comparison)."""
+"""Distance-steered sample budgets (numpy, the device rounding, and one real Comparison)."""
 
 import numpy as np
 import pytest
 from scipy import ndimage
 
+from monitor import allocation
 from monitor.allocation import Allocator, spread_map, stochastic_round, weights
 from monitor.distance import Comparison
 
@@ -165,3 +166,18 @@ def test_weights_then_round_is_the_budget():
     w = alloc.weights(m)
     assert w.mean() == pytest.approx(1.0) and w.min() >= 0.3 - 1e-12
     np.testing.assert_array_equal(alloc.round(w, 4.0, step=5), alloc.budget(m, 4.0, step=5))
+
+
+def test_stochastic_round_on_the_device_is_the_host_rounding():
+    # A kept running sum over DEVICE_MIN values rounds in one launch: the same edges, to the bit.
+    rng = np.random.default_rng(5)
+    w = rng.random((256, 300)) ** 3 + 0.05
+    assert w.size >= allocation.DEVICE_MIN
+    w *= w.size / w.sum()  # mean 1: whole totals at whole scales (the total's fix)
+    running = np.cumsum(w.ravel())
+    for scale in (1.0, 4.0, 3.3, 0.37, 0.3701, 17.0):  # whole totals but one
+        for step in range(4):
+            host = allocation.stochastic_round(w, np.random.default_rng([1, step]), scale=scale)
+            dev = allocation.stochastic_round(w, np.random.default_rng([1, step]), scale=scale, running=running)
+            assert dev.dtype == np.int32 and dev.shape == w.shape
+            np.testing.assert_array_equal(dev, host)
