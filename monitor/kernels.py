@@ -26,15 +26,17 @@ Each step is written once and laid out on SIMD lanes two ways: a lane per
 centre (neighbouring centres read neighbouring pixels, as in the full map) or a
 lane per focus column of each centre (:class:`_Columns`; scattered centres, as in
 the Monte Carlo draws, where a lane per centre would make every gather touch a
-cache line per lane). The four row prefix sums a background row reads are
-interleaved for the same reason.
+cache line per lane). For the same reason each image's two row prefix sums are
+paired per column, and large launches read both images' four interleaved.
 
-:func:`prepare_image` lays an image out on the device in one pass over its
-pixels: validity, XYZ, the LLAB inputs and the row prefix sums (Dr.Jit's block
-prefix sums), dividing radiance sums by sample counts on the way for
-progressive accumulations, so a monitor update touches each pixel once on the
-host. :func:`prepare` pairs two; an image prepared for one pair serves the next
-(a monitor compares each pass against the same earlier estimate for several passes).
+:func:`prepare_image` lays an image out on the device in two launches: one
+over its pixels (validity, XYZ, the LLAB inputs, dividing radiance sums by
+sample counts on the way for progressive accumulations) and one walking its
+rows for the prefix sums; a monitor update touches each pixel once on the host.
+:func:`prepare` pairs two; an image prepared for one pair serves the next (a
+monitor compares each pass against the same earlier estimate for several
+passes), and may leave the launches running while its caller traces the first
+query (``settle=False``).
 
 References
 ----------
@@ -151,9 +153,11 @@ def to_device(a: np.ndarray):
 def _row_prefix_pair(Y, h: int, w: int):
     """Per-row exclusive prefix sums of ``Y`` and ``x * Y`` (Float64, H*(W+1)*2): row y, column x at ``2 (y (W+1) + x)``.
 
-    The pair a background row reads at one column shares a cache line. A lane per
-    row walks its columns: one launch, and it writes the pairs in place (a block
-    prefix sum would need the two sums laid out apart, and a gather to pair them).
+    The pair a background row reads at one column shares a cache line (a
+    background row of a few centres reads half the lines it read with the two
+    sums apart). A lane per row walks its columns and writes the pairs in place:
+    one launch, 0.4-0.5 ms at 512² against 1.1 ms for the gather, conversion and
+    Dr.Jit block prefix sum it replaces.
     """
     m = jit()
     out = dr.empty(m.Float64, h * (w + 1) * 2)  # every entry is written
