@@ -73,7 +73,7 @@ def main() -> int:
                 r.render_pass(budget)
                 total = r.sum, r.count  # the renderer's accumulation (sum of its halves), not the monitor's work
                 t0 = time.perf_counter()
-                d = mon.update(*total)
+                d = mon.update(*total, copy=False)  # as monitor.loop.render calls it
                 if np.isfinite(d.distance):  # not the warm-up update, which compares nothing
                     times.append(time.perf_counter() - t0)
                 budget = 4 if d.next_budget is None else d.next_budget

@@ -244,7 +244,8 @@ def passes(renderer, monitor, settings: RenderSettings, *, next_budget=None, ela
         half = (renderer.sum_even, renderer.count_even, renderer.sum_odd, renderer.count_odd)
         total = renderer.sum, renderer.count  # the renderer's accumulation, not the monitor's work
         t0 = time.perf_counter()
-        decision = monitor.update(*total, half=half, elapsed=time.perf_counter() - t_start)
+        # The renderer's sum and count are new arrays each call: the monitor may keep them.
+        decision = monitor.update(*total, half=half, elapsed=time.perf_counter() - t_start, copy=False)
         record = {**decision.to_dict(), "render_seconds": rec.seconds, "monitor_seconds": time.perf_counter() - t0,
                   "samples": int(rec.samples), "elapsed": time.perf_counter() - t_start}
         next_budget = decision.next_budget

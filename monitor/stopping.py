@@ -392,7 +392,7 @@ class ConvergenceMonitor:
 
     # ------------------------------------------------------------------ update
     def update(self, accum_sum, count, *, ids=None, half=None, elapsed: float | None = None,
-               next_spp: float | None = None) -> Decision:
+               next_spp: float | None = None, copy: bool = True) -> Decision:
         """Take the accumulation after a pass and decide.
 
         Parameters
@@ -407,6 +407,11 @@ class ConvergenceMonitor:
             Seconds since the render started (default: the monitor's clock).
         next_spp
             Mean budget of the next pass (default: ``pass_spp``, else the last pass's).
+        copy
+            ``False``: ``accum_sum`` and ``count`` are the caller's to give away (fresh
+            arrays, such as :class:`~monitor.render.ProgressiveRenderer`'s ``sum`` and
+            ``count`` return), so ``previous`` keeps them as they are instead of copying
+            them; they must not change afterwards.
         """
         # ``previous`` checks growth against its latest snapshot.
         floor = self._history[-1][2] if self.policy == "previous" and self._history else None
@@ -430,7 +435,7 @@ class ConvergenceMonitor:
         # Copied before it is compared (the caller's loop keeps accumulating into its own buffers),
         # so that the copy's prepared image serves when a later update compares against it.
         keep = self._keeps(spp)
-        if keep:
+        if keep and copy:
             s, c = np.array(s, copy=True), np.array(c, copy=True)
         distance = stderr = raw = float("nan")
         cal_map = new_map = None

@@ -300,6 +300,20 @@ def test_previous_keeps_snapshots_at_doubling_spp_and_compares_near_half(world):
         assert n / 4 < s <= n / 2  # the largest kept power-of-two spp not above half
 
 
+def test_given_away_arrays_are_kept_as_they_are_with_the_same_decisions(world):
+    # copy=False: fresh arrays handed over (a renderer's sum and count) are kept, not copied.
+    truth, ids = world
+    monitors = [make("previous", truth, ids) for _ in range(2)]
+    proc = NoiseRenderer(truth)
+    for _ in range(6):
+        proc.render_pass(4)
+        total = proc.sum.copy(), proc.count.copy()
+        kept, copied = monitors[0].update(*total, copy=False), monitors[1].update(*total)
+        assert record(kept) == record(copied)
+        assert (monitors[0]._history[-1][1] is total[0]) == (monitors[0]._history[-1][0] == kept.spp)
+        assert all(h[1] is not total[0] for h in monitors[1]._history)
+
+
 def test_factor_counts_match_a_plain_loop_over_each_focus(world):
     truth, ids = world
     cmp = Comparison(truth, truth, ids=ids, **VIEW)

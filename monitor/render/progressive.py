@@ -200,12 +200,12 @@ class ProgressiveRenderer:
 
     @property
     def sum(self) -> np.ndarray:
-        """(H, W, 3) float64 radiance sum over all passes."""
+        """(H, W, 3) float64 radiance sum over all passes (a new array each call)."""
         return self.sum_even + self.sum_odd
 
     @property
     def count(self) -> np.ndarray:
-        """(H, W) int64 samples per pixel over all passes."""
+        """(H, W) int64 samples per pixel over all passes (a new array each call)."""
         return self.count_even + self.count_odd
 
     @staticmethod
