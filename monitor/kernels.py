@@ -138,7 +138,8 @@ def to_device(a: np.ndarray):
     """A numeric (H, W[, C]) array as a flat device array (float32, int32, uint32 and int64 as they are, others float64).
 
     On the CPU backend this may share the numpy buffer: :func:`prepare` reads it
-    and synchronises before it returns, so the caller may then overwrite it.
+    and synchronises before it returns (with ``settle=False``, the caller's
+    first query does), so the caller may then overwrite it.
     """
     m = jit()
     a = np.asarray(a)
