@@ -78,48 +78,64 @@ def adaptive_map(comparison, *, alpha: float = 90.0, k: float = 1.0, min_size: i
     known = np.zeros(H * W, dtype=bool)
     value = np.full(H * W, np.nan, dtype=np.float32)
 
-    # Each open region: (y0, x0, h, w, inherited draws as flat indices).
-    root = np.empty(0, dtype=np.int64)
+    # The open regions of a level as arrays (y0, x0, h, w), and their inherited draws:
+    # flat pixel indices with the region of each, grouped by region.
+    inherited = np.empty(0, dtype=np.int64)
     if initial is not None:
-        root = np.asarray(initial[0], dtype=np.int64)
+        inherited = np.asarray(initial[0], dtype=np.int64)
         vals = np.asarray(initial[1], dtype=np.float32)
-        if root.shape != vals.shape or (root.size and (root.min() < 0 or root.max() >= H * W)):
+        if inherited.shape != vals.shape or (inherited.size and (inherited.min() < 0 or inherited.max() >= H * W)):
             raise ValueError("initial must be (centres, values) of equal length with centres in the image")
-        value[root] = vals
-        known[root] = True
-    regions = [(0, 0, H, W, root)]
+        value[inherited] = vals
+        known[inherited] = True
+    y0, x0, h, w = (np.array([v], dtype=np.int64) for v in (0, 0, H, W))
+    owner = np.zeros(inherited.size, dtype=np.int64)
     leaves = []
     levels = 0
-    while regions:
+    while y0.size:
         levels += 1
-        draws = []
-        for y0, x0, h, w, inherited in regions:
-            want = min(int(n), h * w)
-            extra = max(want - len(inherited), 0)
-            ys = rng.integers(y0, y0 + h, size=extra)
-            xs = rng.integers(x0, x0 + w, size=extra)
-            draws.append(np.concatenate([inherited, ys * W + xs]))
-        todo = np.unique(np.concatenate(draws))
+        R = y0.size
+        # Up to n draws per region (at most its area): the inherited ones, then new ones.
+        extra = np.maximum(np.minimum(int(n), h * w) - np.bincount(owner, minlength=R), 0)
+        new = np.repeat(np.arange(R), extra)
+        ys = rng.integers(y0[new], (y0 + h)[new])
+        xs = rng.integers(x0[new], (x0 + w)[new])
+        order = np.argsort(np.concatenate([owner, new]), kind="stable")
+        idx = np.concatenate([inherited, ys * W + xs])[order]
+        lab = np.concatenate([owner, new])[order]
+        todo = np.unique(idx)
         todo = todo[~known[todo]]
         if todo.size:
             value[todo] = comparison.dist(todo)
             known[todo] = True
-        nxt = []
-        for (y0, x0, h, w, _), idx in zip(regions, draws):
-            v = value[idx]
-            v = v[np.isfinite(v)]
-            d = float(v.mean()) if v.size else float("nan")
-            inside = float(np.mean(np.abs(v - d) <= k)) * 100.0 if v.size else 100.0
-            if inside >= alpha or h < 2 * min_size or w < 2 * min_size:
-                leaves.append((y0, x0, h, w, d))
-                continue
-            hh, hw = h // 2, w // 2
-            ry, rx = idx // W, idx % W
-            for cy0, ch in ((y0, hh), (y0 + hh, h - hh)):
-                for cx0, cw in ((x0, hw), (x0 + hw, w - hw)):
-                    sel = (ry >= cy0) & (ry < cy0 + ch) & (rx >= cx0) & (rx < cx0 + cw)
-                    nxt.append((cy0, cx0, ch, cw, idx[sel]))
-        regions = nxt
+        # Each region's mean of its finite draws, and the percentage of them within k of it.
+        v = value[idx].astype(np.float64)
+        fin = np.isfinite(v)
+        cnt = np.bincount(lab[fin], minlength=R)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            d = np.bincount(lab[fin], weights=v[fin], minlength=R) / cnt
+            close = fin & (np.abs(v - d[lab]) <= k)
+            inside = np.where(cnt > 0, 100.0 * np.bincount(lab[close], minlength=R) / cnt, 100.0)
+        leaf = (inside >= alpha) | (h < 2 * min_size) | (w < 2 * min_size)
+        leaves += [(int(a), int(b), int(c), int(e), float(f))
+                   for a, b, c, e, f in zip(y0[leaf], x0[leaf], h[leaf], w[leaf], d[leaf])]
+        # The others split at their midpoints into four (top left, top right, bottom left,
+        # bottom right), each inheriting the draws that fall inside it.
+        split = np.flatnonzero(~leaf)
+        hh, hw = h[split] // 2, w[split] // 2
+        sy, sx, sh, sw = y0[split], x0[split], h[split], w[split]
+        y0 = np.stack([sy, sy, sy + hh, sy + hh], axis=1).ravel()
+        x0 = np.stack([sx, sx + hw, sx, sx + hw], axis=1).ravel()
+        h = np.stack([hh, hh, sh - hh, sh - hh], axis=1).ravel()
+        w = np.stack([hw, sw - hw, hw, sw - hw], axis=1).ravel()
+        rank = np.full(R, -1)
+        rank[split] = np.arange(split.size)
+        go = rank[lab] >= 0
+        idx, lab = idx[go], lab[go]
+        r = rank[lab]
+        child = 4 * r + 2 * (idx // W >= sy[r] + hh[r]) + (idx % W >= sx[r] + hw[r])
+        order = np.argsort(child, kind="stable")
+        inherited, owner = idx[order], child[order]
 
     m = np.full((H, W), np.nan, dtype=np.float32)
     area = total = 0.0
