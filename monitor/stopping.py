@@ -125,6 +125,10 @@ NEEDED_ALL = 1 << 62
 #: the last one (the map of where error is visible changes slowly; the budgets
 #: follow it every pass).
 REFRESH = 2.0
+#: How the calibrated ``previous`` distance falls, as ``spp^-exponent``, at the updates where
+#: the compared snapshot changes (doubling spp): measured on the bundled scene (30 seeds, 4-spp
+#: passes) 0.17-0.20 at 16, 32 and 64 spp, where the other updates follow 1/sqrt(spp).
+SWITCH_EXPONENT = 0.2
 
 
 @dataclass(frozen=True)
@@ -451,7 +455,7 @@ class ConvergenceMonitor:
             cmp = Comparison.from_accumulations(*a, *b, ids=ids, reuse=reuse, defer=True, **self._metric)
             centres = cmp.draw_centres(self.n, seed=self._seed("global"))
             values, distance, stderr, needed = self._global(cmp, centres, factor)
-            batch = self._next_batch(needed, distance, spp)
+            batch = self._next_batch(needed, distance, spp, keep)
             evaluated = int(values.size)
             done = np.isfinite(values)
             raw = float(values[done].mean()) if done.any() else float("nan")
@@ -528,12 +532,14 @@ class ConvergenceMonitor:
             stop = min(centres.size, max(2 * stop, needed))
         return values, distance, stderr, needed
 
-    def _next_batch(self, needed, distance, spp) -> int:
+    def _next_batch(self, needed, distance, spp, keep) -> int:
         """The next update's first batch: what this one ``needed``, for the margin expected then.
 
         The centres a decision needs grow like ``(distance / margin)^2`` (the
         spread follows the distance); the next distance is foreseen as falling
-        like ``1 / sqrt(spp)`` over one more pass like the last. One launch
+        like ``1 / sqrt(spp)`` over one more pass like the last, or like
+        ``spp^-SWITCH_EXPONENT`` where ``previous`` will compare against a newer
+        snapshot then (``keep``: this update's accumulation is kept). One launch
         where two would do the same; at least ``SEQUENTIAL_BATCH``, at most ``n``.
         """
         if not math.isfinite(distance):
@@ -541,12 +547,24 @@ class ConvergenceMonitor:
         if needed >= self.n:
             return self.n
         step = spp - self.last_spp
-        ahead = distance * math.sqrt(spp / (spp + step)) if step > 0 else distance
+        exponent = SWITCH_EXPONENT if self._switches(spp, spp + step, keep) else 0.5
+        ahead = distance * (spp / (spp + step)) ** exponent if step > 0 else distance
         margin, room = distance - self.threshold, ahead - self.threshold
         if margin * room <= 0:  # foreseen at or across the threshold
             return self.n
         grow = max(1.0, (ahead * margin / (distance * room)) ** 2)
         return int(min(self.n, max(SEQUENTIAL_BATCH, math.ceil(1.25 * needed * grow))))
+
+    def _switches(self, spp, later, keep) -> bool:
+        """Whether ``previous`` (lag "half") compares an update at ``later`` spp against a newer snapshot than now."""
+        if self.policy != "previous" or self.lag != "half":
+            return False
+        kept = [h[0] for h in self._history] + ([spp] if keep else [])
+
+        def used(at):
+            return max((t for t in kept if t <= at / 2 * (1 + 1e-9)), default=None)
+
+        return used(later) != used(spp)
 
     def _centres_needed(self, v, stderr, margin, drawn):
         """Centres (of those drawn) after which ``margin`` would be ``SEQUENTIAL_Z`` standard errors.

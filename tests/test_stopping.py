@@ -314,6 +314,24 @@ def test_given_away_arrays_are_kept_as_they_are_with_the_same_decisions(world):
         assert all(h[1] is not total[0] for h in monitors[1]._history)
 
 
+def test_the_forecast_knows_when_previous_will_compare_against_a_newer_snapshot(world):
+    # The first batch's forecast takes the doubling updates' slower fall (SWITCH_EXPONENT): the
+    # switch it foresees at each update is the one the next update makes.
+    truth, ids = world
+    m = make("previous", truth, ids)
+    proc = NoiseRenderer(truth)
+    foreseen, used = [], []
+    for _ in range(12):
+        proc.render_pass(4)
+        spp = float(proc.count.mean())
+        snap = m._reference_snapshot(spp)
+        used.append(None if snap is None else snap[1].mean())
+        foreseen.append(m._switches(spp, spp + 4, m._keeps(spp)))
+        m.update(proc.sum, proc.count)
+    assert foreseen[:-1] == [a != b for a, b in zip(used[:-1], used[1:])]
+    assert any(foreseen) and not all(foreseen)
+
+
 def test_factor_counts_match_a_plain_loop_over_each_focus(world):
     truth, ids = world
     cmp = Comparison(truth, truth, ids=ids, **VIEW)
