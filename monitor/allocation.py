@@ -121,18 +121,18 @@ def stochastic_round(values, rng: np.random.Generator, *, scale: float = 1.0, ru
     c = np.cumsum(v.ravel()) if running is None else np.asarray(running, dtype=np.float64)
     if c.shape != (v.size,):
         raise ValueError(f"running must be the running sum of the {v.size} values, got shape {c.shape}")
-    if running is not None and v.size >= DEVICE_MIN:
-        total = float(c[-1]) * float(scale)
-        last = round(total) if abs(total - round(total)) < 1e-6 * max(1.0, total) else None
-        # (A last value the fix lowers below its neighbour takes the host's monotone pass.)
-        if last is None or last >= float(c[-2]) * float(scale):
-            u = rng.random()
-            edge = None if last is None else math.floor(last + u)
-            return kernels.systematic_round(c, float(scale), u, last_edge=edge).reshape(v.shape)
-    c = np.multiply(c, float(scale), out=c if running is None else None)
-    total = float(c[-1])
-    if abs(total - round(total)) < 1e-6 * max(1.0, total):
-        c[-1] = round(total)  # float round-off must not cost or add a sample
+    scale = float(scale)
+    total = float(c[-1]) * scale  # the last scaled value, as the host's product gives it
+    # Float round-off must not cost or add a sample.
+    last = round(total) if abs(total - round(total)) < 1e-6 * max(1.0, total) else None
+    # (A last value the fix lowers below its neighbour takes the host's monotone pass.)
+    if running is not None and v.size >= DEVICE_MIN and (last is None or last >= float(c[-2]) * scale):
+        u = rng.random()
+        edge = None if last is None else math.floor(last + u)
+        return kernels.systematic_round(c, scale, u, last_edge=edge).reshape(v.shape)
+    c = np.multiply(c, scale, out=c if running is None else None)
+    if last is not None:
+        c[-1] = last
     if c.size > 1 and c[-1] < c[-2]:
         c = np.maximum.accumulate(c)  # (a running sum of non-negative values is already monotone)
     c += rng.random()  # c is this call's own array by now

@@ -292,7 +292,7 @@ def systematic_round(running: np.ndarray, scale: float, u: float, *, last_edge: 
     launch. ``last_edge``: the last edge when the caller fixes it (a whole total).
     """
     m = jit()
-    R = to_device(np.ascontiguousarray(running, dtype=np.float64))
+    R = to_device(np.asarray(running, dtype=np.float64))
     n = dr.width(R)
     # Opaque: new values each pass, one compiled kernel.
     scale, u = dr.opaque(m.Float64, scale), dr.opaque(m.Float64, u)
