@@ -211,7 +211,8 @@ def _accumulation(name, accum_sum, count, *, floor=None):
         raise ValueError(f"{name} count must be a number or an {s.shape[:2]} array, got shape {c.shape}")
     if floor is not None and floor.shape != c.shape:
         raise ValueError(f"accumulation shape changed from {floor.shape} to {c.shape} between updates")
-    if floor is not None and np.issubdtype(c.dtype, np.integer) and not np.any(c < floor):
+    grew = floor is None or not np.any(c < floor)
+    if floor is not None and grew and np.issubdtype(c.dtype, np.integer):
         return s, c
     if np.issubdtype(c.dtype, np.integer):  # finite by type: one reduction checks it
         ok = c.size == 0 or c.min() >= 0
@@ -219,9 +220,14 @@ def _accumulation(name, accum_sum, count, *, floor=None):
         ok = bool(np.isfinite(c).all() and (c >= 0).all())
     if not ok:
         raise ValueError(f"{name} count must hold finite non-negative sample counts")
-    if floor is not None and np.any(c < floor):
+    if not grew:
         raise ValueError("count decreased since an earlier update: give the running accumulation, not one pass")
     return s, c
+
+
+def _at_most_half(t, spp) -> bool:
+    """Whether a snapshot of mean count ``t`` is one ``previous`` (lag "half") may compare ``spp`` against."""
+    return t <= spp / 2 * (1 + 1e-9)
 
 
 def _mean(c) -> float:
@@ -435,19 +441,17 @@ class ConvergenceMonitor:
                     f"the next pass's mean budget must be positive, got {budget_spp} (the count did not "
                     "grow since the last update); give next_spp or pass_spp"
                 )
-        pair = self._pair(s, c, half, spp)
         # Copied before it is compared (the caller's loop keeps accumulating into its own buffers),
         # so that the copy's prepared image serves when a later update compares against it.
         keep = self._keeps(spp)
         if keep and copy:
             s, c = np.array(s, copy=True), np.array(c, copy=True)
+        pair = self._pair(s, c, half, spp)
         distance = stderr = raw = float("nan")
         cal_map = new_map = None
         evaluated = 0
         if pair is not None:
             a, b, factor, prepared = pair
-            if keep:
-                b = (s, c)
             # The split halves are the loop's own buffers, changed in place: never reused.
             reuse = None if self.policy == "split" else [r for r in (self._last, prepared) if r is not None]
             # Deferred: the device prepares the new estimate while the first batch is traced; the
@@ -562,7 +566,7 @@ class ConvergenceMonitor:
         kept = [h[0] for h in self._history] + ([spp] if keep else [])
 
         def used(at):
-            return max((t for t in kept if t <= at / 2 * (1 + 1e-9)), default=None)
+            return max((t for t in kept if _at_most_half(t, at)), default=None)
 
         return used(later) != used(spp)
 
@@ -660,7 +664,7 @@ class ConvergenceMonitor:
     def _reference_snapshot(self, spp):
         """The kept (sum, count, prepared image or None) that ``previous`` compares against now, or None."""
         if self.lag == "half":
-            older = [h for h in self._history if h[0] <= spp / 2 * (1 + 1e-9)]
+            older = [h for h in self._history if _at_most_half(h[0], spp)]
             return older[-1][1:] if older else None
         return self._history[0][1:] if len(self._history) >= self.lag else None
 
@@ -676,7 +680,7 @@ class ConvergenceMonitor:
         h = self._history
         if self.lag == "half":
             # Those older than the snapshot used now are never used again.
-            older = [i for i, (t, *_) in enumerate(h) if t <= spp / 2 * (1 + 1e-9)]
+            older = [i for i, (t, *_) in enumerate(h) if _at_most_half(t, spp)]
             if older:
                 del h[:older[-1]]
         if keep:
