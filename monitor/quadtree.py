@@ -100,9 +100,9 @@ def adaptive_map(comparison, *, alpha: float = 90.0, k: float = 1.0, min_size: i
         new = np.repeat(np.arange(R), extra)
         ys = rng.integers(y0[new], (y0 + h)[new])
         xs = rng.integers(x0[new], (x0 + w)[new])
-        order = np.argsort(np.concatenate([owner, new]), kind="stable")
-        idx = np.concatenate([inherited, ys * W + xs])[order]
-        lab = np.concatenate([owner, new])[order]
+        lab = np.concatenate([owner, new])
+        order = np.argsort(lab, kind="stable")
+        idx, lab = np.concatenate([inherited, ys * W + xs])[order], lab[order]
         todo = np.unique(idx)
         todo = todo[~known[todo]]
         if todo.size:
