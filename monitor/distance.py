@@ -257,7 +257,6 @@ class Comparison:
         self.prepare_seconds = time.perf_counter() - t0
         # Each image as given (weakly: no copy is kept alive), with its white: what a later pair may reuse.
         self._sources = ((_ref(reference), _ref(ref_count)), (_ref(test), _ref(test_count)), matrix.tobytes())
-        self._prepared = None
         self._params = {
             "shape": [h, w], "colour_space": colour_space, "white_luminance": float(white_luminance),
             "luminance": self.luminance, "pool": pool, "surround": surround, "chroma": chroma,
@@ -302,10 +301,9 @@ class Comparison:
         """
         check_choice(which, ("reference", "test"), "which")
         self._settle()
-        if self._prepared is None:
-            (a, n), (b, m), white = self._sources
-            self._prepared = (Prepared(a, n, white, self._I1), Prepared(b, m, white, self._I2))
-        return self._prepared[1 if which == "test" else 0]
+        test = which == "test"
+        source, count = self._sources[test]
+        return Prepared(source, count, self._sources[2], self._I2 if test else self._I1)
 
     @classmethod
     def from_accumulations(cls, reference_sum, reference_count, test_sum, test_count, *,
