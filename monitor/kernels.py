@@ -280,7 +280,7 @@ def prepare(rgb1, rgb2, *, shape, matrix: np.ndarray, field: VisualField, ids: n
     if speculate:
         return F, I1, I2, None
     # The inputs may share the caller's buffers (to_device): finish reading them now.
-    dr.sync_thread()
+    sync()
     return F, I1, I2, invalid
 
 
