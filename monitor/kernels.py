@@ -22,6 +22,10 @@ and C_L do not depend on the centre: a per-pixel table (:func:`_row_table`)
 leaves two exponentials per focus pixel instead of two whole LLABs (paper chroma
 only).
 
+Both launches are recorded once per configuration with ``dr.freeze`` and replayed
+for any number of centres (:func:`_replay`): a call traces no kernel, which at a
+monitor's batch sizes cost more than the launches themselves.
+
 Each step is written once and laid out on SIMD lanes two ways: a lane per
 centre (neighbouring centres read neighbouring pixels, as in the full map) or a
 lane per focus column of each centre (:class:`_Columns`; scattered centres, as in
@@ -121,12 +125,35 @@ class DeviceField:
     tables: dict = dc_field(default_factory=dict)  # (Table I row, luminance) -> _row_table
     _P: object = None  # the interleaved S, made on first use (:meth:`interleaved`)
 
+    def __post_init__(self):
+        # The launches read the sides as opaque scalars: one kernel for every image size.
+        m = jit()
+        self.W, self.H = dr.opaque(m.Int32, self.width), dr.opaque(m.Int32, self.height)
+
     def interleaved(self):
         """Float64 (H*(W+1)*4): both images' row prefix sums of Y and x*Y, interleaved (made once)."""
         if self._P is None:
             self._P = _interleaved(*self.S, self.height, self.width)
             dr.eval(self._P)
         return self._P
+
+
+#: Byte alignment of the host buffers :func:`_launch_input` maps.
+ALIGN = 64
+
+
+def _launch_input(kind, a: np.ndarray):
+    """``kind`` (a Dr.Jit array type) mapping a copy of ``a`` in a buffer aligned to :data:`ALIGN` bytes.
+
+    A recording of :func:`_replay` holds for mapped inputs of one alignment:
+    numpy's small buffers vary, and would make every call record anew.
+    """
+    a = np.asarray(a)
+    raw = np.empty(a.nbytes + ALIGN, dtype=np.uint8)
+    start = -raw.ctypes.data % ALIGN
+    out = raw[start:start + a.nbytes].view(a.dtype)
+    out[...] = a.ravel()
+    return kind(out)
 
 
 def sync() -> None:
@@ -261,7 +288,7 @@ def prepare(rgb1, rgb2, *, shape, matrix: np.ndarray, field: VisualField, ids: n
     elif ids_device is not None and not invalid:
         ids_d = ids_device
     else:
-        ids_d = m.UInt32(np.ascontiguousarray(ids, dtype=np.uint32).ravel())
+        ids_d = _launch_input(m.UInt32, np.asarray(ids, dtype=np.uint32))
     V = None
     if invalid:
         ids_d = dr.select(I2.valid, ids_d, m.UInt32(INVALID_ID))
@@ -270,7 +297,7 @@ def prepare(rgb1, rgb2, *, shape, matrix: np.ndarray, field: VisualField, ids: n
         extents = (like.fl, like.fr, like.ft, like.fb, like.bl, like.br, like.bt, like.bb)
         max_focus, focus_width = like.max_focus, like.focus_width
     else:
-        extents = tuple(m.Int32(np.ascontiguousarray(a, dtype=np.int32))
+        extents = tuple(_launch_input(m.Int32, np.asarray(a, dtype=np.int32))
                         for a in (*field.focus_x, *field.focus_y, *field.background_x, *field.background_y))
         fx = np.minimum(field.focus_x[0] + field.focus_x[1] + 1, w)
         fy = np.minimum(field.focus_y[0] + field.focus_y[1] + 1, h)
@@ -344,14 +371,44 @@ def _llab_at(enc, q, s, slope, z, fcsc, chroma):
     return _llab_from_f(*_f_at(enc, q, s, slope), z, fcsc, chroma)
 
 
+@dataclass
+class _Arrays:
+    """What the distance launches read of a pair: device arrays (and the focus width) only.
+
+    :func:`_replay` records the launches with dr.freeze, which checks every input
+    of a recording: these arrays, not the pair's caches and counts.
+    """
+
+    W: object  # Int32 (1), opaque: the image width
+    H: object
+    focus_width: int
+    ids: object
+    fl: object
+    fr: object
+    ft: object
+    fb: object
+    bl: object
+    br: object
+    bt: object
+    bb: object
+    S: tuple  # both images' DeviceImage.S
+    V: object  # DeviceField.V
+    Y: tuple  # both images' DeviceImage.Y
+    enc: tuple  # both images' DeviceImage.enc
+
+    @classmethod
+    def of(cls, F: DeviceField, I1: DeviceImage, I2: DeviceImage) -> "_Arrays":
+        return cls(F.W, F.H, F.focus_width, F.ids, F.fl, F.fr, F.ft, F.fb, F.bl, F.br, F.bt, F.bb,
+                   F.S, F.V, (I1.Y, I2.Y), (I1.enc, I2.enc))
+
+
 class _Centres:
     """Per-centre window geometry (Section IV-A): plain Dr.Jit arrays, one lane per centre."""
 
-    def __init__(self, centres, F: DeviceField):
+    def __init__(self, centres, F: _Arrays):
         m = jit()
         Int, F64 = m.Int32, m.Float64
-        W = dr.opaque(Int, F.width)
-        H = dr.opaque(Int, F.height)
+        W, H = F.W, F.H
         self.W, self.H = W, H
         c = Int(centres)
         self.cy = cy = c // W
@@ -370,7 +427,7 @@ class _Centres:
 
 
 @dr.syntax
-def _background(g: _Centres, F: DeviceField, P):
+def _background(g: _Centres, F: _Arrays, P):
     """Pyramid-weighted sums of Y over the background window, one row at a time (O(1) per row).
 
     ``P``: :meth:`DeviceField.interleaved`, or None to read each image's sums
@@ -477,13 +534,16 @@ def _background_luminance(S, focus):
 
 
 class _Columns:
-    """A lane per (centre, focus column) of :class:`_Centres` ``g``: ``width`` lanes per centre."""
+    """A lane per (centre, focus column) of :class:`_Centres` ``g``: ``width`` lanes per centre.
 
-    def __init__(self, g: _Centres, width: int):
+    ``lane``: ``arange(centres * width)``, made by the caller (a size the recorded
+    launches of :func:`_replay` take from their inputs, not from a literal).
+    """
+
+    def __init__(self, g: _Centres, width: int, lane):
         m = jit()
         Int, Float = m.Int32, m.Float
         dr.eval(g.cx, g.cy, g.cid, g.fx0, g.fx1, g.fy0, g.fy1, g.hl, g.hr, g.ht, g.hb)
-        lane = dr.arange(m.UInt32, dr.width(g.cx) * width)
         self.ci = ci = lane // width
         at = self.at
         self.W, self.cx, self.cy, self.cid = g.W, at(g.cx), at(g.cy), at(g.cid)
@@ -505,7 +565,7 @@ def _count_terms(q, counts):
 
 
 @dr.syntax
-def _focus_sums(g: _Centres, F: DeviceField, I1: DeviceImage, I2: DeviceImage, counts=None):
+def _focus_sums(g: _Centres, F: _Arrays, counts=None):
     """Focus (a lane per centre): weight 1 instead of the pyramid; the target leaves the surround.
 
     With ``counts`` (both images' :attr:`DeviceImage.count`) also their sums over
@@ -517,7 +577,7 @@ def _focus_sums(g: _Centres, F: DeviceField, I1: DeviceImage, I2: DeviceImage, c
     W, cx, cy, cid = g.W, g.cx, g.cy, g.cid
     hl, hr, ht, hb = (Float(v) for v in (g.hl, g.hr, g.ht, g.hb))
     fx0, fx1, fy0, fy1 = g.fx0, g.fx1, g.fy0, g.fy1
-    ids, Y1, Y2 = F.ids, I1.Y, I2.Y
+    ids, (Y1, Y2) = F.ids, F.Y
     # Float32 is enough over a focus of at most a few thousand pixels.
     sums = tuple(Float(0) for _ in range(6))
     totals = () if counts is None else (m.Float64(0), m.Float64(0))
@@ -537,13 +597,13 @@ def _focus_sums(g: _Centres, F: DeviceField, I1: DeviceImage, I2: DeviceImage, c
 
 
 @dr.syntax
-def _focus_sums_columns(k: _Columns, F: DeviceField, I1: DeviceImage, I2: DeviceImage, counts=None):
+def _focus_sums_columns(k: _Columns, F: _Arrays, counts=None):
     """:func:`_focus_sums` with a lane per focus column (sums per column; the caller adds them up)."""
     m = jit()
     Int, Float = m.Int32, m.Float
     W, x, cy, cid, fy1, active = k.W, k.x, k.cy, k.cid, k.fy1, k.active
     ht, hb, dxf = k.ht, k.hb, k.dxf
-    ids, Y1, Y2 = F.ids, I1.Y, I2.Y
+    ids, (Y1, Y2) = F.ids, F.Y
     sums = tuple(Float(0) for _ in range(6))
     totals = () if counts is None else (m.Float64(0), m.Float64(0))
     y = Int(k.fy0)
@@ -558,14 +618,13 @@ def _focus_sums_columns(k: _Columns, F: DeviceField, I1: DeviceImage, I2: Device
 
 
 @dr.syntax
-def _pool(g: _Centres, p1, p2, I1: DeviceImage, I2: DeviceImage, F: DeviceField, chroma, table,
-          scratch=None, max_focus=0):
+def _pool(g: _Centres, p1, p2, F: _Arrays, chroma, table, scratch=None, max_focus=0):
     """Delta E_L summed over each centre's target (a lane per centre); ``scratch`` keeps each value."""
     m = jit()
     Int, Float = m.Int32, m.Float
     W, cid, ids = g.W, g.cid, F.ids
     fx0, fx1, fy0, fy1 = g.fx0, g.fx1, g.fy0, g.fy1
-    im1, im2 = I1.enc, I2.enc
+    im1, im2 = F.enc
     acc = Float(0)
     n = Int(0)
     lane = dr.arange(m.UInt32, dr.width(cid))
@@ -586,14 +645,14 @@ def _pool(g: _Centres, p1, p2, I1: DeviceImage, I2: DeviceImage, F: DeviceField,
 
 
 @dr.syntax
-def _pool_columns(k: _Columns, p1, p2, I1: DeviceImage, I2: DeviceImage, F: DeviceField, chroma, table):
+def _pool_columns(k: _Columns, p1, p2, F: _Arrays, chroma, table):
     """:func:`_pool` with a lane per focus column (sums per column; the caller adds them up)."""
     m = jit()
     Int, Float = m.Int32, m.Float
     W, x, cid, fy1, active, ids = k.W, k.x, k.cid, k.fy1, k.active, F.ids
     p1 = tuple(k.at(v) for v in p1)
     p2 = tuple(k.at(v) for v in p2)
-    im1, im2 = I1.enc, I2.enc
+    im1, im2 = F.enc
     acc = Float(0)
     n = Float(0)
     y = Int(k.fy0)
@@ -607,38 +666,90 @@ def _pool_columns(k: _Columns, p1, p2, I1: DeviceImage, I2: DeviceImage, F: Devi
     return acc, n
 
 
-def _background_at(c, F: DeviceField, I1: DeviceImage, I2: DeviceImage, layout: str, counts=None):
+def _lanes(c, A: _Arrays, layout: str):
+    """The column layout's lane indices for the centres ``c`` (None for a lane per centre)."""
+    if layout != "columns":
+        return None
+    lane = dr.arange(jit().UInt32, dr.width(c) * A.focus_width)
+    dr.eval(lane)
+    return lane
+
+
+def _background_launch(c, lane, A: _Arrays, P, counts):
+    """Background sums and focus sums at the centres ``c`` (per column lane with ``lane``), evaluated."""
+    g = _Centres(c, A)
+    S = _background(g, A, P)
+    if lane is not None:
+        focus = _focus_sums_columns(_Columns(g, A.focus_width, lane), A, counts)
+    else:
+        focus = _focus_sums(g, A, counts)
+    # One launch per stage, not one per consumer.
+    dr.eval(focus, S)
+    return S, focus
+
+
+def _pool_launch(c, lane, Yb1, Yb2, A: _Arrays, surround, luminance, chroma, table):
+    """Delta E_L summed over each target (per column lane with ``lane``) and the target sizes, evaluated."""
+    g = _Centres(c, A)
+    p1, p2 = _params(Yb1, surround, luminance, chroma), _params(Yb2, surround, luminance, chroma)
+    if lane is not None:
+        k = _Columns(g, A.focus_width, lane)
+        dr.eval(p1, p2)
+        acc, n = _pool_columns(k, p1, p2, A, chroma, table)
+    else:
+        acc, n = _pool(g, p1, p2, A, chroma, table)
+    dr.eval(acc, n)
+    return acc, n
+
+
+#: Launches recorded by dr.freeze and replayed while their inputs keep their types and
+#: Python values (sizes may change): a monitor's update then traces none of them
+#: (1.4 ms less per batch of 64 centres at 512²). ``False``: trace every call.
+FREEZE = True
+#: Recordings kept (least recently used dropped): one per image size, focus width, layout,
+#: options and inputs present.
+FREEZE_LIMIT = 64
+_frozen = dr.freeze(lambda launch, *args: launch(*args), auto_opaque=False, limit=FREEZE_LIMIT,
+                    warn_after=1 << 30)
+
+
+def _replay(launch, *args):
+    """``launch(*args)`` through its dr.freeze recording (:data:`FREEZE`).
+
+    ``launch`` reads only its arguments: a recording checks those, and would
+    replay stale values of arrays it reached any other way.
+    """
+    return _frozen(launch, *args) if FREEZE else launch(*args)
+
+
+def _background_at(c, F: DeviceField, A: _Arrays, layout: str, counts=None):
     """Section IV-B step 6: both images' Y_b at the centres ``c`` (evaluated).
 
     With ``counts`` (as in :func:`_focus_sums`) also returns their focus sums, from the same launch.
     """
-    g = _Centres(c, F)
-    S = _background(g, F, F.interleaved() if dr.width(c) >= INTERLEAVE_MIN else None)
-    if layout == "columns":
-        focus = _focus_sums_columns(_Columns(g, F.focus_width), F, I1, I2, counts)
-        # One launch per stage, not one per consumer.
-        dr.eval(focus, S)
-        focus = tuple(dr.block_sum(v, F.focus_width) for v in focus)
-    else:
-        focus = _focus_sums(g, F, I1, I2, counts)
+    lane = _lanes(c, A, layout)
+    P = F.interleaved() if dr.width(c) >= INTERLEAVE_MIN else None
+    S, focus = _replay(_background_launch, c, lane, A, P, counts)
+    if lane is not None:
+        focus = tuple(dr.block_sum(v, A.focus_width) for v in focus)
     Yb1, Yb2 = _background_luminance(S, focus[:6])
     dr.eval(Yb1, Yb2, focus[6:])
     return Yb1, Yb2, focus[6:]
 
 
-def _pooled(c, Yb1, Yb2, F: DeviceField, I1: DeviceImage, I2: DeviceImage, *, layout, surround, luminance,
+def _pooled(c, Yb1, Yb2, F: DeviceField, A: _Arrays, *, layout, surround, luminance,
             chroma, table=None, scratch=None):
     """Section V-B steps 8-10 at the centres ``c`` seen on ``Yb1``, ``Yb2``: target sum and count."""
     m = jit()
-    g = _Centres(c, F)
-    p1, p2 = _params(Yb1, surround, luminance, chroma), _params(Yb2, surround, luminance, chroma)
-    if layout == "columns":
-        k = _Columns(g, F.focus_width)
-        dr.eval(p1, p2)
-        acc, n = _pool_columns(k, p1, p2, I1, I2, F, chroma, table)
-        dr.eval(acc, n)
-        return dr.block_sum(acc, F.focus_width), m.Int32(dr.block_sum(n, F.focus_width))
-    return _pool(g, p1, p2, I1, I2, F, chroma, table, scratch, F.max_focus)
+    if scratch is not None:  # median pooling writes each value: traced, not replayed
+        g = _Centres(c, A)
+        p1, p2 = _params(Yb1, surround, luminance, chroma), _params(Yb2, surround, luminance, chroma)
+        return _pool(g, p1, p2, A, chroma, table, scratch, F.max_focus)
+    lane = _lanes(c, A, layout)
+    acc, n = _replay(_pool_launch, c, lane, Yb1, Yb2, A, surround, luminance, chroma, table)
+    if lane is None:
+        return acc, n
+    return dr.block_sum(acc, A.focus_width), m.Int32(dr.block_sum(n, A.focus_width))
 
 
 def _row_table(F: DeviceField, I1: DeviceImage, I2: DeviceImage, row: int, luminance: float):
@@ -728,10 +839,10 @@ def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, 
             f"median pooling holds the whole focus per centre; focus of {F.max_focus} pixels "
             f"exceeds {MEDIAN_MAX_FOCUS}: use pool='mean' or a smaller image"
         )
-    c = m.UInt32(sorted_c)
-    # Traced on every call (a few ms). Not dr.freeze: each new number of centres needs its own
-    # recording (35 ms and more at 512²), and a monitor's batch sizes change from update to update.
-    Yb1, Yb2, counts = _background_at(c, F, I1, I2, layout, (I1.count, I2.count) if with_counts else None)
+    c = _launch_input(m.UInt32, sorted_c)
+    # Both launches replay their recordings (_replay): any number of centres, no tracing.
+    A = _Arrays.of(F, I1, I2)
+    Yb1, Yb2, counts = _background_at(c, F, A, layout, (I1.count, I2.count) if with_counts else None)
     opts = dict(layout=layout, surround=surround, luminance=luminance, chroma=chroma)
     # Too few centres for a new table and none made: no need to see Y_b on the host before the
     # second launch, which is then traced while the first runs.
@@ -753,10 +864,10 @@ def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, 
         if sel.size == sorted_c.size:
             cs, b1, b2 = c, Yb1, Yb2
         else:  # from the host copies: no device round trip
-            cs, b1, b2 = m.UInt32(sorted_c[sel]), m.Float(yb1[sel]), m.Float(yb2[sel])
+            cs, b1, b2 = (_launch_input(t, v[sel]) for t, v in ((m.UInt32, sorted_c), (m.Float, yb1), (m.Float, yb2)))
         table = None if r < 0 else _row_table(F, I1, I2, int(r), luminance)
         scratch = None if pool == "mean" else dr.full(m.Float, np.inf, sel.size * F.max_focus)
-        acc, n = _pooled(cs, b1, b2, F, I1, I2, table=table, scratch=scratch, **opts)
+        acc, n = _pooled(cs, b1, b2, F, A, table=table, scratch=scratch, **opts)
         dr.eval(acc, n, scratch)
         launched.append((sel, acc, n, scratch))
     # Read back only once every group is launched: the next group is traced while one runs.

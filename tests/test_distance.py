@@ -136,6 +136,40 @@ def test_scattered_centres_agree_in_both_layouts():
         cmp.dist(centres, layout="rows")
 
 
+def test_replayed_launches_match_traced_ones_across_sizes_images_and_options(monkeypatch):
+    # dr.freeze records each configuration once and replays it for any number of centres;
+    # a recording that read a stale input or a baked size would show here.
+    from monitor import kernels
+
+    cases = []
+    for seed, (h, w), opts in ((1, (40, 56), {}), (2, (40, 56), {}), (3, (33, 47), dict(surround="table")),
+                               (4, (40, 56), dict(luminance=300.0))):
+        a, b, ids = segmented_pair(h, w, seed=seed)
+        if seed != 2:
+            b[3, 4] = np.nan  # an invalid pixel: the validity's sums enter the background
+        cases.append((a, b, ids, opts))
+
+    def run(freeze):
+        monkeypatch.setattr(kernels, "FREEZE", freeze)
+        out = []
+        for a, b, ids, opts in cases:
+            cmp = Comparison(a, b, ids=ids, fov_x=25.0, white_luminance=1.0, **opts)
+            for n in (7, 64, 5, 130, 64):
+                c = np.random.default_rng(n).integers(0, a.shape[0] * a.shape[1], n)
+                for layout in ("columns", "centres"):
+                    out.append(cmp.dist(c, layout=layout, with_background=True))
+        return out
+
+    before = kernels._frozen.n_recordings
+    replayed, traced = run(True), run(False)
+    for r, t in zip(replayed, traced):
+        for x, y in zip(r, t):
+            np.testing.assert_array_equal(x, y)
+    # A recording per image size, options, validity and layout, not per number of centres
+    # (the 40 x 56 pairs share theirs where their options and validity agree).
+    assert 0 < kernels._frozen.n_recordings - before <= 2 * 2 * 4
+
+
 def test_identical_images_have_zero_distance():
     a, _, ids = segmented_pair()
     d = distance_map(a, a.copy(), ids=ids, fov_x=30.0, white_luminance=1.0)
