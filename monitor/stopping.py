@@ -115,10 +115,21 @@ THRESHOLD = 2.5
 #: ``previous`` and ``split`` use it by default; ``reference`` needs none (1.0).
 DEFAULT_SCALE = 1.05
 #: Sequential sampling: the fewest centres of a first batch (later passes start from
-#: what the last one needed, scaled to the margin expected next), and the margin
-#: (standard errors) that makes a decision clear.
-SEQUENTIAL_BATCH = 64
+#: what the last one needed, scaled to the margin expected next), and the margins
+#: (standard errors) that make a decision clear, asymmetric like the errors they guard.
+#: Cut short above the threshold, a decision can only delay a stop; and the centre values
+#: are right-skewed, so a batch that missed their few large values shows a mean and a
+#: spread both too low: below the threshold a decision needs the wider margin and at
+#: least ``SEQUENTIAL_BELOW_MIN`` centres, above it a batch seeing a large value sees its
+#: spread too.
+SEQUENTIAL_BATCH = 32
 SEQUENTIAL_Z = 4.0
+SEQUENTIAL_Z_ABOVE = 2.5
+SEQUENTIAL_BELOW_MIN = 64
+#: Centres asked for beyond the estimate of those a decision needs: the spread of the
+#: next centres is not known yet, and one more stage costs about as much as 50-100 more
+#: centres in the first (its launches, readback and host work).
+SEQUENTIAL_HEADROOM = 2.0
 #: What :meth:`ConvergenceMonitor._centres_needed` says when no number of centres makes a decision clear.
 NEEDED_ALL = 1 << 62
 #: The allocation map is made anew when the mean spp has grown by this factor since
@@ -312,11 +323,13 @@ class ConvergenceMonitor:
     pass_spp
         Mean budget of the next pass; ``None`` repeats the last pass's mean.
     sequential
-        Evaluate a first batch of the ``n`` centres (64, or what the last
+        Evaluate a first batch of the ``n`` centres (32, or what the last
         update needed), and more only while the decision is not yet clear (the
-        mean within 4 standard errors of the threshold), as many as the measured
-        spread says it takes; the draws are the same as without it, so it only
-        skips work.
+        mean within 2.5 standard errors above the threshold or 4 below it, or
+        below it from fewer than 64 centres), as many as the measured spread
+        says it takes; the draws are the same as without it, so it skips work
+        and decides as all ``n`` would except, rarely, above the threshold,
+        where it can only delay a stop.
     """
 
     def __init__(
@@ -501,9 +514,11 @@ class ConvergenceMonitor:
 
         The ``n`` centres are drawn up front from the pass's seed; with
         ``sequential`` a first batch is evaluated, and evaluation ends as soon
-        as the calibrated mean lies more than ``SEQUENTIAL_Z`` standard errors
-        from the threshold, where more centres cannot change the decision (far
-        from convergence, a few dozen suffice). Otherwise the next stage grows
+        as the calibrated mean is clear of the threshold (:meth:`_clear`:
+        ``SEQUENTIAL_Z_ABOVE`` standard errors above it, or ``SEQUENTIAL_Z``
+        below it after at least ``SEQUENTIAL_BELOW_MIN`` centres), where more
+        centres would not change the decision (far from convergence, a few
+        dozen suffice). Otherwise the next stage grows
         the prefix to the size the measured spread says makes the decision clear
         (:meth:`_centres_needed`), at least twice the last, at most ``n``. The
         first batch is ``self._batch`` (:meth:`_next_batch`). ``factor``: the
@@ -529,9 +544,8 @@ class ConvergenceMonitor:
             v = values.astype(np.float64) * f
             v = v[np.isfinite(v)]
             distance, stderr = self._mean_stderr(v, cmp)
-            margin = abs(distance - self.threshold)
-            needed = self._centres_needed(v, stderr, margin, values.size)
-            if margin > SEQUENTIAL_Z * stderr:
+            needed = self._centres_needed(v, stderr, distance, values.size)
+            if self._clear(distance, stderr, values.size):
                 break
             stop = min(centres.size, max(2 * stop, needed))
         return values, distance, stderr, needed
@@ -570,23 +584,34 @@ class ConvergenceMonitor:
 
         return used(later) != used(spp)
 
-    def _centres_needed(self, v, stderr, margin, drawn):
-        """Centres (of those drawn) after which ``margin`` would be ``SEQUENTIAL_Z`` standard errors.
+    def _clear_z(self, distance) -> float:
+        """Standard errors between ``distance`` and the threshold that make a decision clear."""
+        return SEQUENTIAL_Z_ABOVE if distance > self.threshold else SEQUENTIAL_Z
+
+    def _clear(self, distance, stderr, evaluated) -> bool:
+        """Whether more centres cannot change the decision: the mean ``distance`` is clear of the threshold."""
+        if not abs(distance - self.threshold) > self._clear_z(distance) * stderr:
+            return False
+        return distance > self.threshold or evaluated >= SEQUENTIAL_BELOW_MIN
+
+    def _centres_needed(self, v, stderr, distance, drawn):
+        """Centres (of those drawn) after which ``distance`` would be clear (:meth:`_clear`), with headroom.
 
         ``stderr``: :meth:`_mean_stderr` of the values ``v``. Its Monte Carlo part
         falls as 1/n; the images' part does not, and when it alone fills the
         margin no number of centres makes the decision clear: all of them are
         evaluated.
         """
+        margin = abs(distance - self.threshold)
         if v.size < 2 or not math.isfinite(margin):
             return NEEDED_ALL
         var = float(v.var(ddof=1))
         rest = stderr ** 2 - var / v.size
-        room = (margin / SEQUENTIAL_Z) ** 2 - rest
+        room = (margin / self._clear_z(distance)) ** 2 - rest
         if not room > 0:
             return NEEDED_ALL
-        # A quarter more than the estimate: the spread of the next centres is not known yet.
-        return int(math.ceil(1.25 * var / room * drawn / v.size))
+        needed = int(math.ceil(SEQUENTIAL_HEADROOM * var / room * drawn / v.size))
+        return needed if distance > self.threshold else max(needed, SEQUENTIAL_BELOW_MIN)
 
     def _mean_stderr(self, v, cmp):
         """Mean of the calibrated centre values and its standard error (module docstring)."""

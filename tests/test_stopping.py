@@ -12,7 +12,8 @@ import pytest
 
 from monitor.allocation import Allocator
 from monitor.distance import Comparison
-from monitor.stopping import SEQUENTIAL_BATCH, ConvergenceMonitor, Decision, focus_sum
+from monitor.stopping import (SEQUENTIAL_BATCH, SEQUENTIAL_BELOW_MIN, SEQUENTIAL_Z, SEQUENTIAL_Z_ABOVE,
+                              ConvergenceMonitor, Decision, focus_sum)
 
 H = W = 48
 VIEW = dict(fov_x=40.0, white_luminance=1.0)
@@ -140,12 +141,14 @@ def test_previous_and_reference_do_not_stop_when_a_bias_grows(world, policy):
 def test_calibrated_distances_track_the_true_distance_and_the_raw_previous_one_does_not(world):
     truth, ids = world
     proc = NoiseRenderer(truth, seed=5)
-    # The first-order corrections alone (scale 1; DEFAULT_SCALE adds the Mitsuba margin).
+    # The first-order corrections alone (scale 1; DEFAULT_SCALE adds the Mitsuba margin), over all
+    # 2000 centres: far from the threshold sequential sampling stops at a Monte Carlo error of 5-10 %.
+    opts = dict(scale=1.0, sequential=False)
     mons = {
-        "lag1": make("previous", truth, ids, lag=1, scale=1.0),
-        "half": make("previous", truth, ids, scale=1.0),
-        "split": make("split", truth, ids, scale=1.0),
-        "reference": make("reference", truth, ids, scale=1.0),
+        "lag1": make("previous", truth, ids, lag=1, **opts),
+        "half": make("previous", truth, ids, **opts),
+        "split": make("split", truth, ids, **opts),
+        "reference": make("reference", truth, ids, **opts),
     }
     for k in range(1, 25):
         proc.render_pass(8)
@@ -219,9 +222,13 @@ def test_sequential_sampling_evaluates_what_the_decision_needs_and_decides_alike
         assert all(d.centres == 2000 for d in full if np.isfinite(d.distance))
         assert all(d.centres == 0 for d in seq if not np.isfinite(d.distance))
         measured = [d for d in seq if np.isfinite(d.distance)]
-        # Each update stopped evaluating only once its decision was clear (or at n).
+        # Each update stopped evaluating only once its decision was clear (or at n): 2.5 standard
+        # errors above the threshold, 4 below it and from at least 64 centres.
         for d in measured:
-            assert d.centres == 2000 or abs(d.distance - 2.5) > 4.0 * d.stderr
+            above = d.distance > 2.5
+            assert d.centres == 2000 or (
+                abs(d.distance - 2.5) > (SEQUENTIAL_Z_ABOVE if above else SEQUENTIAL_Z) * d.stderr
+                and (above or d.centres >= SEQUENTIAL_BELOW_MIN))
         counts += [d.centres for d in measured]
         assert json.loads(record(seq[-1]))["centres"] == seq[-1].centres
     # Far from the threshold the smallest first batch; nearer, a stage sized by the spread or all of n.
