@@ -225,8 +225,15 @@ def prepare_image(rgb, count, *, shape, matrix: np.ndarray, valid=None) -> Devic
     infinite or negative, its count is 0, or ``valid`` (a Bool array: the other
     image's validity) is false: it gets zero luminance, so it leaves every sum.
     """
-    m = jit()
     h, w = shape
+    M = np.asarray(matrix, dtype=np.float64).tolist()  # Python floats: numpy scalars would pull lanes to the host
+    Y, enc, ok, kept, S, valid_count = _replay(_prepare_launch, rgb, count, valid, M, h, w)
+    return DeviceImage(Y=Y, enc=enc, S=S, valid=ok, valid_count=valid_count, pixels=h * w, count=kept)
+
+
+def _prepare_launch(rgb, count, valid, M, h: int, w: int):
+    """:func:`prepare_image`'s two launches (through :func:`_replay`)."""
+    m = jit()
     idx = dr.arange(m.UInt32, h * w)
     ch = [m.Float64(dr.gather(type(rgb), rgb, idx * 3 + k)) for k in range(3)]
     ok = m.Bool(True) if valid is None else m.Bool(valid)
@@ -240,15 +247,15 @@ def prepare_image(rgb, count, *, shape, matrix: np.ndarray, valid=None) -> Devic
         ok &= (v >= 0.0) & dr.isfinite(v)
     # The device's own copy (exact below 2^24 samples): ``count`` may map the caller's buffer.
     kept = None if count is None else m.Float(n)
-    M = np.asarray(matrix, dtype=np.float64).tolist()  # Python floats: numpy scalars would pull lanes to the host
     xyz = [dr.select(ok, M[k][0] * ch[0] + M[k][1] * ch[1] + M[k][2] * ch[2], 0.0) for k in range(3)]
     enc = tuple(llab.encode(m.Float(xyz[k] * (1.0 / llab.XYZ_N[k]))) for k in range(3))
     Y = m.Float(xyz[1])
     dr.eval(Y, enc, ok, kept)
     # The background's sums from the same float32 Y as the focus's (Section IV-B step 6).
     S = _row_prefix_pair(Y, h, w)
-    dr.eval(S)
-    return DeviceImage(Y=Y, enc=enc, S=S, valid=ok, valid_count=dr.count(ok), pixels=h * w, count=kept)
+    valid_count = dr.count(ok)
+    dr.eval(S, valid_count)
+    return Y, enc, ok, kept, S, valid_count
 
 
 def prepare(rgb1, rgb2, *, shape, matrix: np.ndarray, field: VisualField, ids: np.ndarray | None,

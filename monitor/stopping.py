@@ -122,7 +122,7 @@ DEFAULT_SCALE = 1.05
 #: spread both too low: below the threshold a decision needs the wider margin and at
 #: least ``SEQUENTIAL_BELOW_MIN`` centres, above it a batch seeing a large value sees its
 #: spread too.
-SEQUENTIAL_BATCH = 32
+SEQUENTIAL_BATCH = 64
 SEQUENTIAL_Z = 4.0
 SEQUENTIAL_Z_ABOVE = 2.5
 SEQUENTIAL_BELOW_MIN = 64

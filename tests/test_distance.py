@@ -137,7 +137,8 @@ def test_scattered_centres_agree_in_both_layouts():
 
 
 def test_replayed_launches_match_traced_ones_across_sizes_images_and_options(monkeypatch):
-    # dr.freeze records each configuration once and replays it for any number of centres;
+    # dr.freeze records each configuration (preparation and distance launches) once and replays it
+    # for any number of centres;
     # a recording that read a stale input or a baked size would show here.
     from monitor import kernels
 
@@ -158,6 +159,11 @@ def test_replayed_launches_match_traced_ones_across_sizes_images_and_options(mon
                 c = np.random.default_rng(n).integers(0, a.shape[0] * a.shape[1], n)
                 for layout in ("columns", "centres"):
                     out.append(cmp.dist(c, layout=layout, with_background=True))
+            # Accumulations: sums divided by integer counts, and the counts summed over each focus.
+            counts = np.random.default_rng(1).integers(1, 9, a.shape[:2])
+            acc = Comparison.from_accumulations(a * counts[..., None], counts, b * counts[..., None], 2 * counts,
+                                                ids=ids, fov_x=25.0, white_luminance=1.0, **opts)
+            out.append(acc.dist(np.arange(0, a.shape[0] * a.shape[1], 3), with_counts=True))
         return out
 
     before = kernels._frozen.n_recordings
@@ -165,9 +171,9 @@ def test_replayed_launches_match_traced_ones_across_sizes_images_and_options(mon
     for r, t in zip(replayed, traced):
         for x, y in zip(r, t):
             np.testing.assert_array_equal(x, y)
-    # A recording per image size, options, validity and layout, not per number of centres
-    # (the 40 x 56 pairs share theirs where their options and validity agree).
-    assert 0 < kernels._frozen.n_recordings - before <= 2 * 2 * 4
+    # A recording per image size, options, validity, layout and input kind (27 here), not per
+    # number of centres (five each, which would make over 80).
+    assert 0 < kernels._frozen.n_recordings - before <= 32
 
 
 def test_identical_images_have_zero_distance():
