@@ -119,13 +119,11 @@ DEFAULT_SCALE = 1.05
 #: (standard errors) that make a decision clear, asymmetric like the errors they guard.
 #: Cut short above the threshold, a decision can only delay a stop; and the centre values
 #: are right-skewed, so a batch that missed their few large values shows a mean and a
-#: spread both too low: below the threshold a decision needs the wider margin and at
-#: least ``SEQUENTIAL_BELOW_MIN`` centres, above it a batch seeing a large value sees its
-#: spread too.
+#: spread both too low: a decision below the threshold needs the wider margin, while
+#: above it a batch that saw a large value sees its spread too.
 SEQUENTIAL_BATCH = 64
 SEQUENTIAL_Z = 4.0
 SEQUENTIAL_Z_ABOVE = 2.5
-SEQUENTIAL_BELOW_MIN = 64
 #: Centres asked for beyond the estimate of those a decision needs: the spread of the
 #: next centres is not known yet, and one more stage costs about as much as 50-100 more
 #: centres in the first (its launches, readback and host work).
@@ -323,11 +321,10 @@ class ConvergenceMonitor:
     pass_spp
         Mean budget of the next pass; ``None`` repeats the last pass's mean.
     sequential
-        Evaluate a first batch of the ``n`` centres (32, or what the last
+        Evaluate a first batch of the ``n`` centres (64, or what the last
         update needed), and more only while the decision is not yet clear (the
-        mean within 2.5 standard errors above the threshold or 4 below it, or
-        below it from fewer than 64 centres), as many as the measured spread
-        says it takes; the draws are the same as without it, so it skips work
+        mean within 2.5 standard errors above the threshold or 4 below it), as
+        many as the measured spread says it takes; the draws are the same as without it, so it skips work
         and decides as all ``n`` would except, rarely, above the threshold,
         where it can only delay a stop.
     """
@@ -516,7 +513,7 @@ class ConvergenceMonitor:
         ``sequential`` a first batch is evaluated, and evaluation ends as soon
         as the calibrated mean is clear of the threshold (:meth:`_clear`:
         ``SEQUENTIAL_Z_ABOVE`` standard errors above it, or ``SEQUENTIAL_Z``
-        below it after at least ``SEQUENTIAL_BELOW_MIN`` centres), where more
+        below it), where more
         centres would not change the decision (far from convergence, a few
         dozen suffice). Otherwise the next stage grows
         the prefix to the size the measured spread says makes the decision clear
@@ -545,7 +542,7 @@ class ConvergenceMonitor:
             v = v[np.isfinite(v)]
             distance, stderr = self._mean_stderr(v, cmp)
             needed = self._centres_needed(v, stderr, distance, values.size)
-            if self._clear(distance, stderr, values.size):
+            if self._clear(distance, stderr):
                 break
             stop = min(centres.size, max(2 * stop, needed))
         return values, distance, stderr, needed
@@ -588,11 +585,9 @@ class ConvergenceMonitor:
         """Standard errors between ``distance`` and the threshold that make a decision clear."""
         return SEQUENTIAL_Z_ABOVE if distance > self.threshold else SEQUENTIAL_Z
 
-    def _clear(self, distance, stderr, evaluated) -> bool:
-        """Whether more centres cannot change the decision: the mean ``distance`` is clear of the threshold."""
-        if not abs(distance - self.threshold) > self._clear_z(distance) * stderr:
-            return False
-        return distance > self.threshold or evaluated >= SEQUENTIAL_BELOW_MIN
+    def _clear(self, distance, stderr) -> bool:
+        """Whether more centres would not change the decision: the mean ``distance`` is clear of the threshold."""
+        return abs(distance - self.threshold) > self._clear_z(distance) * stderr
 
     def _centres_needed(self, v, stderr, distance, drawn):
         """Centres (of those drawn) after which ``distance`` would be clear (:meth:`_clear`), with headroom.
@@ -610,8 +605,7 @@ class ConvergenceMonitor:
         room = (margin / self._clear_z(distance)) ** 2 - rest
         if not room > 0:
             return NEEDED_ALL
-        needed = int(math.ceil(SEQUENTIAL_HEADROOM * var / room * drawn / v.size))
-        return needed if distance > self.threshold else max(needed, SEQUENTIAL_BELOW_MIN)
+        return int(math.ceil(SEQUENTIAL_HEADROOM * var / room * drawn / v.size))
 
     def _mean_stderr(self, v, cmp):
         """Mean of the calibrated centre values and its standard error (module docstring)."""

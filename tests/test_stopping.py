@@ -12,8 +12,7 @@ import pytest
 
 from monitor.allocation import Allocator
 from monitor.distance import Comparison
-from monitor.stopping import (SEQUENTIAL_BATCH, SEQUENTIAL_BELOW_MIN, SEQUENTIAL_Z, SEQUENTIAL_Z_ABOVE,
-                              ConvergenceMonitor, Decision, focus_sum)
+from monitor.stopping import SEQUENTIAL_BATCH, SEQUENTIAL_Z, SEQUENTIAL_Z_ABOVE, ConvergenceMonitor, Decision, focus_sum
 
 H = W = 48
 VIEW = dict(fov_x=40.0, white_luminance=1.0)
@@ -223,12 +222,10 @@ def test_sequential_sampling_evaluates_what_the_decision_needs_and_decides_alike
         assert all(d.centres == 0 for d in seq if not np.isfinite(d.distance))
         measured = [d for d in seq if np.isfinite(d.distance)]
         # Each update stopped evaluating only once its decision was clear (or at n): 2.5 standard
-        # errors above the threshold, 4 below it and from at least 64 centres.
+        # errors above the threshold, 4 below it.
         for d in measured:
-            above = d.distance > 2.5
-            assert d.centres == 2000 or (
-                abs(d.distance - 2.5) > (SEQUENTIAL_Z_ABOVE if above else SEQUENTIAL_Z) * d.stderr
-                and (above or d.centres >= SEQUENTIAL_BELOW_MIN))
+            z = SEQUENTIAL_Z_ABOVE if d.distance > 2.5 else SEQUENTIAL_Z
+            assert d.centres == 2000 or abs(d.distance - 2.5) > z * d.stderr
         counts += [d.centres for d in measured]
         assert json.loads(record(seq[-1]))["centres"] == seq[-1].centres
     # Far from the threshold the smallest first batch; nearer, a stage sized by the spread or all of n.
