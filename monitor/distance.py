@@ -305,6 +305,21 @@ class Comparison:
         source, count = self._sources[test]
         return Prepared(source, count, self._sources[2], self._I2 if test else self._I1)
 
+    def focus_counts(self, which: str) -> np.ndarray:
+        """(H, W) float64: the ``"reference"`` or ``"test"`` accumulation's sample counts summed over each focus.
+
+        Section IV-A's focus, clipped at the edges, as :func:`monitor.stopping.focus_sum`
+        sums it on the host (the same values: sums of whole numbers below 2^24 per
+        pixel), from the counts already on the device. For pairs made by
+        :meth:`from_accumulations`.
+        """
+        check_choice(which, ("reference", "test"), "which")
+        self._settle()
+        image = self._I2 if which == "test" else self._I1
+        if image.count is None:
+            raise ValueError("focus_counts needs a pair of accumulations (Comparison.from_accumulations)")
+        return kernels.focus_sums(image.count, self._F)
+
     @classmethod
     def from_accumulations(cls, reference_sum, reference_count, test_sum, test_count, *,
                            reuse: "Comparison | None" = None, defer: bool = False, **options) -> "Comparison":

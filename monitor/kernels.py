@@ -318,6 +318,96 @@ def prepare(rgb1, rgb2, *, shape, matrix: np.ndarray, field: VisualField, ids: n
     return F, I1, I2, invalid
 
 
+@dr.syntax
+def _walk_prefix(v, lanes: int, steps: int, lane_stride: int, step_stride: int):
+    """Exclusive prefix sums (Float64) along ``lanes`` walks of ``steps`` values each.
+
+    Lane ``l`` reads ``v[l lane_stride + s step_stride]`` for ``s < steps`` and
+    writes its sums before each value and after the last at ``l (steps + 1) + s``.
+    """
+    m = jit()
+    out = dr.empty(m.Float64, lanes * (steps + 1))  # every entry is written
+    lane = dr.arange(m.UInt32, lanes)
+    at = lane * (steps + 1)
+    src = lane * lane_stride
+    total = m.Float64(0)
+    s = m.UInt32(0)
+    while s <= steps:
+        dr.scatter(out, total, at + s)
+        total += m.Float64(dr.gather(type(v), v, src + s * step_stride, s < steps))
+        s += 1
+    return out
+
+
+def _focus_sums_launch(v, fl, fr, ft, fb, h: int, w: int):
+    """:func:`focus_sums`' launches: rows of prefix sums, window rows, columns of those, windows."""
+    m = jit()
+    i = dr.arange(m.UInt32, h * w)
+    y = i // w
+    x = i - y * w
+    xi, yi = m.Int32(x), m.Int32(y)
+    P = _walk_prefix(v, h, w, w, 1)
+    x0 = m.UInt32(dr.maximum(xi - dr.gather(m.Int32, fl, x), 0))
+    x1 = m.UInt32(dr.minimum(xi + dr.gather(m.Int32, fr, x), w - 1))
+    base = y * (w + 1)
+    rows = dr.gather(m.Float64, P, base + x1 + 1) - dr.gather(m.Float64, P, base + x0)
+    dr.eval(rows)
+    Q = _walk_prefix(rows, w, h, 1, w)
+    y0 = m.UInt32(dr.maximum(yi - dr.gather(m.Int32, ft, y), 0))
+    y1 = m.UInt32(dr.minimum(yi + dr.gather(m.Int32, fb, y), h - 1))
+    base = x * (h + 1)
+    out = dr.gather(m.Float64, Q, base + y1 + 1) - dr.gather(m.Float64, Q, base + y0)
+    dr.eval(out)
+    return out
+
+
+def focus_sums(v, F: DeviceField) -> np.ndarray:
+    """(H, W) float64: the flat (H*W) device array ``v`` summed over each pixel's clipped focus.
+
+    Separable (the window's columns depend on the column only, its rows on the
+    row only): a lane per row walks its prefix sums, a lane per pixel takes its
+    window's row, and the same down the columns. Sums of whole numbers (sample
+    counts) are exact, and equal :func:`monitor.stopping.focus_sum`'s to the bit.
+    """
+    out = _replay(_focus_sums_launch, v, F.fl, F.fr, F.ft, F.fb, F.height, F.width)
+    return out.numpy().reshape(F.height, F.width)
+
+
+def _spread_launch(v, h: int, w: int, radius: int):
+    """:func:`spread`'s launches (the order of :func:`monitor.allocation._filter1d`'s operations)."""
+    m = jit()
+    finite = dr.isfinite(v)
+    top = dr.max(dr.select(finite, v, -dr.inf))
+    v = dr.select(finite, v, dr.select(dr.isfinite(top), top, 0.0))
+    i = dr.arange(m.UInt32, h * w)
+    y = m.Int32(i // w)
+    x = m.Int32(i) - y * w
+    # Opaque: a literal divisor becomes a product with its (rounded) reciprocal.
+    taps = dr.opaque(m.Float64, 2 * radius + 1)
+    for mean in (False, True):
+        for axis in (0, 1):
+            dr.eval(v)
+
+            def at(d, v=v, axis=axis):
+                if axis == 0:
+                    return dr.gather(m.Float64, v, m.UInt32(dr.clip(y + d, 0, h - 1) * w + x))
+                return dr.gather(m.Float64, v, m.UInt32(y * w + dr.clip(x + d, 0, w - 1)))
+
+            out = at(-radius)
+            for d in range(1 - radius, radius + 1):
+                out = out + at(d) if mean else dr.maximum(out, at(d))
+            v = out / taps if mean else out
+    dr.eval(v)
+    return v
+
+
+def spread(distance_map: np.ndarray, radius: int) -> np.ndarray:
+    """:func:`monitor.allocation.spread_map` on the device, the same values to the bit (radius > 0)."""
+    h, w = distance_map.shape
+    v = to_device(np.asarray(distance_map, dtype=np.float64))
+    return _replay(_spread_launch, v, h, w, int(radius)).numpy().reshape(h, w)
+
+
 def systematic_round(running: np.ndarray, scale: float, u: float, *, last_edge: int | None = None) -> np.ndarray:
     """``floor(scale R_i + u) - floor(scale R_(i-1) + u)`` as int32, ``R`` a running sum (float64).
 
@@ -390,14 +480,7 @@ class _Arrays:
     H: object
     focus_width: int
     ids: object
-    fl: object
-    fr: object
-    ft: object
-    fb: object
-    bl: object
-    br: object
-    bt: object
-    bb: object
+    extents: tuple  # DeviceField's fl, fr, ft, fb, bl, br, bt, bb
     S: tuple  # both images' DeviceImage.S
     V: object  # DeviceField.V
     Y: tuple  # both images' DeviceImage.Y
@@ -405,8 +488,14 @@ class _Arrays:
 
     @classmethod
     def of(cls, F: DeviceField, I1: DeviceImage, I2: DeviceImage) -> "_Arrays":
-        return cls(F.W, F.H, F.focus_width, F.ids, F.fl, F.fr, F.ft, F.fb, F.bl, F.br, F.bt, F.bb,
-                   F.S, F.V, (I1.Y, I2.Y), (I1.enc, I2.enc))
+        extents = (F.fl, F.fr, F.ft, F.fb, F.bl, F.br, F.bt, F.bb)
+        return cls(F.W, F.H, F.focus_width, F.ids, extents, F.S, F.V, (I1.Y, I2.Y), (I1.enc, I2.enc))
+
+
+# The window extents by name, as DeviceField has them (dr.freeze traverses the fields only).
+for _i, _name in enumerate(("fl", "fr", "ft", "fb", "bl", "br", "bt", "bb")):
+    setattr(_Arrays, _name, property(lambda self, i=_i: self.extents[i]))
+del _i, _name
 
 
 class _Centres:

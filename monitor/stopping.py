@@ -478,7 +478,7 @@ class ConvergenceMonitor:
                     known = (centres[: values.size], values)
                     fresh = self.allocation.distance_map(cmp, step=self._seed("allocation"), initial=known)
                     if factor is not None:
-                        fresh *= factor(self._focus_counts(a[1], cmp), self._focus_counts(b[1], cmp))
+                        fresh *= factor(self._focus_counts(a[1], cmp, "reference"), self._focus_counts(b[1], cmp, "test"))
                     fresh *= self.scale
                     new_map = (spp, fresh)
                 cal_map = (new_map or self._map)[1]
@@ -662,12 +662,13 @@ class ConvergenceMonitor:
             return None
         return old[:2], (s, c), _previous_factor, old[2]
 
-    def _focus_counts(self, count, cmp) -> np.ndarray:
+    def _focus_counts(self, count, cmp, which) -> np.ndarray:
         """(H, W) samples summed over each pixel's focus, for a whole map's calibration.
 
-        A uniform count needs no sums; the sums of the last two snapshots'
-        counts are kept (the one ``previous`` compares against stays for several
-        passes); the caller's own count may change in place between updates.
+        ``count``: the ``which`` accumulation's of ``cmp``. A uniform count needs
+        no sums; the sums of the last two snapshots' counts are kept (the one
+        ``previous`` compares against stays for several passes); the others are
+        summed on the device (:meth:`~monitor.distance.Comparison.focus_counts`).
         """
         flat = count.ravel()
         if flat[0] == flat.min() == flat.max():
@@ -675,7 +676,7 @@ class ConvergenceMonitor:
         for kept in self._counts_kept:
             if kept[0] is count and kept[1] == cmp.shape:
                 return kept[2]
-        sums = focus_sum(count, cmp)
+        sums = cmp.focus_counts(which)
         if any(h[2] is count for h in self._history):
             self._counts_kept = [(count, cmp.shape, sums), *self._counts_kept[:1]]
         return sums

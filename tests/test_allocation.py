@@ -62,6 +62,18 @@ def test_spread_is_a_max_filter_then_a_box_filter_with_replicated_edges(radius):
     np.testing.assert_allclose(spread_map(m, radius), want, rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.parametrize("shape,radius", [((256, 300), 2), ((260, 257), 1), ((1, 70000), 3), ((300, 240), 9)])
+def test_spread_on_the_device_gives_the_host_values_to_the_bit(shape, radius):
+    from monitor import kernels
+    from monitor.allocation import DEVICE_MIN, _spread_host
+
+    m = np.random.default_rng(3).random(shape) * 7.0
+    m[4 % shape[0], 2] = np.nan
+    assert m.size >= DEVICE_MIN  # spread_map takes the device here
+    np.testing.assert_array_equal(spread_map(m, radius), _spread_host(m, radius))
+    np.testing.assert_array_equal(kernels.spread(np.full((64, 64), np.nan), 2), np.zeros((64, 64)))
+
+
 def test_spread_fills_undefined_pixels_with_the_worst_value():
     m = step_map()
     m[0, 0] = np.nan

@@ -354,8 +354,15 @@ def test_factor_counts_match_a_plain_loop_over_each_focus(world):
         _, n_a, n_b = acc.dist(at, with_counts=True, layout=layout)
         np.testing.assert_array_equal(n_a, got.ravel()[at])
         np.testing.assert_array_equal(n_b, focus_sum(b, cmp).ravel()[at])
+    # The whole maps summed on the device, as the refreshed allocation map's calibration takes them.
+    np.testing.assert_array_equal(acc.focus_counts("reference"), got)
+    np.testing.assert_array_equal(acc.focus_counts("test"), focus_sum(b, cmp))
     with pytest.raises(ValueError, match="with_counts needs both images prepared from accumulations"):
         cmp.dist(at, with_counts=True)
+    with pytest.raises(ValueError, match="focus_counts needs a pair of accumulations"):
+        cmp.focus_counts("test")
+    with pytest.raises(ValueError, match="which"):
+        acc.focus_counts("both")
 
 
 def test_adaptive_budgets_follow_the_noise_and_keep_the_total(world):
