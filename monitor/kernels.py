@@ -78,7 +78,8 @@ TABLE_MIN_VISITS = 3.0
 MEDIAN_MAX_FOCUS = 1 << 16
 
 #: Centres of a launch from which the background reads the interleaved sums
-#: (:func:`_interleaved`, made once per pair): fewer read each image's own.
+#: (:func:`_interleaved`, made once per pair): fewer read each image's own, unless an
+#: earlier launch of the pair has made them.
 INTERLEAVE_MIN = 1000
 
 
@@ -824,7 +825,8 @@ def _background_at(c, F: DeviceField, A: _Arrays, layout: str, counts=None):
     With ``counts`` (as in :func:`_focus_sums`) also returns their focus sums, from the same launch.
     """
     lane = _lanes(c, A, layout)
-    P = F.interleaved() if dr.width(c) >= INTERLEAVE_MIN else None
+    # Interleaved sums once a launch of this pair has made them (the same values as S).
+    P = F.interleaved() if F._P is not None or dr.width(c) >= INTERLEAVE_MIN else None
     S, focus = _replay(_background_launch, c, lane, A, P, counts)
     if lane is not None:
         focus = tuple(dr.block_sum(v, A.focus_width) for v in focus)
