@@ -773,26 +773,32 @@ def _lanes(c, A: _Arrays, layout: str):
 
 
 def _background_launch(c, lane, A: _Arrays, P, counts):
-    """Background sums and focus sums at the centres ``c`` (per column lane with ``lane``), evaluated."""
+    """Both images' Y_b at the centres ``c`` (column lanes with ``lane``) and the focus sums of ``counts``, evaluated."""
     g = _Centres(c, A)
     S = _background(g, A, P)
     if lane is not None:
         focus = _focus_sums_columns(_Columns(g, A.focus_width, lane), A, counts)
+        # One launch per stage, not one per consumer.
+        dr.eval(focus, S)
+        focus = tuple(dr.block_sum(v, A.focus_width) for v in focus)
     else:
         focus = _focus_sums(g, A, counts)
-    # One launch per stage, not one per consumer.
-    dr.eval(focus, S)
-    return S, focus
+    Yb1, Yb2 = _background_luminance(S, focus[:6])
+    dr.eval(Yb1, Yb2, focus[6:])
+    return Yb1, Yb2, focus[6:]
 
 
 def _pool_launch(c, lane, Yb1, Yb2, A: _Arrays, surround, luminance, chroma, table):
-    """Delta E_L summed over each target (per column lane with ``lane``) and the target sizes, evaluated."""
+    """Delta E_L summed over each target at the centres ``c`` (column lanes with ``lane``) and the target sizes, evaluated."""
+    m = jit()
     g = _Centres(c, A)
     p1, p2 = _params(Yb1, surround, luminance, chroma), _params(Yb2, surround, luminance, chroma)
     if lane is not None:
         k = _Columns(g, A.focus_width, lane)
         dr.eval(p1, p2)
         acc, n = _pool_columns(k, p1, p2, A, chroma, table)
+        dr.eval(acc, n)
+        acc, n = dr.block_sum(acc, A.focus_width), m.Int32(dr.block_sum(n, A.focus_width))
     else:
         acc, n = _pool(g, p1, p2, A, chroma, table)
     dr.eval(acc, n)
@@ -827,12 +833,7 @@ def _background_at(c, F: DeviceField, A: _Arrays, layout: str, counts=None):
     lane = _lanes(c, A, layout)
     # Interleaved sums once a launch of this pair has made them (the same values as S).
     P = F.interleaved() if F._P is not None or dr.width(c) >= INTERLEAVE_MIN else None
-    S, focus = _replay(_background_launch, c, lane, A, P, counts)
-    if lane is not None:
-        focus = tuple(dr.block_sum(v, A.focus_width) for v in focus)
-    Yb1, Yb2 = _background_luminance(S, focus[:6])
-    dr.eval(Yb1, Yb2, focus[6:])
-    return Yb1, Yb2, focus[6:]
+    return _replay(_background_launch, c, lane, A, P, counts)
 
 
 def _pooled(c, Yb1, Yb2, F: DeviceField, A: _Arrays, *, layout, surround, luminance,
@@ -843,11 +844,7 @@ def _pooled(c, Yb1, Yb2, F: DeviceField, A: _Arrays, *, layout, surround, lumina
         g = _Centres(c, A)
         p1, p2 = _params(Yb1, surround, luminance, chroma), _params(Yb2, surround, luminance, chroma)
         return _pool(g, p1, p2, A, chroma, table, scratch, F.max_focus)
-    lane = _lanes(c, A, layout)
-    acc, n = _replay(_pool_launch, c, lane, Yb1, Yb2, A, surround, luminance, chroma, table)
-    if lane is None:
-        return acc, n
-    return dr.block_sum(acc, A.focus_width), m.Int32(dr.block_sum(n, A.focus_width))
+    return _replay(_pool_launch, c, _lanes(c, A, layout), Yb1, Yb2, A, surround, luminance, chroma, table)
 
 
 def _row_table(F: DeviceField, I1: DeviceImage, I2: DeviceImage, row: int, luminance: float):
