@@ -344,7 +344,7 @@ class Comparison:
         taking the test to be valid everywhere when the reference is; the first
         query (or ``invalid``, ``params``) checks it, preparing the pair again
         where it was not. The device then prepares the images while the caller
-        traces its first query. The arrays given must stay unchanged until that
+        sets up its first query. The arrays given must stay unchanged until that
         query returns (a render loop's monitor: the update returns after it).
         """
         counts = []

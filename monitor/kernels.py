@@ -22,9 +22,10 @@ and C_L do not depend on the centre: a per-pixel table (:func:`_row_table`)
 leaves two exponentials per focus pixel instead of two whole LLABs (paper chroma
 only).
 
-Both launches are recorded once per configuration with ``dr.freeze`` and replayed
-for any number of centres (:func:`_replay`): a call traces no kernel, which at a
-monitor's batch sizes cost more than the launches themselves.
+Both launches, and an image's preparation, are recorded once per configuration
+with ``dr.freeze`` and replayed for any number of centres (:func:`_replay`): a
+call traces no kernel, which at a monitor's batch sizes cost about as much as
+the launches themselves.
 
 Each step is written once and laid out on SIMD lanes two ways: a lane per
 centre (neighbouring centres read neighbouring pixels, as in the full map) or a
@@ -39,7 +40,7 @@ sample counts on the way for progressive accumulations) and one walking its
 rows for the prefix sums; a monitor update touches each pixel once on the host.
 :func:`prepare` pairs two; an image prepared for one pair serves the next (a
 monitor compares each pass against the same earlier estimate for several
-passes), and may leave the launches running while its caller traces the first
+passes), and may leave the launches running while its caller sets up the first
 query (``settle=False``).
 
 References
@@ -276,7 +277,7 @@ def prepare(rgb1, rgb2, *, shape, matrix: np.ndarray, field: VisualField, ids: n
 
     ``settle=False``, with the first image valid everywhere: the second is taken
     to be valid everywhere too, without waiting for the device to count (the
-    launches run on while the caller traces its queries); the count is None and
+    launches run on while the caller sets up its queries); the count is None and
     the inputs are still being read. The caller checks ``I2.invalid`` before it
     uses any result, and prepares the pair again, settled, where it is not 0.
     """
@@ -805,9 +806,10 @@ def _pool_launch(c, lane, Yb1, Yb2, A: _Arrays, surround, luminance, chroma, tab
     return acc, n
 
 
-#: Launches recorded by dr.freeze and replayed while their inputs keep their types and
-#: Python values (sizes may change): a monitor's update then traces none of them
-#: (1.4 ms less per batch of 64 centres at 512²). ``False``: trace every call.
+#: Launches recorded by dr.freeze and replayed while their inputs keep their types,
+#: Python values and mapped memory's alignment (sizes may change): a monitor's update then
+#: traces none of them (1.4 ms less per batch of 64 centres at 512², 0.3 ms per image
+#: prepared). ``False``: trace every call.
 FREEZE = True
 #: Recordings kept (least recently used dropped): one per image size, focus width, layout,
 #: options and inputs present.
@@ -940,7 +942,7 @@ def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, 
     Yb1, Yb2, counts = _background_at(c, F, A, layout, (I1.count, I2.count) if with_counts else None)
     opts = dict(layout=layout, surround=surround, luminance=luminance, chroma=chroma)
     # Too few centres for a new table and none made: no need to see Y_b on the host before the
-    # second launch, which is then traced while the first runs.
+    # second launch, which is then queued behind the first.
     tables = chroma == "luo1996" and (any(k[1] == float(luminance) for k in F.tables)
                                       or _table_pays(sorted_c.size, F))
     if not tables:
@@ -965,7 +967,7 @@ def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, 
         acc, n = _pooled(cs, b1, b2, F, A, table=table, scratch=scratch, **opts)
         dr.eval(acc, n, scratch)
         launched.append((sel, acc, n, scratch))
-    # Read back only once every group is launched: the next group is traced while one runs.
+    # Read back only once every group is launched: the next group is set up while one runs.
     out = np.empty(sorted_c.size, dtype=np.float32)
     for sel, acc, n, scratch in launched:
         out[sel] = _pooled_values(acc.numpy(), n.numpy(), None if scratch is None else scratch.numpy(), F.max_focus)

@@ -464,7 +464,7 @@ class ConvergenceMonitor:
             a, b, factor, prepared = pair
             # The split halves are the loop's own buffers, changed in place: never reused.
             reuse = None if self.policy == "split" else [r for r in (self._last, prepared) if r is not None]
-            # Deferred: the device prepares the new estimate while the first batch is traced; the
+            # Deferred: the device prepares the new estimate while the first batch is set up; the
             # batch's dist checks the pair before the update returns.
             cmp = Comparison.from_accumulations(*a, *b, ids=ids, reuse=reuse, defer=True, **self._metric)
             centres = cmp.draw_centres(self.n, seed=self._seed("global"))
@@ -530,7 +530,7 @@ class ConvergenceMonitor:
         stop = centres.size if not self.sequential else min(centres.size, self._batch)
         needed = NEEDED_ALL
         while values.size < centres.size:
-            # Each launch also costs its tracing: few stages, each sized by the last.
+            # Each stage also costs its launches, readback and host work: few stages, each sized by the last.
             batch = centres[values.size:stop]
             if factor is None:
                 d, fb = cmp.dist(batch), np.ones(batch.size)
