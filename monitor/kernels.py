@@ -868,7 +868,7 @@ def _row_table(F: DeviceField, I1: DeviceImage, I2: DeviceImage, row: int, lumin
     (_, A1, B1, C1, CL1), (_, A2, B2, C2, CL2) = (_llab_from_f(*f, z, fcsc, "luo1996") for f in (f1, f2))
     lf = [f[1] for f in (f1, f2)]
     K = llab.chroma_hue_difference2(A1, B1, C1, CL1, A2, B2, C2, CL2)
-    table = dr.zeros(m.Float, F.width * F.height * TABLE_STRIDE)
+    table = dr.empty(m.Float, F.width * F.height * TABLE_STRIDE)  # the pad is never read
     for k, v in enumerate((lf[0], lf[1], K)):
         dr.scatter(table, m.Float(v), q * TABLE_STRIDE + k)
     dr.eval(table)
