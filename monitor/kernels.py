@@ -856,23 +856,27 @@ def _row_table(F: DeviceField, I1: DeviceImage, I2: DeviceImage, row: int, lumin
     depend on the centre; only L_L = 116 f(Y)^z - 16 does, through z.
     """
     key = (row, float(luminance))
-    if key in F.tables:
-        return F.tables[key]
+    if key not in F.tables:
+        F_S, _, F_C = llab.TABLE_I[row]
+        s, slope = (float(v) for v in llab.f_coefficients(F_S))  # Python floats keep the arrays float32
+        fcsc = float(F_C * llab.S_C(luminance))
+        F.tables[key] = _replay(_row_table_launch, I1.enc, I2.enc, s, slope, fcsc, F.width * F.height)
+    return F.tables[key]
+
+
+def _row_table_launch(enc1, enc2, s: float, slope: float, fcsc: float, pixels: int):
+    """:func:`_row_table`'s launch (through :func:`_replay`)."""
     m = jit()
-    F_S, _, F_C = llab.TABLE_I[row]
-    s, slope = (float(v) for v in llab.f_coefficients(F_S))  # Python floats keep the arrays float32
-    fcsc = float(F_C * llab.S_C(luminance))
-    q = dr.arange(m.UInt32, F.width * F.height)
-    f1, f2 = (_f_at(I.enc, q, s, slope) for I in (I1, I2))
+    q = dr.arange(m.UInt32, pixels)
+    f1, f2 = (_f_at(enc, q, s, slope) for enc in (enc1, enc2))
     z = m.Float(1.0)  # any z: L_L is not kept
     (_, A1, B1, C1, CL1), (_, A2, B2, C2, CL2) = (_llab_from_f(*f, z, fcsc, "luo1996") for f in (f1, f2))
     lf = [f[1] for f in (f1, f2)]
     K = llab.chroma_hue_difference2(A1, B1, C1, CL1, A2, B2, C2, CL2)
-    table = dr.empty(m.Float, F.width * F.height * TABLE_STRIDE)  # the pad is never read
+    table = dr.empty(m.Float, pixels * TABLE_STRIDE)  # the pad is never read
     for k, v in enumerate((lf[0], lf[1], K)):
         dr.scatter(table, m.Float(v), q * TABLE_STRIDE + k)
     dr.eval(table)
-    F.tables[key] = table
     return table
 
 

@@ -145,10 +145,13 @@ def test_replayed_launches_match_traced_ones_across_sizes_images_and_options(mon
     cases = []
     for seed, (h, w), opts in ((1, (40, 56), {}), (2, (40, 56), {}), (3, (33, 47), dict(surround="table")),
                                (4, (40, 56), dict(luminance=300.0))):
-        a, b, ids = segmented_pair(h, w, seed=seed)
+        # Seed 2 bright enough for backgrounds in Table I's average row (its row tables).
+        a, b, ids = segmented_pair(h, w, seed=seed, scale=0.9 if seed == 2 else 0.3)
         if seed != 2:
             b[3, 4] = np.nan  # an invalid pixel: the validity's sums enter the background
         cases.append((a, b, ids, opts))
+
+    made_tables = []
 
     def run(freeze):
         monkeypatch.setattr(kernels, "FREEZE", freeze)
@@ -159,6 +162,9 @@ def test_replayed_launches_match_traced_ones_across_sizes_images_and_options(mon
                 c = np.random.default_rng(n).integers(0, a.shape[0] * a.shape[1], n)
                 for layout in ("columns", "centres"):
                     out.append(cmp.dist(c, layout=layout, with_background=True))
+            # Every pixel: enough centres for the Table I row tables.
+            out.append(cmp.dist(np.arange(a.shape[0] * a.shape[1])))
+            made_tables.append(bool(cmp._F.tables))
             # Accumulations: sums divided by integer counts, and the counts summed over each focus.
             counts = np.random.default_rng(1).integers(1, 9, a.shape[:2])
             acc = Comparison.from_accumulations(a * counts[..., None], counts, b * counts[..., None], 2 * counts,
@@ -168,12 +174,13 @@ def test_replayed_launches_match_traced_ones_across_sizes_images_and_options(mon
 
     before = kernels._frozen.n_recordings
     replayed, traced = run(True), run(False)
+    assert any(made_tables) and not all(made_tables)
     for r, t in zip(replayed, traced):
         for x, y in zip(r, t):
             np.testing.assert_array_equal(x, y)
-    # A recording per image size, options, validity, layout and input kind (27 here), not per
-    # number of centres (five each, which would make over 80).
-    assert 0 < kernels._frozen.n_recordings - before <= 32
+    # A recording per image size, options, validity, layout and input kind (38 here), not per
+    # number of centres (five each, which would make over 80 for the sampled calls alone).
+    assert 0 < kernels._frozen.n_recordings - before <= 48
 
 
 def test_identical_images_have_zero_distance():
