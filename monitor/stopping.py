@@ -324,9 +324,9 @@ class ConvergenceMonitor:
         Evaluate a first batch of the ``n`` centres (64, or what the last
         update needed), and more only while the decision is not yet clear (the
         mean within 2.5 standard errors above the threshold or 4 below it), as
-        many as the measured spread says it takes; the draws are the same as without it, so it skips work
-        and decides as all ``n`` would except, rarely, above the threshold,
-        where it can only delay a stop.
+        many as the measured spread says it takes; the draws are the same as
+        without it, so it skips work and decides as all ``n`` would except,
+        rarely, above the threshold, where it can only delay a stop.
     """
 
     def __init__(
@@ -478,7 +478,8 @@ class ConvergenceMonitor:
                     known = (centres[: values.size], values)
                     fresh = self.allocation.distance_map(cmp, step=self._seed("allocation"), initial=known)
                     if factor is not None:
-                        fresh *= factor(self._focus_counts(a[1], cmp, "reference"), self._focus_counts(b[1], cmp, "test"))
+                        fresh *= factor(self._focus_counts(a[1], cmp, "reference"),
+                                        self._focus_counts(b[1], cmp, "test"))
                     fresh *= self.scale
                     new_map = (spp, fresh)
                 cal_map = (new_map or self._map)[1]
@@ -513,10 +514,9 @@ class ConvergenceMonitor:
         ``sequential`` a first batch is evaluated, and evaluation ends as soon
         as the calibrated mean is clear of the threshold (:meth:`_clear`:
         ``SEQUENTIAL_Z_ABOVE`` standard errors above it, or ``SEQUENTIAL_Z``
-        below it), where more
-        centres would not change the decision (far from convergence, a few
-        dozen suffice). Otherwise the next stage grows
-        the prefix to the size the measured spread says makes the decision clear
+        below it), where more centres would not change the decision (far from
+        convergence, a few dozen suffice). Otherwise the next stage grows the
+        prefix to the size the measured spread says makes the decision clear
         (:meth:`_centres_needed`), at least twice the last, at most ``n``. The
         first batch is ``self._batch`` (:meth:`_next_batch`). ``factor``: the
         policy's calibration from both accumulations' counts summed over each
