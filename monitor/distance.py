@@ -299,11 +299,16 @@ class Comparison:
         It holds the device arrays only, not the comparison (a monitor keeps the
         estimate it will compare against for several passes).
         """
+        test = which == "test"
+        image = self._image(which)
+        source, count = self._sources[test]
+        return Prepared(source, count, self._sources[2], image)
+
+    def _image(self, which: str) -> kernels.DeviceImage:
+        """The ``"reference"`` or ``"test"`` image on the device, the pair settled first."""
         check_choice(which, ("reference", "test"), "which")
         self._settle()
-        test = which == "test"
-        source, count = self._sources[test]
-        return Prepared(source, count, self._sources[2], self._I2 if test else self._I1)
+        return self._I2 if which == "test" else self._I1
 
     def focus_counts(self, which: str) -> np.ndarray:
         """(H, W) float64: the ``"reference"`` or ``"test"`` accumulation's sample counts summed over each focus.
@@ -313,9 +318,7 @@ class Comparison:
         pixel), from the counts already on the device. For pairs made by
         :meth:`from_accumulations`.
         """
-        check_choice(which, ("reference", "test"), "which")
-        self._settle()
-        image = self._I2 if which == "test" else self._I1
+        image = self._image(which)
         if image.count is None:
             raise ValueError("focus_counts needs a pair of accumulations (Comparison.from_accumulations)")
         return kernels.focus_sums(image.count, self._F)
