@@ -132,6 +132,11 @@ class DeviceField:
         m = jit()
         self.W, self.H = dr.opaque(m.Int32, self.width), dr.opaque(m.Int32, self.height)
 
+    @property
+    def extents(self) -> tuple:
+        """The window extents ``fl, fr, ft, fb, bl, br, bt, bb``, in that order."""
+        return self.fl, self.fr, self.ft, self.fb, self.bl, self.br, self.bt, self.bb
+
     def interleaved(self):
         """Float64 (H*(W+1)*4): both images' row prefix sums of Y and x*Y, interleaved (made once)."""
         if self._P is None:
@@ -303,7 +308,7 @@ def prepare(rgb1, rgb2, *, shape, matrix: np.ndarray, field: VisualField, ids: n
         ids_d = dr.select(I2.valid, ids_d, m.UInt32(INVALID_ID))
         V = _row_prefix_pair(dr.select(I2.valid, m.Float(1.0), 0.0), h, w)
     if like is not None:
-        extents = (like.fl, like.fr, like.ft, like.fb, like.bl, like.br, like.bt, like.bb)
+        extents = like.extents
         max_focus, focus_width = like.max_focus, like.focus_width
     else:
         extents = tuple(_launch_input(m.Int32, np.asarray(a, dtype=np.int32))
@@ -490,8 +495,7 @@ class _Arrays:
 
     @classmethod
     def of(cls, F: DeviceField, I1: DeviceImage, I2: DeviceImage) -> "_Arrays":
-        extents = (F.fl, F.fr, F.ft, F.fb, F.bl, F.br, F.bt, F.bb)
-        return cls(F.W, F.H, F.focus_width, F.ids, extents, F.S, F.V, (I1.Y, I2.Y), (I1.enc, I2.enc))
+        return cls(F.W, F.H, F.focus_width, F.ids, F.extents, F.S, F.V, (I1.Y, I2.Y), (I1.enc, I2.enc))
 
 
 # The window extents by name, as DeviceField has them (dr.freeze traverses the fields only).
@@ -789,8 +793,11 @@ def _background_launch(c, lane, A: _Arrays, P, counts):
     return Yb1, Yb2, focus[6:]
 
 
-def _pool_launch(c, lane, Yb1, Yb2, A: _Arrays, surround, luminance, chroma, table):
-    """Delta E_L summed over each target at the centres ``c`` (column lanes with ``lane``) and the target sizes, evaluated."""
+def _pool_launch(c, lane, Yb1, Yb2, A: _Arrays, surround, luminance, chroma, table, scratch=None, max_focus=0):
+    """Delta E_L summed over each target at the centres ``c`` (column lanes with ``lane``) and the target sizes, evaluated.
+
+    ``scratch``: each value kept for median pooling (a lane per centre; :func:`_pool`).
+    """
     m = jit()
     g = _Centres(c, A)
     p1, p2 = _params(Yb1, surround, luminance, chroma), _params(Yb2, surround, luminance, chroma)
@@ -801,7 +808,7 @@ def _pool_launch(c, lane, Yb1, Yb2, A: _Arrays, surround, luminance, chroma, tab
         dr.eval(acc, n)
         acc, n = dr.block_sum(acc, A.focus_width), m.Int32(dr.block_sum(n, A.focus_width))
     else:
-        acc, n = _pool(g, p1, p2, A, chroma, table)
+        acc, n = _pool(g, p1, p2, A, chroma, table, scratch, max_focus)
     dr.eval(acc, n)
     return acc, n
 
@@ -827,26 +834,22 @@ def _replay(launch, *args):
     return _frozen(launch, *args) if FREEZE else launch(*args)
 
 
-def _background_at(c, F: DeviceField, A: _Arrays, layout: str, counts=None):
-    """Section IV-B step 6: both images' Y_b at the centres ``c`` (evaluated).
+def _background_at(c, lane, F: DeviceField, A: _Arrays, counts=None):
+    """Section IV-B step 6: both images' Y_b at the centres ``c`` (evaluated; ``lane``: :func:`_lanes`).
 
     With ``counts`` (as in :func:`_focus_sums`) also returns their focus sums, from the same launch.
     """
-    lane = _lanes(c, A, layout)
     # Interleaved sums once a launch of this pair has made them (the same values as S).
     P = F.interleaved() if F._P is not None or dr.width(c) >= INTERLEAVE_MIN else None
     return _replay(_background_launch, c, lane, A, P, counts)
 
 
-def _pooled(c, Yb1, Yb2, F: DeviceField, A: _Arrays, *, layout, surround, luminance,
-            chroma, table=None, scratch=None):
+def _pooled(c, lane, Yb1, Yb2, F: DeviceField, A: _Arrays, *, surround, luminance, chroma, table=None,
+            scratch=None):
     """Section V-B steps 8-10 at the centres ``c`` seen on ``Yb1``, ``Yb2``: target sum and count."""
-    m = jit()
     if scratch is not None:  # median pooling writes each value: traced, not replayed
-        g = _Centres(c, A)
-        p1, p2 = _params(Yb1, surround, luminance, chroma), _params(Yb2, surround, luminance, chroma)
-        return _pool(g, p1, p2, A, chroma, table, scratch, F.max_focus)
-    return _replay(_pool_launch, c, _lanes(c, A, layout), Yb1, Yb2, A, surround, luminance, chroma, table)
+        return _pool_launch(c, None, Yb1, Yb2, A, surround, luminance, chroma, table, scratch, F.max_focus)
+    return _replay(_pool_launch, c, lane, Yb1, Yb2, A, surround, luminance, chroma, table)
 
 
 def _row_table(F: DeviceField, I1: DeviceImage, I2: DeviceImage, row: int, luminance: float):
@@ -943,8 +946,9 @@ def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, 
     c = _launch_input(m.UInt32, sorted_c)
     # Both launches replay their recordings (_replay): any number of centres, no tracing.
     A = _Arrays.of(F, I1, I2)
-    Yb1, Yb2, counts = _background_at(c, F, A, layout, (I1.count, I2.count) if with_counts else None)
-    opts = dict(layout=layout, surround=surround, luminance=luminance, chroma=chroma)
+    lane = _lanes(c, A, layout)
+    Yb1, Yb2, counts = _background_at(c, lane, F, A, (I1.count, I2.count) if with_counts else None)
+    opts = dict(surround=surround, luminance=luminance, chroma=chroma)
     # Too few centres for a new table and none made: no need to see Y_b on the host before the
     # second launch, which is then queued behind the first.
     tables = chroma == "luo1996" and (any(k[1] == float(luminance) for k in F.tables)
@@ -963,12 +967,13 @@ def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, 
     for r in np.unique(row):
         sel = np.flatnonzero(row == r)
         if sel.size == sorted_c.size:
-            cs, b1, b2 = c, Yb1, Yb2
+            cs, ls, b1, b2 = c, lane, Yb1, Yb2
         else:  # from the host copies: no device round trip
             cs, b1, b2 = (_launch_input(t, v[sel]) for t, v in ((m.UInt32, sorted_c), (m.Float, yb1), (m.Float, yb2)))
+            ls = _lanes(cs, A, layout)
         table = None if r < 0 else _row_table(F, I1, I2, int(r), luminance)
         scratch = None if pool == "mean" else dr.full(m.Float, np.inf, sel.size * F.max_focus)
-        acc, n = _pooled(cs, b1, b2, F, A, table=table, scratch=scratch, **opts)
+        acc, n = _pooled(cs, ls, b1, b2, F, A, table=table, scratch=scratch, **opts)
         dr.eval(acc, n, scratch)
         launched.append((sel, acc, n, scratch))
     # Read back only once every group is launched: the next group is set up while one runs.
