@@ -42,8 +42,11 @@ MODES = ("adaptive", "uniform")
 DEVICE_MIN = 1 << 16
 SOURCES = ("quadtree", "full")
 QUADTREE_KEYS = ("alpha", "k", "min_size", "n")
-#: Draws per quadtree region for allocation maps (the display default is 64).
-ALLOCATION_N = 16
+#: Draws per quadtree region for allocation maps (the display default is 64). In the stopping
+#: study 4, 8 and 16 draws saved the same samples (128², 256²), as 32 did; at 512² 8 draws make
+#: the map from half the evaluations of 16, with weights as close to the full map's
+#: (correlation 0.85 against 0.86; 4 draws: 0.81).
+ALLOCATION_N = 8
 
 
 def _filter1d(a: np.ndarray, radius: int, axis: int, reduce: str) -> np.ndarray:
@@ -172,7 +175,7 @@ class Allocator:
     quadtree
         Options of :meth:`~monitor.distance.Comparison.adaptive_map`
         (``alpha``, ``k``, ``min_size``, ``n``) over the allocation defaults
-        (``n = 16``, ``min_size`` the focus width; :meth:`quadtree_options`).
+        (``n = 8``, ``min_size`` the focus width; :meth:`quadtree_options`).
     """
 
     def __init__(self, *, mode: str = "adaptive", source: str = "quadtree", floor: float = 0.25,
@@ -221,9 +224,10 @@ class Allocator:
 
         dist pools over the focus (2 degrees), so the map holds little detail finer
         than a focus: regions stop splitting at the focus width (``min_size``),
-        with ``n = 16`` draws each: at 512 px about a tenth of the evaluations of the
-        display defaults (16 px, 64 draws). In the stopping study (`monitor
-        experiment stopping`) 16 and 32 draws saved the same samples.
+        with ``n = 8`` draws each (:data:`ALLOCATION_N`): at 512 px about a twentieth
+        of the evaluations of the display defaults (16 px, 64 draws). In the stopping
+        study (`monitor experiment stopping`) 4, 8, 16 and 32 draws saved the same
+        samples: the map is spread, floored and normalised before it sets a budget.
         """
         f = comparison.field
         width = float(np.mean(f.focus_x[0] + f.focus_x[1] + 1))
