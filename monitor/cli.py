@@ -480,7 +480,7 @@ def run_compare(args) -> int:
 
 
 def _render_options(p, *, demo: bool = False) -> None:
-    from monitor.loop import RenderSettings
+    from monitor.loop import SAMPLINGS, RenderSettings
 
     d = RenderSettings()
     p.add_argument("--policy", choices=("previous", "split", "reference"), default=d.policy,
@@ -499,7 +499,10 @@ def _render_options(p, *, demo: bool = False) -> None:
                        help="distance maps steer the next pass's samples (default)")
     alloc.add_argument("--uniform", dest="adaptive", action="store_false", help="the same spp everywhere")
     p.add_argument("--samples", type=_positive_int, default=d.n, metavar="N",
-                   help="pixels of the Monte Carlo global distance per pass (default: %(default)s)")
+                   help="pixels of the Monte Carlo global distance per pass, at most (default: %(default)s)")
+    p.add_argument("--sampling", choices=SAMPLINGS, default=d.sampling,
+                   help="how those pixels are drawn: a jittered grid per stage, or uniformly (the paper) "
+                        "(default: %(default)s)")
     p.add_argument("--seed", type=_non_negative_int, default=d.seed, help="seed of the render and the monitor")
     p.add_argument("--resolution", type=_positive_int, default=d.resolution, metavar="PX",
                    help="film width and height (default: %(default)s)")
@@ -560,7 +563,8 @@ def run_render(args) -> int:
             scene=args.scene, resolution=args.resolution, policy=args.policy, reference=args.reference,
             threshold=args.threshold, patience=args.patience, pass_spp=args.pass_spp,
             min_spp=args.min_spp, max_spp=args.max_spp, time_budget=args.time_budget,
-            adaptive=args.adaptive, seed=args.seed, n=args.samples, max_depth=args.max_depth,
+            adaptive=args.adaptive, seed=args.seed, n=args.samples, sampling=args.sampling,
+            max_depth=args.max_depth,
             face_ids=args.face_ids,
         )
         result = render(settings, out_dir=args.out, overwrite=args.force, progress=progress)

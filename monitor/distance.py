@@ -83,6 +83,47 @@ class GlobalDistance(_Result):
     values: np.ndarray = field(repr=False, default=None)
 
 
+def stratified_centres(shape, n: int, rng: np.random.Generator, *, at_most: bool = False) -> np.ndarray:
+    """Flat indices of one pixel drawn uniformly in each cell of a grid of about ``n`` equal cells.
+
+    The grid's cells have the image's aspect: ``rows * cols`` is at least ``n``
+    (``at_most``: at most ``n``, at least one cell). Each pixel is drawn with
+    the same probability, so the mean of any function over the draws is
+    unbiased; the cells come in serpentine order (each row reversed from the
+    last), so consecutive draws lie in neighbouring cells for
+    :func:`collapsed_strata_variance`.
+    """
+    H, W = shape
+    rows = max(1, min(H, n, round(math.sqrt(n * H / W))))
+    if at_most:  # the most cells up to n, with rows within 20 % of the square grid's
+        near = range(max(1, int(rows * 0.8)), min(H, n, int(rows * 1.2) + 1) + 1)
+        rows = max(near, key=lambda r: (r * min(W, n // r), -abs(r - rows)))
+    cols = max(1, min(W, n // rows if at_most else math.ceil(n / rows)))
+    r, c = np.divmod(np.arange(rows * cols), cols)
+    ys = ((r + rng.random(r.size)) * (H / rows)).astype(np.int64).clip(0, H - 1)
+    xs = ((c + rng.random(c.size)) * (W / cols)).astype(np.int64).clip(0, W - 1)
+    out = ys * W + xs
+    flip = out.reshape(rows, cols)[1::2]
+    flip[:] = flip[:, ::-1].copy()
+    return out
+
+
+def collapsed_strata_variance(values: np.ndarray) -> float:
+    """Variance of the sum of one value per cell of :func:`stratified_centres`, from pairs of neighbours.
+
+    Neighbouring cells (consecutive values) are taken as one stratum of two: each
+    pair's ``(a - b)^2`` estimates the variance of ``a + b``, with the difference of
+    their cells' means on top, so the estimate errs high. An odd last value counts
+    as the mean pair's half. Zero for fewer than two values.
+    """
+    v = np.asarray(values, dtype=np.float64)
+    pairs = v.size // 2
+    if pairs == 0:
+        return 0.0
+    d = v[0:2 * pairs:2] - v[1:2 * pairs:2]
+    return float(np.dot(d, d)) * (v.size / (2 * pairs))
+
+
 def _check_image(name: str, img) -> np.ndarray:
     a = np.asarray(img)
     if a.ndim != 3 or a.shape[2] != 3:
@@ -394,12 +435,7 @@ class Comparison:
         H, W = self.shape
         if sampling == "uniform":
             return rng.integers(0, H * W, size=int(n), dtype=np.int64)
-        rows = max(1, min(H, round(math.sqrt(n * H / W))))
-        cols = max(1, min(W, math.ceil(n / rows)))
-        r, c = np.divmod(np.arange(rows * cols), cols)
-        ys = ((r + rng.random(r.size)) * (H / rows)).astype(np.int64).clip(0, H - 1)
-        xs = ((c + rng.random(c.size)) * (W / cols)).astype(np.int64).clip(0, W - 1)
-        return ys * W + xs
+        return stratified_centres(self.shape, int(n), rng)
 
     def full_map(self, *, progress: Callable[[int, int], None] | None = None) -> DistanceMap:
         """dist(p) at every pixel (Section V-B). ``progress(done, total)`` is called per chunk."""
@@ -440,8 +476,7 @@ class Comparison:
         elif sampling == "uniform":
             stderr = float(values[ok].std(ddof=1) / math.sqrt(k))
         else:
-            v = values[ok][: 2 * (k // 2)]
-            stderr = float(math.sqrt(np.sum((v[0::2] - v[1::2]) ** 2)) / k)
+            stderr = float(math.sqrt(collapsed_strata_variance(values[ok])) / k)
         return GlobalDistance(
             params={**self.params, "n": int(centres.size), "seed": seed, "sampling": sampling},
             seconds=time.perf_counter() - t0,

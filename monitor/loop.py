@@ -33,8 +33,11 @@ from typing import Callable
 import numpy as np
 
 from .io import decode_array, encode_array
+from .validation import check_choice
 
 POLICIES = ("previous", "split", "reference")
+#: How the monitor draws its Monte Carlo centres (:class:`~monitor.stopping.ConvergenceMonitor`).
+SAMPLINGS = ("stratified", "uniform")
 CHECKPOINT = "checkpoint.npz"
 MAX_RESOLUTION = 16384
 
@@ -56,6 +59,7 @@ class RenderSettings:
     adaptive: bool = True
     seed: int = 0
     n: int = 2000
+    sampling: str = "stratified"  #: how the monitor draws its centres (stratified or uniform)
     lag: int | str = "half"
     scale: float | None = None  #: None: the monitor's default for the policy
     max_depth: int | None = None
@@ -66,6 +70,7 @@ class RenderSettings:
     def __post_init__(self):
         if self.policy not in POLICIES:
             raise ValueError(f"policy must be one of {', '.join(POLICIES)}, got {self.policy!r}")
+        check_choice(self.sampling, SAMPLINGS, "sampling")
         if (self.policy == "reference") != (self.reference is not None):
             raise ValueError("give a reference image (--reference FILE) exactly when the policy is 'reference'")
         if int(self.pass_spp) < 1:
@@ -131,7 +136,8 @@ def _build(settings: RenderSettings):
     monitor = ConvergenceMonitor(
         policy=settings.policy, reference=reference, threshold=settings.threshold,
         patience=settings.patience, min_spp=settings.min_spp, max_spp=settings.max_spp,
-        time_budget=settings.time_budget, n=settings.n, seed=settings.seed, lag=settings.lag,
+        time_budget=settings.time_budget, n=settings.n, sampling=settings.sampling, seed=settings.seed,
+        lag=settings.lag,
         scale=settings.scale, fov_x=renderer.fov_x, fov_y=renderer.fov_y, ids=renderer.ids,
         white_luminance=renderer.white_luminance, allocation=allocator, pass_spp=settings.pass_spp,
     )

@@ -62,8 +62,13 @@ renderer.
 
 Standard error
 --------------
-``stderr`` combines (i) the Monte Carlo error of the mean over ``n`` centres
-(Section V-D), ``sd / sqrt(n)``, and, for ``previous`` and ``split``, (ii) the
+``stderr`` combines (i) the Monte Carlo error of the mean over the centres
+(Section V-D): ``sd / sqrt(n)`` for uniform draws; for the default stratified
+draws (one pixel in each cell of a jittered grid per stage of the sequential
+evaluation, every pixel equally likely) the collapsed-strata estimate from
+pairs of neighbouring cells, which errs high and at 512 x 512 reads about a
+quarter of the uniform variance at 2000 centres (dist pools over a focus, so
+neighbouring centres agree), and, for ``previous`` and ``split``, (ii) the
 noise realisation of the compared images and (iii) that of the current image
 itself, which ``reference`` measures directly. Each of (ii) and (iii) is the
 variance of a mean of per-pixel Delta E_L over the ``H W`` pixels, about
@@ -100,12 +105,15 @@ import numpy as np
 
 from . import llab
 from .allocation import Allocator
-from .distance import Comparison
+from .distance import Comparison, collapsed_strata_variance, stratified_centres
 from .io import decode_array, encode_array
+from .validation import check_choice
 
 POLICIES = ("previous", "reference", "split")
+#: How the Monte Carlo centres are drawn (:class:`ConvergenceMonitor`'s ``sampling``).
+SAMPLINGS = ("stratified", "uniform")
 REASONS = ("warmup", "continue", "patience", "min_spp", "converged", "max_spp", "time_budget")
-STATE_VERSION = 3  # 2: snapshots carry their spp (lag="half"); 3: the allocation map
+STATE_VERSION = 4  # 2: snapshots carry their spp (lag="half"); 3: the allocation map; 4: sampling
 #: Default imperceptibility threshold in Delta E_L units (Section V-B).
 THRESHOLD = 2.5
 #: Default calibration multiplier. The first-order corrections below read 2-5 %
@@ -115,7 +123,7 @@ THRESHOLD = 2.5
 #: ``previous`` and ``split`` use it by default; ``reference`` needs none (1.0).
 DEFAULT_SCALE = 1.05
 #: Sequential sampling: the fewest centres of a first batch (later passes start from
-#: what the last one needed, scaled to the margin expected next), and the margins
+#: what the last one's spread says the margin expected next needs), and the margins
 #: (standard errors) that make a decision clear, asymmetric like the errors they guard.
 #: Cut short above the threshold, a decision can only delay a stop; and the centre values
 #: are right-skewed, so a batch that missed their few large values shows a mean and a
@@ -303,8 +311,8 @@ class ConvergenceMonitor:
         Wall-clock seconds after which it stops (``None``: no budget); measured
         from construction unless ``update`` is given ``elapsed``.
     n, seed
-        Centres of the Monte Carlo global distance (Section V-D) and the seed
-        from which every pass's draws derive.
+        Centres of the Monte Carlo global distance (Section V-D), at most, and
+        the seed from which every pass's draws derive.
     lag, scale
         What ``previous`` compares against: ``"half"`` (the kept estimate with
         the largest spp not above half the current one) or a number of passes
@@ -321,12 +329,19 @@ class ConvergenceMonitor:
     pass_spp
         Mean budget of the next pass; ``None`` repeats the last pass's mean.
     sequential
-        Evaluate a first batch of the ``n`` centres (64, or what the last
-        update needed), and more only while the decision is not yet clear (the
-        mean within 2.5 standard errors above the threshold or 4 below it), as
-        many as the measured spread says it takes; the draws are the same as
-        without it, so it skips work and decides as all ``n`` would except,
-        rarely, above the threshold, where it can only delay a stop.
+        Evaluate a first batch of centres (64, or what the last update's spread
+        says the margin expected now needs), and more only while the decision
+        is not yet clear (the mean within 2.5 standard errors above the
+        threshold or 4 below it), as many as the measured spread says it takes.
+        With uniform draws these are prefixes of the same ``n`` draws, so it
+        skips work and decides as all ``n`` would except, rarely, above the
+        threshold, where it can only delay a stop.
+    sampling
+        ``"stratified"`` (default): each stage of centres is one pixel per cell
+        of its own jittered grid over the image
+        (:func:`~monitor.distance.stratified_centres`); ``"uniform"``: the
+        paper's draws, uniform with replacement. Both are unbiased; stratified
+        draws need fewer centres for the same standard error (module docstring).
     """
 
     def __init__(
@@ -338,7 +353,7 @@ class ConvergenceMonitor:
         colour_space: str = "srgb-linear", white_luminance: float | None = None,
         luminance: float = llab.L_PAPER, pool: str = "mean", surround: str = "smooth",
         chroma: str = "luo1996", allocation: Allocator | None = None, pass_spp: float | None = None,
-        sequential: bool = True,
+        sequential: bool = True, sampling: str = "stratified",
     ):
         if policy not in POLICIES:
             raise ValueError(f"policy must be one of {', '.join(POLICIES)}, got {policy!r}")
@@ -371,6 +386,7 @@ class ConvergenceMonitor:
             raise ValueError("give exactly one of fov_x (camera aperture, degrees) or ppd (pixels per degree)")
         self.policy, self.allocation = policy, allocation
         self.sequential = bool(sequential)
+        self.sampling = check_choice(sampling, SAMPLINGS, "sampling")
         # A copy: the monitor reuses its prepared form from pass to pass (Comparison's ``reuse``).
         self.reference = None if reference is None else np.array(reference, copy=True)
         if self.reference is not None and (self.reference.ndim != 3 or self.reference.shape[2] != 3):
@@ -405,6 +421,7 @@ class ConvergenceMonitor:
             "min_spp": self.min_spp, "max_spp": self.max_spp, "time_budget": self.time_budget,
             "n": self.n, "seed": self.seed, "lag": self.lag, "scale": self.scale,
             "confidence": self.confidence, "pass_spp": self.pass_spp, "sequential": self.sequential,
+            "sampling": self.sampling,
             **self._metric,
             "allocation": None if self.allocation is None else self.allocation.params,
             **self._digests,
@@ -467,15 +484,14 @@ class ConvergenceMonitor:
             # Deferred: the device prepares the new estimate while the first batch is set up; the
             # batch's dist checks the pair before the update returns.
             cmp = Comparison.from_accumulations(*a, *b, ids=ids, reuse=reuse, defer=True, **self._metric)
-            centres = cmp.draw_centres(self.n, seed=self._seed("global"))
-            values, distance, stderr, needed = self._global(cmp, centres, factor)
-            batch = self._next_batch(needed, distance, spp, keep)
+            centres, values, distance, stderr, spread = self._global(cmp, factor)
+            batch = self._next_batch(spread, distance, spp, keep)
             evaluated = int(values.size)
             done = np.isfinite(values)
             raw = float(values[done].mean()) if done.any() else float("nan")
             if self.allocation is not None and self.allocation.mode == "adaptive":
                 if self._map is None or spp >= REFRESH * self._map[0]:
-                    known = (centres[: values.size], values)
+                    known = (centres, values)
                     fresh = self.allocation.distance_map(cmp, step=self._seed("allocation"), initial=known)
                     if factor is not None:
                         fresh *= factor(self._focus_counts(a[1], cmp, "reference"),
@@ -507,68 +523,87 @@ class ConvergenceMonitor:
         self.last_spp = spp
         return decision
 
-    def _global(self, cmp, centres, factor):
+    def _global(self, cmp, factor):
         """Section V-D with the calibration ``factor``, evaluated in stages (sequential sampling).
 
-        The ``n`` centres are drawn up front from the pass's seed; with
+        ``uniform`` sampling draws the ``n`` centres up front from the pass's
+        seed and each stage evaluates a longer prefix of them; ``stratified``
+        draws each stage as its own jittered grid over the image
+        (:func:`~monitor.distance.stratified_centres`, at most ``n`` centres in
+        all), whose standard error is the collapsed-strata one. With
         ``sequential`` a first batch is evaluated, and evaluation ends as soon
         as the calibrated mean is clear of the threshold (:meth:`_clear`:
         ``SEQUENTIAL_Z_ABOVE`` standard errors above it, or ``SEQUENTIAL_Z``
         below it), where more centres would not change the decision (far from
         convergence, a few dozen suffice). Otherwise the next stage grows the
-        prefix to the size the measured spread says makes the decision clear
+        centres to the number the measured spread says makes the decision clear
         (:meth:`_centres_needed`), at least twice the last, at most ``n``. The
         first batch is ``self._batch`` (:meth:`_next_batch`). ``factor``: the
         policy's calibration from both accumulations' counts summed over each
         centre's focus (which the kernel sums in the same launch), or None (1).
-        Returns the values evaluated (a prefix of the centres'), the mean, its
-        stderr and the centres the decision needed.
+        Returns the centres evaluated, their values, the mean, its stderr and
+        the spread that sized the stages: the Monte Carlo variance per centre,
+        the images' part of the variance, and centres drawn per finite value.
         """
+        seed = self._seed("global")
+        drawn = cmp.draw_centres(self.n, seed=seed) if self.sampling == "uniform" else None
+        centres = np.empty(0, dtype=np.int64)
         values = np.empty(0, dtype=np.float32)
         f = np.empty(0)
+        stages = []  # stratified: where each stage's grid lies in ``values``
         distance = stderr = float("nan")
-        stop = centres.size if not self.sequential else min(centres.size, self._batch)
-        needed = NEEDED_ALL
-        while values.size < centres.size:
+        stop = self.n if not self.sequential else min(self.n, self._batch)
+        per_centre, finite = float("nan"), 0
+        while True:
             # Each stage also costs its launches, readback and host work: few stages, each sized by the last.
-            batch = centres[values.size:stop]
+            if drawn is not None:
+                batch = drawn[centres.size:stop]
+            else:
+                rng = np.random.default_rng([seed, len(stages)])
+                batch = stratified_centres(cmp.shape, stop - centres.size, rng, at_most=True)
+                stages.append(slice(centres.size, centres.size + batch.size))
             if factor is None:
                 d, fb = cmp.dist(batch), np.ones(batch.size)
             else:
                 d, n_a, n_b = cmp.dist(batch, with_counts=True)
                 fb = factor(n_a, n_b)
-            values, f = np.concatenate([values, d]), np.concatenate([f, fb * self.scale])
+            centres, values, f = (np.concatenate(p) for p in ((centres, batch), (values, d), (f, fb * self.scale)))
             v = values.astype(np.float64) * f
-            v = v[np.isfinite(v)]
-            distance, stderr = self._mean_stderr(v, cmp)
-            needed = self._centres_needed(v, stderr, distance, values.size)
-            if self._clear(distance, stderr):
+            distance, stderr, per_centre = self._mean_stderr(v, cmp, stages)
+            finite = int(np.count_nonzero(np.isfinite(v)))
+            if self._clear(distance, stderr) or stop >= self.n:
                 break
-            stop = min(centres.size, max(2 * stop, needed))
-        return values, distance, stderr, needed
+            stop = min(self.n, max(2 * stop, self._centres_needed(finite, stderr, distance, centres.size, per_centre)))
+        rest = stderr ** 2 - per_centre / finite if finite >= 2 else float("nan")
+        return centres, values, distance, stderr, (per_centre, rest, centres.size / max(finite, 1))
 
-    def _next_batch(self, needed, distance, spp, keep) -> int:
-        """The next update's first batch: what this one ``needed``, for the margin expected then.
+    def _next_batch(self, spread, distance, spp, keep) -> int:
+        """The next update's first batch: the centres the margin expected then needs, from this spread.
 
-        The centres a decision needs grow like ``(distance / margin)^2`` (the
-        spread follows the distance); the next distance is foreseen as falling
-        like ``1 / sqrt(spp)`` over one more pass like the last, or like
-        ``spp^-SWITCH_EXPONENT`` where ``previous`` will compare against a newer
-        snapshot then (``keep``: this update's accumulation is kept). One launch
-        where two would do the same; at least ``SEQUENTIAL_BATCH``, at most ``n``.
+        The next distance is foreseen as falling like ``1 / sqrt(spp)`` over one
+        more pass like the last, or like ``spp^-SWITCH_EXPONENT`` where
+        ``previous`` will compare against a newer snapshot then (``keep``: this
+        update's accumulation is kept); the spread (``spread``, as
+        :meth:`_global` returns it) follows the distance. The centres that make
+        that margin clear (:meth:`_centres_needed`'s rule), 1.25 times: one launch
+        where two would do the same; at least ``SEQUENTIAL_BATCH``, at most ``n``,
+        and ``n`` where the distance is foreseen at or across the threshold.
         """
         if not math.isfinite(distance):
             return SEQUENTIAL_BATCH
-        if needed >= self.n:
-            return self.n
+        per_centre, rest, ratio = spread
         step = spp - self.last_spp
         exponent = SWITCH_EXPONENT if self._switches(spp, spp + step, keep) else 0.5
         ahead = distance * (spp / (spp + step)) ** exponent if step > 0 else distance
         margin, room = distance - self.threshold, ahead - self.threshold
-        if margin * room <= 0:  # foreseen at or across the threshold
+        if margin * room <= 0 or not math.isfinite(per_centre * rest):  # foreseen at or across the threshold
             return self.n
-        grow = max(1.0, (ahead * margin / (distance * room)) ** 2)
-        return int(min(self.n, max(SEQUENTIAL_BATCH, math.ceil(1.25 * needed * grow))))
+        shrink = (ahead / distance) ** 2
+        clear = (room / self._clear_z(ahead)) ** 2 - rest * shrink
+        if not clear > 0:
+            return self.n
+        want = 1.25 * SEQUENTIAL_HEADROOM * per_centre * shrink / clear * ratio
+        return int(min(self.n, max(SEQUENTIAL_BATCH, math.ceil(want))))
 
     def _switches(self, spp, later, keep) -> bool:
         """Whether ``previous`` (lag "half") compares an update at ``later`` spp against a newer snapshot than now."""
@@ -589,37 +624,49 @@ class ConvergenceMonitor:
         """Whether more centres would not change the decision: the mean ``distance`` is clear of the threshold."""
         return abs(distance - self.threshold) > self._clear_z(distance) * stderr
 
-    def _centres_needed(self, v, stderr, distance, drawn):
+    def _centres_needed(self, finite, stderr, distance, drawn, per_centre):
         """Centres (of those drawn) after which ``distance`` would be clear (:meth:`_clear`), with headroom.
 
-        ``stderr``: :meth:`_mean_stderr` of the values ``v``. Its Monte Carlo part
+        ``stderr``: :meth:`_mean_stderr` of the ``finite`` values of the ``drawn``
+        centres, whose Monte Carlo part is ``per_centre`` over their number and
         falls as 1/n; the images' part does not, and when it alone fills the
         margin no number of centres makes the decision clear: all of them are
         evaluated.
         """
         margin = abs(distance - self.threshold)
-        if v.size < 2 or not math.isfinite(margin):
+        if finite < 2 or not math.isfinite(margin):
             return NEEDED_ALL
-        var = float(v.var(ddof=1))
-        rest = stderr ** 2 - var / v.size
+        rest = stderr ** 2 - per_centre / finite
         room = (margin / self._clear_z(distance)) ** 2 - rest
         if not room > 0:
             return NEEDED_ALL
-        return int(math.ceil(SEQUENTIAL_HEADROOM * var / room * drawn / v.size))
+        return int(math.ceil(SEQUENTIAL_HEADROOM * per_centre / room * drawn / finite))
 
-    def _mean_stderr(self, v, cmp):
-        """Mean of the calibrated centre values and its standard error (module docstring)."""
-        if v.size == 0:
-            return float("nan"), float("nan")
-        mean = float(v.mean())
-        if v.size == 1:
-            return mean, float("inf")
-        var = float(v.var(ddof=1))
-        se2 = var / v.size
+    def _mean_stderr(self, v, cmp, stages=()):
+        """Mean of the calibrated centre values' finite ones, its standard error (module docstring),
+        and the Monte Carlo variance per centre (the first part of the error times the centres).
+
+        ``stages``: slices of ``v``, each one grid of stratified draws (collapsed
+        strata); none: uniform draws (the sample variance).
+        """
+        ok = np.isfinite(v)
+        k = int(np.count_nonzero(ok))
+        if k == 0:
+            return float("nan"), float("nan"), float("nan")
+        w = v[ok]
+        mean = float(w.mean())
+        if k == 1:
+            return mean, float("inf"), float("inf")
+        var = float(w.var(ddof=1))
+        if stages:
+            per_centre = sum(collapsed_strata_variance(v[s][np.isfinite(v[s])]) for s in stages) / k
+        else:
+            per_centre = var
+        se2 = per_centre / k
         if self.policy != "reference":
             pixels = cmp.shape[0] * cmp.shape[1] - cmp.invalid
             se2 += 2.0 * min(var * self._focus_area(cmp), mean * mean) / max(pixels, 1)
-        return mean, math.sqrt(se2)
+        return mean, math.sqrt(se2), per_centre
 
     def _focus_area(self, cmp, *, mean: bool = True):
         """Focus area (pixels) per pixel, or its mean; it depends on the viewing only, so it is kept."""

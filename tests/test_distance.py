@@ -286,6 +286,38 @@ def test_stratified_sampling_is_unbiased_and_tighter():
         cmp.global_distance(sampling="sobol")
 
 
+@pytest.mark.parametrize("shape,n,at_most", [((6, 10), 7, True), ((6, 10), 7, False), ((9, 4), 12, True)])
+def test_stratified_centres_draw_every_pixel_alike_in_neighbouring_cells(shape, n, at_most):
+    from monitor.distance import stratified_centres
+
+    H, W = shape
+    draws = [stratified_centres(shape, n, np.random.default_rng(s), at_most=at_most) for s in range(4000)]
+    sizes = {d.size for d in draws}
+    assert len(sizes) == 1
+    size = sizes.pop()
+    assert (size <= n) if at_most else (size >= n)
+    # Every pixel is drawn with the same probability: its expected count is size / (H W) per draw.
+    hits = np.bincount(np.concatenate(draws), minlength=H * W)
+    expected = len(draws) * size / (H * W)
+    assert np.all(np.abs(hits - expected) < 5 * np.sqrt(expected))
+    # Serpentine order: consecutive draws lie in neighbouring cells (their pixels at most two cells apart).
+    ys, xs = np.divmod(draws[0], W)
+    assert np.all(np.abs(np.diff(ys)) + np.abs(np.diff(xs)) <= 2 * (H + W) / np.sqrt(size) + 2)
+
+
+def test_collapsed_strata_variance_is_unbiased_for_independent_values_and_small_for_smooth_ones():
+    from monitor.distance import collapsed_strata_variance
+
+    rng = np.random.default_rng(0)
+    # Independent values of variance 1: the variance of a sum of 101 of them is 101.
+    est = [collapsed_strata_variance(rng.normal(size=101)) for _ in range(2000)]
+    assert np.mean(est) == pytest.approx(101, rel=0.05)
+    # A smooth field (a ramp plus a little noise) sampled in neighbouring cells: far below the spread.
+    smooth = np.linspace(0, 10, 100) + 0.01 * rng.normal(size=100)
+    assert collapsed_strata_variance(smooth) < 0.05 * smooth.var() * smooth.size
+    assert collapsed_strata_variance([1.0]) == 0.0
+
+
 def test_adaptive_map_reuses_initial_draws():
     a, b, ids = segmented_pair(h=64, w=64, seed=2)
     cmp = Comparison(a, b, ids=ids, fov_x=25.0, white_luminance=1.0)

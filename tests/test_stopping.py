@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 from monitor.allocation import Allocator
-from monitor.distance import Comparison
-from monitor.stopping import SEQUENTIAL_BATCH, SEQUENTIAL_Z, SEQUENTIAL_Z_ABOVE, ConvergenceMonitor, Decision, focus_sum
+from monitor.distance import Comparison, stratified_centres
+from monitor.stopping import (SAMPLINGS, SEQUENTIAL_BATCH, SEQUENTIAL_Z, SEQUENTIAL_Z_ABOVE, ConvergenceMonitor, Decision,
+                              focus_sum)
 
 H = W = 48
 VIEW = dict(fov_x=40.0, white_luminance=1.0)
@@ -211,26 +212,34 @@ def test_same_seed_same_decisions_and_another_seed_other_draws(world):
     assert a[3].distance != c[3].distance
 
 
-def test_sequential_sampling_evaluates_what_the_decision_needs_and_decides_alike(world):
+@pytest.mark.parametrize("sampling", SAMPLINGS)
+def test_sequential_sampling_evaluates_what_the_decision_needs_and_decides_alike(world, sampling):
     truth, ids = world
     counts = []
+    # All of n: the uniform draws, or at least the largest stratified grid of at most n cells.
+    top = 2000 if sampling == "uniform" else stratified_centres((H, W), 2000, np.random.default_rng(0), at_most=True).size
     for seed in (3, 4):
-        seq = run(make("previous", truth, ids, seed=4, max_spp=4000), NoiseRenderer(truth, seed=seed))
-        full = run(make("previous", truth, ids, seed=4, max_spp=4000, sequential=False), NoiseRenderer(truth, seed=seed))
-        assert [(d.stop, d.reason) for d in seq] == [(d.stop, d.reason) for d in full]
-        assert all(d.centres == 2000 for d in full if np.isfinite(d.distance))
+        kw = dict(seed=4, max_spp=4000, sampling=sampling)
+        seq = run(make("previous", truth, ids, **kw), NoiseRenderer(truth, seed=seed))
+        full = run(make("previous", truth, ids, sequential=False, **kw), NoiseRenderer(truth, seed=seed))
+        if sampling == "uniform":  # the same draws: a prefix decides as all n would
+            assert [(d.stop, d.reason) for d in seq] == [(d.stop, d.reason) for d in full]
+        else:  # each stage is its own grid: other draws, the same stop within a pass
+            assert seq[-1].reason == full[-1].reason == "converged"
+            assert abs(seq[-1].spp - full[-1].spp) <= 8
+        assert all(d.centres == top for d in full if np.isfinite(d.distance))
         assert all(d.centres == 0 for d in seq if not np.isfinite(d.distance))
         measured = [d for d in seq if np.isfinite(d.distance)]
         # Each update stopped evaluating only once its decision was clear (or at n): 2.5 standard
         # errors above the threshold, 4 below it.
         for d in measured:
             z = SEQUENTIAL_Z_ABOVE if d.distance > 2.5 else SEQUENTIAL_Z
-            assert d.centres == 2000 or abs(d.distance - 2.5) > z * d.stderr
+            assert d.centres >= top or abs(d.distance - 2.5) > z * d.stderr
         counts += [d.centres for d in measured]
         assert json.loads(record(seq[-1]))["centres"] == seq[-1].centres
     # Far from the threshold the smallest first batch; nearer, a stage sized by the spread or all of n.
     assert counts[0] == SEQUENTIAL_BATCH and all(SEQUENTIAL_BATCH <= c <= 2000 for c in counts)
-    assert any(SEQUENTIAL_BATCH < c < 2000 for c in counts) and 2000 in counts
+    assert any(SEQUENTIAL_BATCH < c < top for c in counts) and max(counts) >= top
 
 
 def test_an_update_starts_from_what_the_last_one_needed_and_resumes_with_it(world):
@@ -248,7 +257,9 @@ def test_an_update_starts_from_what_the_last_one_needed_and_resumes_with_it(worl
     resumed = ConvergenceMonitor.from_state(saved, ids=ids)
     proc.render_pass(8)
     a, b = m.update(proc.sum, proc.count, elapsed=1.0), resumed.update(proc.sum, proc.count, elapsed=1.0)
-    assert record(a) == record(b) and a.centres >= min(saved["batch"], 2000)
+    # The first stage: the largest stratified grid of at most that many centres.
+    first = stratified_centres(truth.shape[:2], min(saved["batch"], 2000), np.random.default_rng(0), at_most=True)
+    assert record(a) == record(b) and a.centres >= first.size
 
 
 @pytest.mark.parametrize("policy,lag", [("previous", "half"), ("previous", 2), ("split", "half"), ("reference", "half")])
@@ -282,7 +293,7 @@ def test_from_state_refuses_another_reference_or_a_foreign_state(world):
         ConvergenceMonitor.from_state(st, reference=truth * 0.5, ids=ids)
     with pytest.raises(ValueError, match="ids differs"):
         ConvergenceMonitor.from_state(st, reference=truth, ids=None)
-    with pytest.raises(ValueError, match="not a monitor state of version 3"):
+    with pytest.raises(ValueError, match="not a monitor state of version 4"):
         ConvergenceMonitor.from_state({"version": 99})
 
 
@@ -403,6 +414,7 @@ def test_decision_is_frozen_and_json_serialisable(world):
     (dict(min_spp=64, max_spp=32), r"max_spp \(32\) must not be below min_spp \(64\)"),
     (dict(time_budget=-1), "time_budget must be > 0, got -1"),
     (dict(n=0), "n must be >= 1, got 0"),
+    (dict(sampling="sobol"), "sampling must be one of stratified, uniform, got 'sobol'"),
     (dict(lag="quarter"), "lag must be 'half' or a positive number of passes, got 'quarter'"),
     (dict(lag=0), "lag must be >= 1, got 0"),
     (dict(scale=float("nan")), "scale must be a finite number, got nan"),

@@ -140,7 +140,9 @@ def add_stopping(subparsers) -> None:
                    help="calibration multiplier (default: 1.05 for previous and split, 1 for reference)")
     p.add_argument("--patience", type=_positive_int, default=2, help="passes below the threshold to stop (default: 2)")
     p.add_argument("--samples", type=_positive_int, default=2000, metavar="N",
-                   help="pixels of the monitor's global distance per pass (default: 2000)")
+                   help="pixels of the monitor's global distance per pass, at most (default: 2000)")
+    p.add_argument("--sampling", choices=("stratified", "uniform"), default="stratified",
+                   help="how the monitor draws those pixels (default: stratified)")
     p.add_argument("--resolution", type=_positive_int, default=128, metavar="PX",
                    help="square image side in pixels (default: 128)")
     p.add_argument("--max-spp", type=_positive_int, default=1024, help="spp at which every run ends (default: 1024)")
@@ -169,7 +171,7 @@ def stopping_grid(args):
         allocations=tuple(args.allocations), seeds=tuple(range(args.first_seed, args.first_seed + args.seeds)),
         lags=tuple(args.lags), resolution=args.resolution, max_spp=args.max_spp,
         reference_spp=args.reference_spp, patience=args.patience, scale=args.scale, n=args.samples,
-        tail=args.tail,
+        sampling=args.sampling, tail=args.tail,
     )
 
 

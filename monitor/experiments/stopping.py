@@ -66,7 +66,8 @@ from typing import Callable
 
 import numpy as np
 
-from ..stopping import DEFAULT_SCALE
+from ..stopping import DEFAULT_SCALE, SAMPLINGS
+from ..validation import check_choice
 from .sweep import ROWS, sweep
 
 __all__ = ["ALLOCATIONS", "Grid", "REFERENCE_SEED", "Study", "TARGET", "calibrate", "describe",
@@ -86,7 +87,8 @@ PASS_SAMPLES = 1 << 22
 TARGET = 0.95
 #: Calibration factors the replay tries, on top of the runs' own ``scale``.
 REPLAY_FACTORS = tuple(np.round(np.arange(0.5, 4.0001, 0.05), 2))
-STUDY_VERSION = 1
+#: 2: the monitor's centres drawn stratified by default (``sampling`` in the spec).
+STUDY_VERSION = 2
 #: The spp levels of the report's calibration table.
 SPP_LEVELS = tuple(2**k for k in range(1, 16))
 
@@ -125,6 +127,7 @@ class Grid:
     patience: int = 2
     scale: float | None = None  #: None: the monitor's default for the policy
     n: int = 2000
+    sampling: str = "stratified"  #: how the monitor draws its centres
     tail: float = 2.0
 
     def __post_init__(self):
@@ -155,6 +158,7 @@ class Grid:
         set_("lags", tuple(dict.fromkeys(lag if lag == "half" else int(lag) for lag in lags)))
         for name in ("resolution", "max_spp", "reference_spp", "patience", "n"):
             set_(name, _positive_ints(name, (getattr(self, name),))[0])
+        check_choice(self.sampling, SAMPLINGS, "sampling")
         if self.resolution < 8:
             raise ValueError(f"resolution must be at least 8 pixels, got {self.resolution}")
         if self.reference_spp <= self.max_spp:
@@ -184,7 +188,7 @@ class Grid:
                  "--allocations", *self.allocations, "--seeds", str(len(self.seeds)), "--first-seed", str(first),
                  "--lags", *map(str, self.lags), *(() if self.scale is None else ("--scale", f"{self.scale:g}")),
                  "--patience", str(self.patience),
-                 "--samples", str(self.n), "--resolution", str(self.resolution), "--max-spp", str(self.max_spp),
+                 "--samples", str(self.n), "--sampling", self.sampling, "--resolution", str(self.resolution), "--max-spp", str(self.max_spp),
                  "--reference-spp", str(self.reference_spp), "--tail", f"{self.tail:g}"]
         if reference is not None:
             words += ["--reference", str(reference)]
@@ -210,7 +214,8 @@ class Grid:
                                     "allocation": allocation, "threshold": threshold, "pass_spp": pass_spp,
                                     "lag": lag, "seed": seed, "resolution": self.resolution,
                                     "max_spp": self.max_spp, "tail": self.tail, "patience": self.patience,
-                                    "scale": self.scale_for(policy), "n": self.n, "true_n": TRUE_N,
+                                    "scale": self.scale_for(policy), "n": self.n, "sampling": self.sampling,
+                                    "true_n": TRUE_N,
                                     "reference_spp": self.reference_spp, "reference_sha256": reference_sha256,
                                 })
         return out
@@ -293,7 +298,8 @@ def _settings(spec: dict, reference_path):
         resolution=spec["resolution"], policy=spec["policy"],
         reference=None if reference_path is None else str(reference_path), threshold=spec["threshold"],
         patience=spec["patience"], pass_spp=spec["pass_spp"], min_spp=0.0, max_spp=float(spec["max_spp"]),
-        adaptive=spec["allocation"] == "adaptive", seed=spec["seed"], n=spec["n"], scale=spec["scale"], **extra,
+        adaptive=spec["allocation"] == "adaptive", seed=spec["seed"], n=spec["n"], sampling=spec["sampling"],
+        scale=spec["scale"], **extra,
     )
 
 
@@ -821,6 +827,7 @@ def _markdown(study: Study, command: str | None) -> str:
         f"thresholds {', '.join(f'{t:g}' for t in g.thresholds)}; passes of {', '.join(map(str, g.pass_spp))} spp; "
         f"{' and '.join(g.allocations)} allocation; {len(g.seeds)} seeds ({g.seeds[0]}..{g.seeds[-1]}); "
         f"patience {g.patience}; lag {', '.join(map(str, g.lags))} (policy previous); scale {'default' if g.scale is None else format(g.scale, 'g')}; "
+        f"the monitor's centres: at most {g.n}, {g.sampling}; "
         f"max {g.max_spp} spp; runs go on to {g.tail:g} x the later of stop and oracle. True distance: global "
         f"distance (n = {TRUE_N}, centres fixed per pass) to the "
         f"reference {study.reference} ({g.reference_spp} spp, seed {REFERENCE_SEED}). {len(study.rows)} runs.",
