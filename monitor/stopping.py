@@ -596,7 +596,8 @@ class ConvergenceMonitor:
         exponent = SWITCH_EXPONENT if self._switches(spp, spp + step, keep) else 0.5
         ahead = distance * (spp / (spp + step)) ** exponent if step > 0 else distance
         margin, room = distance - self.threshold, ahead - self.threshold
-        if margin * room <= 0 or not math.isfinite(per_centre * rest):  # foreseen at or across the threshold
+        # Foreseen at or across the threshold, or no spread measured (one finite value): all of n.
+        if margin * room <= 0 or not math.isfinite(per_centre * rest):
             return self.n
         shrink = (ahead / distance) ** 2
         clear = (room / self._clear_z(ahead)) ** 2 - rest * shrink
@@ -800,7 +801,8 @@ class ConvergenceMonitor:
         """Rebuild a monitor from :meth:`state`; ``reference`` and ``ids`` as originally given."""
         if not isinstance(state, dict) or state.get("version") != STATE_VERSION:
             got = state.get("version") if isinstance(state, dict) else type(state).__name__
-            raise ValueError(f"not a monitor state of version {STATE_VERSION} (got {got!r})")
+            raise ValueError(f"not a monitor state of version {STATE_VERSION} (got {got!r}): made by another "
+                             "version of monitor, it cannot be resumed; render again")
         p = dict(state["params"])
         for name, given in (("reference", reference), ("ids", ids)):
             want = p.pop(f"{name}_sha256")
