@@ -188,7 +188,8 @@ class Grid:
                  "--allocations", *self.allocations, "--seeds", str(len(self.seeds)), "--first-seed", str(first),
                  "--lags", *map(str, self.lags), *(() if self.scale is None else ("--scale", f"{self.scale:g}")),
                  "--patience", str(self.patience),
-                 "--samples", str(self.n), "--sampling", self.sampling, "--resolution", str(self.resolution), "--max-spp", str(self.max_spp),
+                 "--samples", str(self.n), "--sampling", self.sampling,
+                 "--resolution", str(self.resolution), "--max-spp", str(self.max_spp),
                  "--reference-spp", str(self.reference_spp), "--tail", f"{self.tail:g}"]
         if reference is not None:
             words += ["--reference", str(reference)]
