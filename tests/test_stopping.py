@@ -242,6 +242,20 @@ def test_sequential_sampling_evaluates_what_the_decision_needs_and_decides_alike
     assert any(SEQUENTIAL_BATCH < c < top for c in counts) and max(counts) >= top
 
 
+@pytest.mark.parametrize("n", [1, 2000])
+def test_stratified_stages_on_an_image_smaller_than_n_stop_in_time(world, n):
+    # A 10 x 12 crop holds 120 pixels: a stage is at most a 120-cell grid, and the stages end at n.
+    truth, ids = world
+    truth, ids = truth[:10, :12].copy(), ids[:10, :12].copy()
+    proc = NoiseRenderer(truth, seed=5)
+    ds = run(make("previous", truth, ids, seed=1, n=n, max_spp=600), proc)
+    assert ds[-1].stop and all(d.centres <= n for d in ds)
+    measured = [d for d in ds if np.isfinite(d.distance)]
+    assert measured and all(d.centres >= 1 for d in measured)
+    if n > 1:
+        assert ds[-1].reason == "converged" and true_distance(truth, proc.image(), ids) < 2.5
+
+
 def test_an_update_starts_from_what_the_last_one_needed_and_resumes_with_it(world):
     truth, ids = world
     m = make("previous", truth, ids, seed=4, max_spp=4000)
