@@ -277,16 +277,28 @@ def focus_sum(a: np.ndarray, comparison: Comparison) -> np.ndarray:
 
 
 def _previous_factor(before, total):
-    """``previous``: ``sqrt(S / M)`` from the focus sums of the old count (S) and the current (S + M)."""
-    new = total - before
+    """``previous``: ``sqrt(S / M)`` from the focus sums of the old count (S) and the current (S + M).
+
+    In place where it can (a whole map's sums: each 2 MB temporary costs its page faults).
+    """
+    new = np.subtract(total, before, dtype=np.float64)
+    out = np.empty(new.shape)
     with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(new > 0, np.sqrt(before / new), np.nan)
+        np.divide(before, new, out=out)
+        np.sqrt(out, out=out)
+    out[~(new > 0)] = np.nan
+    return out
 
 
 def _split_factor(ne, no):
-    """``split``: ``sqrt(N_e N_o) / (N_e + N_o)`` from the halves' focus sums."""
+    """``split``: ``sqrt(N_e N_o) / (N_e + N_o)`` from the halves' focus sums (in place, as above)."""
+    out = np.empty(np.broadcast(ne, no).shape)
+    np.multiply(ne, no, out=out)
     with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where((ne > 0) & (no > 0), np.sqrt(ne * no) / (ne + no), np.nan)
+        np.sqrt(out, out=out)
+        np.divide(out, np.add(ne, no), out=out)
+    out[~((np.asarray(ne) > 0) & (np.asarray(no) > 0))] = np.nan
+    return out
 
 
 class ConvergenceMonitor:
