@@ -156,8 +156,8 @@ class Decision:
     the converged one (Delta E_L), ``raw_distance`` the distance actually
     measured between the compared images, ``spp`` the mean samples per pixel so
     far, ``eta_spp`` the mean spp at which ``distance`` would reach the threshold
-    if it falls like ``1 / sqrt(spp)``, ``centres`` the number of the ``n``
-    drawn centres evaluated (sequential sampling stops early when the decision
+    if it falls like ``1 / sqrt(spp)``, ``centres`` the number of centres
+    evaluated, at most ``n`` (sequential sampling stops early when the decision
     is clear). ``next_budget`` is the (H, W) int32
     budget of the next pass (``None`` without an allocator or when stopping);
     ``map`` the calibrated distance map it came from (``None`` when none was made).
