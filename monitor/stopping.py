@@ -554,8 +554,7 @@ class ConvergenceMonitor:
         policy's calibration from both accumulations' counts summed over each
         centre's focus (which the kernel sums in the same launch), or None (1).
         Returns the centres evaluated, their values, the mean, its stderr and
-        the spread that sized the stages: the Monte Carlo variance per centre,
-        the images' part of the variance, and centres drawn per finite value.
+        the spread that sized the stages (:meth:`_mean_stderr`).
         """
         seed = self._seed("global")
         drawn = cmp.draw_centres(self.n, seed=seed) if self.sampling == "uniform" else None
@@ -563,9 +562,7 @@ class ConvergenceMonitor:
         values = np.empty(0, dtype=np.float32)
         f = np.empty(0)
         stages = []  # stratified: where each stage's grid lies in ``values``
-        distance = stderr = float("nan")
         stop = self.n if not self.sequential else min(self.n, self._batch)
-        per_centre, finite = float("nan"), 0
         while True:
             # Each stage also costs its launches, readback and host work: few stages, each sized by the last.
             if drawn is not None:
@@ -581,13 +578,11 @@ class ConvergenceMonitor:
                 fb = factor(n_a, n_b)
             centres, values, f = (np.concatenate(p) for p in ((centres, batch), (values, d), (f, fb * self.scale)))
             v = values.astype(np.float64) * f
-            distance, stderr, per_centre = self._mean_stderr(v, cmp, stages)
-            finite = int(np.count_nonzero(np.isfinite(v)))
+            distance, stderr, spread = self._mean_stderr(v, cmp, stages)
             if self._clear(distance, stderr) or stop >= self.n:
                 break
-            stop = min(self.n, max(2 * stop, self._centres_needed(finite, stderr, distance, centres.size, per_centre)))
-        rest = stderr ** 2 - per_centre / finite if finite >= 2 else float("nan")
-        return centres, values, distance, stderr, (per_centre, rest, centres.size / max(finite, 1))
+            stop = min(self.n, max(2 * stop, self._centres_needed(spread, distance)))
+        return centres, values, distance, stderr, spread
 
     def _next_batch(self, spread, distance, spp, keep) -> int:
         """The next update's first batch: the centres the margin expected then needs, from this spread.
@@ -603,7 +598,8 @@ class ConvergenceMonitor:
         """
         if not math.isfinite(distance):
             return SEQUENTIAL_BATCH
-        per_centre, rest, ratio = spread
+        per_centre, rest, drawn, finite = spread
+        ratio = drawn / max(finite, 1)
         step = spp - self.last_spp
         exponent = SWITCH_EXPONENT if self._switches(spp, spp + step, keep) else 0.5
         ahead = distance * (spp / (spp + step)) ** exponent if step > 0 else distance
@@ -637,19 +633,18 @@ class ConvergenceMonitor:
         """Whether more centres would not change the decision: the mean ``distance`` is clear of the threshold."""
         return abs(distance - self.threshold) > self._clear_z(distance) * stderr
 
-    def _centres_needed(self, finite, stderr, distance, drawn, per_centre):
+    def _centres_needed(self, spread, distance):
         """Centres (of those drawn) after which ``distance`` would be clear (:meth:`_clear`), with headroom.
 
-        ``stderr``: :meth:`_mean_stderr` of the ``finite`` values of the ``drawn``
-        centres, whose Monte Carlo part is ``per_centre`` over their number and
-        falls as 1/n; the images' part does not, and when it alone fills the
-        margin no number of centres makes the decision clear: all of them are
-        evaluated.
+        ``spread``: :meth:`_mean_stderr`'s. The Monte Carlo part of the error,
+        ``per_centre`` over the finite values, falls as 1/n; the images' part
+        does not, and when it alone fills the margin no number of centres makes
+        the decision clear: all of them are evaluated.
         """
+        per_centre, rest, drawn, finite = spread
         margin = abs(distance - self.threshold)
         if finite < 2 or not math.isfinite(margin):
             return NEEDED_ALL
-        rest = stderr ** 2 - per_centre / finite
         room = (margin / self._clear_z(distance)) ** 2 - rest
         if not room > 0:
             return NEEDED_ALL
@@ -657,19 +652,22 @@ class ConvergenceMonitor:
 
     def _mean_stderr(self, v, cmp, stages=()):
         """Mean of the calibrated centre values' finite ones, its standard error (module docstring),
-        and the Monte Carlo variance per centre (the first part of the error times the centres).
+        and their spread ``(per_centre, rest, drawn, finite)``: the Monte Carlo variance per
+        centre (the first part of the error times the centres), the rest of the error's
+        variance (the images'), the centres drawn (``v.size``) and the finite values among them.
 
         ``stages``: slices of ``v``, each one grid of stratified draws (collapsed
         strata); none: uniform draws (the sample variance).
         """
         ok = np.isfinite(v)
         k = int(np.count_nonzero(ok))
+        nan = float("nan")
         if k == 0:
-            return float("nan"), float("nan"), float("nan")
+            return nan, nan, (nan, nan, v.size, 0)
         w = v[ok]
         mean = float(w.mean())
         if k == 1:
-            return mean, float("inf"), float("inf")
+            return mean, float("inf"), (float("inf"), nan, v.size, 1)
         var = float(w.var(ddof=1))
         if stages:
             per_centre = sum(collapsed_strata_variance(v[s][np.isfinite(v[s])]) for s in stages) / k
@@ -679,7 +677,8 @@ class ConvergenceMonitor:
         if self.policy != "reference":
             pixels = cmp.shape[0] * cmp.shape[1] - cmp.invalid
             se2 += 2.0 * min(var * self._focus_area(cmp), mean * mean) / max(pixels, 1)
-        return mean, math.sqrt(se2), per_centre
+        stderr = math.sqrt(se2)
+        return mean, stderr, (per_centre, stderr ** 2 - per_centre / k, v.size, k)
 
     def _focus_area(self, cmp, *, mean: bool = True):
         """Focus area (pixels) per pixel, or its mean; it depends on the viewing only, so it is kept."""
