@@ -110,6 +110,7 @@ def _lag(text):
 def add_stopping(subparsers) -> None:
     """Register ``monitor experiment stopping``."""
     from monitor.cli import _non_negative_int, _positive_float, _positive_int
+    from monitor.loop import SAMPLINGS, RenderSettings
 
     p = subparsers.add_parser(
         "stopping",
@@ -141,8 +142,8 @@ def add_stopping(subparsers) -> None:
     p.add_argument("--patience", type=_positive_int, default=2, help="passes below the threshold to stop (default: 2)")
     p.add_argument("--samples", type=_positive_int, default=2000, metavar="N",
                    help="pixels of the monitor's global distance per pass, at most (default: 2000)")
-    p.add_argument("--sampling", choices=("stratified", "uniform"), default="stratified",
-                   help="how the monitor draws those pixels (default: stratified)")
+    p.add_argument("--sampling", choices=SAMPLINGS, default=RenderSettings.sampling,
+                   help="how the monitor draws those pixels (default: %(default)s)")
     p.add_argument("--resolution", type=_positive_int, default=128, metavar="PX",
                    help="square image side in pixels (default: 128)")
     p.add_argument("--max-spp", type=_positive_int, default=1024, help="spp at which every run ends (default: 1024)")
