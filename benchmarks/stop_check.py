@@ -8,8 +8,10 @@ are cheap; this check runs the default render (``monitor.loop.render``: policy
 previous, adaptive allocation, 4-spp passes) at a full size for a few seeds and
 each way of drawing the monitor's centres, and measures the true distance of the
 image it stops on: a 20 000-centre stratified global distance to a reference of
-``--reference-spp`` samples (seed 2**31 - 1). The reference's own noise raises
-that distance a little, so a stop counted good here is good.
+``--reference-spp`` samples, rendered as the study renders its own
+(``monitor.experiments.stopping.reference_image``), or ``--reference FILE``.
+The reference's own noise raises that distance a little, so a stop counted good
+here is good.
 """
 
 from __future__ import annotations
@@ -22,7 +24,6 @@ import tempfile
 import numpy as np
 
 TRUE_N = 20000
-REFERENCE_SEED = 2**31 - 1
 
 
 def main() -> int:
@@ -30,24 +31,24 @@ def main() -> int:
     ap.add_argument("--resolution", type=int, default=512)
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--reference-spp", type=int, default=1024)
+    ap.add_argument("--reference", metavar="FILE", help="reference EXR at --resolution instead of rendering one")
     ap.add_argument("--samplings", nargs="+", choices=("stratified", "uniform"), default=["stratified", "uniform"])
     args = ap.parse_args()
 
     from monitor.distance import Comparison
+    from monitor.experiments.stopping import Grid, reference_image
+    from monitor.io import read_exr
     from monitor.loop import RenderSettings, render
-    from monitor.render import ProgressiveRenderer
 
-    ref_r = ProgressiveRenderer(resolution=args.resolution, seed=REFERENCE_SEED)
-    for done in range(0, args.reference_spp, 16):
-        ref_r.render_pass(min(16, args.reference_spp - done))
-    reference = ref_r.image()
+    with tempfile.TemporaryDirectory() as tmp:
+        grid = Grid(resolution=args.resolution, reference_spp=args.reference_spp, max_spp=args.reference_spp - 1)
+        ref = read_exr(reference_image(tmp, grid, given=args.reference)[1])
     rows = []
     for sampling in args.samplings:
         for seed in range(args.seeds):
             with tempfile.TemporaryDirectory() as tmp:
                 res = render(RenderSettings(resolution=args.resolution, seed=seed, sampling=sampling), out_dir=tmp)
-            cmp = Comparison(reference, res.image, ids=ref_r.ids, fov_x=ref_r.fov_x, fov_y=ref_r.fov_y,
-                             white_luminance=ref_r.white_luminance)
+            cmp = Comparison(ref.rgb, res.image, ids=ref.shape_ids, fov_x=ref.fov_x, white_luminance=ref.white_luminance)
             true = cmp.global_distance(n=TRUE_N, seed=seed, sampling="stratified")
             f = res.final
             rows.append({"sampling": sampling, "seed": seed, "stop_spp": f["spp"], "reason": f["reason"],
