@@ -140,8 +140,13 @@ SEQUENTIAL_HEADROOM = 2.0
 NEEDED_ALL = 1 << 62
 #: The allocation map is made anew when the mean spp has grown by this factor since
 #: the last one (the map of where error is visible changes slowly; the budgets
-#: follow it every pass).
-REFRESH = 2.0
+#: follow it every pass). 4 rather than 2: one map fewer per default render (at 8 and
+#: 32 spp, not 8, 16 and 32) and the same savings (bundled scene, interpolated adaptive
+#: / uniform oracle spp: 128², 10 seeds, 0.912-0.920 over the policies against
+#: 0.912-0.922; 512², 6 seeds, 0.910 against 0.911); the 512² default render stopped at
+#: 44 spp in 20 of 26 seeds against 18 (the map at 32 spp sees the error near the stop;
+#: maps carried to the counts, d sqrt(n then / n now), instead of measured: 13 of 26).
+REFRESH = 4.0
 #: How the calibrated ``previous`` distance falls, as ``spp^-exponent``, at the updates where
 #: the compared snapshot changes (doubling spp): measured on the bundled scene (30 seeds, 4-spp
 #: passes) 0.17-0.20 at 16, 32 and 64 spp, where the other updates follow 1/sqrt(spp).

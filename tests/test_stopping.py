@@ -12,8 +12,8 @@ import pytest
 
 from monitor.allocation import Allocator
 from monitor.distance import Comparison, stratified_centres
-from monitor.stopping import (SAMPLINGS, SEQUENTIAL_BATCH, SEQUENTIAL_Z, SEQUENTIAL_Z_ABOVE, ConvergenceMonitor, Decision,
-                              focus_sum)
+from monitor.stopping import (REFRESH, SAMPLINGS, SEQUENTIAL_BATCH, SEQUENTIAL_Z, SEQUENTIAL_Z_ABOVE,
+                              ConvergenceMonitor, Decision, focus_sum)
 
 H = W = 48
 VIEW = dict(fov_x=40.0, white_luminance=1.0)
@@ -400,6 +400,23 @@ def test_adaptive_budgets_follow_the_noise_and_keep_the_total(world):
     left, right = proc.count[:, : W // 2 - 3].mean(), proc.count[:, W // 2 + 3:].mean()
     assert right > 1.5 * left
     assert proc.count.min() >= 8 + 11 * 2  # the floor: 0.25 x 8 spp in each of the 11 steered passes
+
+
+def test_allocation_map_is_made_anew_when_the_spp_has_grown_by_refresh(world):
+    truth, ids = world
+    proc = NoiseRenderer(truth, seed=11)
+    m = make("previous", truth, ids, max_spp=10**4, allocation=Allocator(spread=1), pass_spp=4)
+    maps, budget = [], 4
+    while proc.count.mean() < 80:
+        proc.render_pass(budget)
+        d = m.update(proc.sum, proc.count, elapsed=1.0)
+        if d.map is not None:
+            maps.append((d.spp, d.map))
+        budget = d.next_budget
+    made = [maps[0][0]] + [t for (t, a), (_, b) in zip(maps[1:], maps) if a is not b]
+    first = made[0]  # 4-spp passes: every REFRESH multiple of it is a pass's spp
+    assert len(made) >= 2 and made == [first * REFRESH**k for k in range(len(made))]
+    assert maps[-1][0] < first * REFRESH ** len(made)
 
 
 def test_decision_is_frozen_and_json_serialisable(world):
