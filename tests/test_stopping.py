@@ -410,6 +410,7 @@ def test_allocation_map_is_made_anew_when_the_spp_has_grown_by_refresh(world):
     while proc.count.mean() < 80:
         proc.render_pass(budget)
         d = m.update(proc.sum, proc.count, elapsed=1.0)
+        assert not d.stop, d  # the schedule is read over passes that go on
         if d.map is not None:
             maps.append((d.spp, d.map))
         budget = d.next_budget
