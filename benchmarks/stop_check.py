@@ -1,7 +1,7 @@
 """Where the default render stops at full size, against a high-spp render (issue 3).
 
     python benchmarks/stop_check.py [--resolution 512] [--seeds 10] [--reference-spp 1024]
-                                    [--samplings stratified uniform]
+                                    [--samplings stratified uniform] [--centres 2000 ...]
 
 The stopping study (`monitor experiment stopping`) runs at 128 px, where many runs
 are cheap; this check runs the default render (``monitor.loop.render``: policy
@@ -12,6 +12,12 @@ image it stops on: a 20 000-centre stratified global distance to a reference of
 (``monitor.experiments.stopping.reference_image``), or ``--reference FILE``.
 The reference's own noise raises that distance a little, so a stop counted good
 here is good.
+
+``--centres``: the monitor's most centres per update (``RenderSettings.n``; the
+paper's global distance is about 2000 pixels), each run for every sampling. The
+table also gives each run's wall time to its stop (renderer and monitor, from its
+log) and the monitor's share of it: fewer centres cost less per update, and may
+stop later.
 """
 
 from __future__ import annotations
@@ -33,6 +39,8 @@ def main() -> int:
     ap.add_argument("--reference-spp", type=int, default=1024)
     ap.add_argument("--reference", metavar="FILE", help="reference EXR at --resolution instead of rendering one")
     ap.add_argument("--samplings", nargs="+", choices=("stratified", "uniform"), default=["stratified", "uniform"])
+    ap.add_argument("--centres", nargs="+", type=int, default=[2000], metavar="N",
+                    help="the monitor's most centres per update, each run in turn (default: 2000)")
     args = ap.parse_args()
 
     from monitor.distance import Comparison
@@ -44,28 +52,37 @@ def main() -> int:
         grid = Grid(resolution=args.resolution, reference_spp=args.reference_spp, max_spp=args.reference_spp - 1)
         ref = read_exr(reference_image(tmp, grid, given=args.reference)[1])
     rows = []
-    for sampling in args.samplings:
+    runs = [(sampling, n) for n in args.centres for sampling in args.samplings]
+    for sampling, n in runs:
         for seed in range(args.seeds):
             with tempfile.TemporaryDirectory() as tmp:
-                res = render(RenderSettings(resolution=args.resolution, seed=seed, sampling=sampling), out_dir=tmp)
+                res = render(RenderSettings(resolution=args.resolution, seed=seed, sampling=sampling, n=n),
+                             out_dir=tmp)
             cmp = Comparison(ref.rgb, res.image, ids=ref.shape_ids, fov_x=ref.fov_x, white_luminance=ref.white_luminance)
             true = cmp.global_distance(n=TRUE_N, seed=seed, sampling="stratified")
             f = res.final
-            rows.append({"sampling": sampling, "seed": seed, "stop_spp": f["spp"], "reason": f["reason"],
+            monitor = sum(r["monitor_seconds"] for r in res.records)
+            renderer = sum(r["render_seconds"] for r in res.records)
+            rows.append({"sampling": sampling, "centres": n, "seed": seed, "stop_spp": f["spp"], "reason": f["reason"],
                          "estimate": f["distance"], "stderr": f["stderr"], "true": true.mean,
-                         "true_stderr": true.stderr, "good": bool(true.mean < res.settings.threshold)})
-            print(f"[{sampling} seed {seed}] stop {f['spp']:.0f} spp ({f['reason']}), estimate "
-                  f"{f['distance']:.3f} +- {f['stderr']:.3f}, true {true.mean:.3f}", file=sys.stderr, flush=True)
-    print(f"| sampling | seeds | converged stops | good stops | spp at stop: median [min, max] | true distance at stop: "
-          f"mean [min, max] |")
-    print("|---|---|---|---|---|---|")
-    for sampling in args.samplings:
-        rs = [r for r in rows if r["sampling"] == sampling]
+                         "true_stderr": true.stderr, "good": bool(true.mean < res.settings.threshold),
+                         "render_seconds": renderer, "monitor_seconds": monitor})
+            print(f"[{sampling} n {n} seed {seed}] stop {f['spp']:.0f} spp ({f['reason']}), estimate "
+                  f"{f['distance']:.3f} +- {f['stderr']:.3f}, true {true.mean:.3f}; monitor {monitor:.2f} s of "
+                  f"{renderer + monitor:.1f} s", file=sys.stderr, flush=True)
+    print("| sampling | centres | seeds | converged stops | good stops | spp at stop: median [min, max] | true distance "
+          "at stop: mean [min, max] | time to stop: median | the monitor's share: median [min, max] |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for sampling, n in runs:
+        rs = [r for r in rows if (r["sampling"], r["centres"]) == (sampling, n)]
         spp = np.array([r["stop_spp"] for r in rs])
         true = np.array([r["true"] for r in rs])
-        print(f"| {sampling} | {len(rs)} | {sum(r['reason'] == 'converged' for r in rs)} | {sum(r['good'] for r in rs)} | "
-              f"{np.median(spp):.0f} [{spp.min():.0f}, {spp.max():.0f}] | {true.mean():.2f} [{true.min():.2f}, "
-              f"{true.max():.2f}] |")
+        wall = np.array([r["render_seconds"] + r["monitor_seconds"] for r in rs])
+        share = np.array([r["monitor_seconds"] for r in rs]) / wall
+        print(f"| {sampling} | {n} | {len(rs)} | {sum(r['reason'] == 'converged' for r in rs)} | "
+              f"{sum(r['good'] for r in rs)} | {np.median(spp):.0f} [{spp.min():.0f}, {spp.max():.0f}] | "
+              f"{true.mean():.2f} [{true.min():.2f}, {true.max():.2f}] | {np.median(wall):.1f} s | "
+              f"{np.median(share):.1%} [{share.min():.1%}, {share.max():.1%}] |")
     print(json.dumps({"resolution": args.resolution, "reference_spp": args.reference_spp, "runs": rows}))
     return 0
 
