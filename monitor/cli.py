@@ -24,11 +24,11 @@ import time
 from pathlib import Path
 
 from monitor.backend import BackendError
+from monitor.options import COLOUR_SPACES
 
 __all__ = ["main", "build_parser", "SUBCOMMANDS", "add_compare", "run_compare"]
 
 # Same as monitor.colour.SPACES (a test checks); repeated so that --help needs no core import.
-COLOUR_SPACES = ("srgb-linear", "cie-rgb", "xyz")
 #: Percentiles reported, as monitor.distance.PERCENTILES.
 PERCENTILES = (50, 90, 95, 99)
 
@@ -480,7 +480,8 @@ def run_compare(args) -> int:
 
 
 def _render_options(p, *, demo: bool = False) -> None:
-    from monitor.loop import SAMPLINGS, RenderSettings
+    from monitor.loop import RenderSettings
+    from monitor.options import SAMPLINGS
 
     d = RenderSettings()
     p.add_argument("--policy", choices=("previous", "split", "reference"), default=d.policy,

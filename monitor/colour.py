@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import numpy as np
 
-SPACES = ("srgb-linear", "cie-rgb", "xyz")
+from .options import COLOUR_SPACES as SPACES
 
 #: Paper equation (3), CIE 1931 RGB -> XYZ, as printed.
 MATRIX_CIE_RGB_TO_XYZ = np.array(

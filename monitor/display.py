@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from monitor.io import atomic_path
+from monitor.options import ACCEPTABLE, IMPERCEPTIBLE
 
 __all__ = [
     "IMPERCEPTIBLE",
@@ -33,9 +34,7 @@ __all__ = [
 ]
 
 #: The paper's imperceptibility_threshold (Section V-B, Fig. 8).
-IMPERCEPTIBLE = 2.5
 #: The paper's acceptability_threshold (Section V-B, Fig. 8).
-ACCEPTABLE = 6.0
 #: Colour of NaN (excluded) pixels in :func:`colour_mapped`: a mid grey, which magma
 #: and the other perceptually uniform maps never produce exactly.
 NAN_COLOUR = (128, 128, 128)

@@ -30,6 +30,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .options import CHROMAS, SURROUNDS
 from .validation import check_choice
 
 #: Reference white D65 (X_N, Y_N, Z_N), domain 100.
@@ -37,12 +38,10 @@ XYZ_N = (95.05, 100.0, 108.88)
 #: Paper Section V-A: absolute luminance of the light source, cd/m^2.
 L_PAPER = 6.83e5
 EPSILON = 0.008856
-SURROUNDS = ("smooth", "table")
 #: Table I rows (F_S, F_L, F_C): dark (Yb < 1), dim (1 <= Yb < 20), average (Yb >= 20).
 TABLE_I = ((4.2, 1.0, 0.95), (3.5, 1.0, 1.15), (3.0, 1.0, 1.0))
 #: Where Table I's dim and average rows begin (Y_b in percent).
 YB_DIM, YB_AVERAGE = 1.0, 20.0
-CHROMAS = ("luo1996", "fairchild2013")
 
 _NP = SimpleNamespace(
     exp=np.exp, log=np.log, sqrt=np.sqrt, select=np.where, maximum=np.maximum,

@@ -33,11 +33,10 @@ from typing import Callable
 import numpy as np
 
 from .io import decode_array, encode_array
+from .options import POLICIES, SAMPLINGS
 from .validation import check_choice
 
-POLICIES = ("previous", "split", "reference")
 #: How the monitor draws its Monte Carlo centres (:class:`~monitor.stopping.ConvergenceMonitor`).
-SAMPLINGS = ("stratified", "uniform")
 CHECKPOINT = "checkpoint.npz"
 MAX_RESOLUTION = 16384
 

@@ -107,21 +107,18 @@ from . import llab
 from .allocation import Allocator
 from .distance import Comparison, collapsed_strata_variance, stratified_centres
 from .io import decode_array, encode_array
+from .options import DEFAULT_SCALE, POLICIES, SAMPLINGS, THRESHOLD
 from .validation import check_choice
 
-POLICIES = ("previous", "reference", "split")
 #: How the Monte Carlo centres are drawn (:class:`ConvergenceMonitor`'s ``sampling``).
-SAMPLINGS = ("stratified", "uniform")
 REASONS = ("warmup", "continue", "patience", "min_spp", "converged", "max_spp", "time_budget")
 STATE_VERSION = 4  # 2: snapshots carry their spp (lag="half"); 3: the allocation map; 4: sampling
 #: Default imperceptibility threshold in Delta E_L units (Section V-B).
-THRESHOLD = 2.5
 #: Default calibration multiplier. The first-order corrections below read 2-5 %
 #: low on the Mitsuba Cornell box (12 % at 8 spp; `monitor experiment stopping`,
 #: 30 seeds): with 1.0, 13 % of uniform-allocation stops were marginally early
 #: (true distance up to 2.52 at threshold 2.5); 1.05 stopped every tested setup in time.
 #: ``previous`` and ``split`` use it by default; ``reference`` needs none (1.0).
-DEFAULT_SCALE = 1.05
 #: Sequential sampling: the fewest centres of a first batch (later passes start from
 #: what the last one's spread says the margin expected next needs), and the margins
 #: (standard errors) that make a decision clear, asymmetric like the errors they guard.

@@ -49,15 +49,6 @@ def _decisions(log):
     return [(r["pass_index"], r["stop"], r["reason"], r["spp"], r["distance"], r["next_budget"]) for r in log["records"]]
 
 
-def test_the_light_choice_lists_match_the_monitors():
-    # loop (and the CLI through it) keeps its own copies so that parsing imports no Dr.Jit.
-    from monitor import loop, stopping
-    from monitor.experiments import stopping as study
-
-    assert loop.SAMPLINGS == stopping.SAMPLINGS
-    assert set(loop.POLICIES) == set(stopping.POLICIES) == set(study.POLICIES)
-
-
 def test_render_writes_outputs(tmp_path):
     res = render(out_dir=tmp_path, resolution=32, pass_spp=4, max_spp=16, threshold=0.01, seed=1)
     assert res.final["stop"] and res.final["reason"] == "max_spp"

@@ -110,7 +110,8 @@ def _lag(text):
 def add_stopping(subparsers) -> None:
     """Register ``monitor experiment stopping``."""
     from monitor.cli import _non_negative_int, _positive_float, _positive_int
-    from monitor.loop import SAMPLINGS, RenderSettings
+    from monitor.loop import RenderSettings
+    from monitor.options import SAMPLINGS
 
     p = subparsers.add_parser(
         "stopping",

@@ -43,6 +43,8 @@ from typing import Callable
 
 import numpy as np
 
+from ..options import POOLS
+
 __all__ = ["PAPER", "PAPER_RENDER_SECONDS", "PAIRS", "POOLS", "SAMPLE_SIZES", "Report", "run",
            "machine_description", "paper_table"]
 
@@ -65,7 +67,6 @@ PAIRS = (
     ("amb", "reference"), ("diff", "reference"), ("mc", "reference"),
     ("amb-fit", "mc"), ("amb-fit", "reference"),
 )
-POOLS = ("mean", "median")
 #: Pixels of the Monte Carlo global distance (the paper: about 2000).
 SAMPLE_SIZES = (1000, 2000)
 #: Samples per pass: bounds the wavefront's memory whatever the resolution.

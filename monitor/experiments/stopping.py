@@ -66,15 +66,13 @@ from typing import Callable
 
 import numpy as np
 
-from ..stopping import DEFAULT_SCALE, SAMPLINGS
+from ..options import ALLOCATIONS, DEFAULT_SCALE, POLICIES, SAMPLINGS
 from ..validation import check_choice
 from .sweep import ROWS, sweep
 
 __all__ = ["ALLOCATIONS", "Grid", "REFERENCE_SEED", "Study", "TARGET", "calibrate", "describe",
            "interpolated_oracle", "replay_stop", "reference_image", "run", "run_one", "stop_lines", "summarise"]
 
-POLICIES = ("previous", "split", "reference")
-ALLOCATIONS = ("adaptive", "uniform")
 #: Renderer seed of the reference image; no run may use it.
 REFERENCE_SEED = 2**31 - 1
 #: Pixels of the true global distance (Section V-D: about 2000).

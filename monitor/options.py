@@ -1,0 +1,39 @@
+"""Every choice and default of the monitor, declared once.
+
+The metric (:class:`monitor.distance.Comparison`), the stopping rule
+(:class:`monitor.stopping.ConvergenceMonitor`), the render loop, the
+experiments and the command line all take their choices and defaults from here.
+
+References
+----------
+Albin et al. 2002, Sections IV-B (surround), V-B (thresholds, pooling), V-D
+(global distance); docs/reading-the-paper.md.
+"""
+
+from __future__ import annotations
+
+#: Declared input colour spaces (Section V-A): Mitsuba's rgb variants, the paper's files, XYZ.
+COLOUR_SPACES = ("srgb-linear", "cie-rgb", "xyz")
+#: How dist(p) pools Delta E_L over the target (Section V-B step 10, VI-B-1).
+POOLS = ("mean", "median")
+#: F_S interpolated (Section VI-B-1) or Table I as printed.
+SURROUNDS = ("smooth", "table")
+#: The paper's chroma (Luo 1996) or colour-science's (Fairchild 2013).
+CHROMAS = ("luo1996", "fairchild2013")
+#: What the convergence monitor measures the current estimate against.
+POLICIES = ("previous", "split", "reference")
+#: How the Monte Carlo centres are drawn: a jittered grid per stage, or uniformly (Section V-D).
+SAMPLINGS = ("stratified", "uniform")
+#: How the next pass's samples are spread over the pixels.
+ALLOCATIONS = ("adaptive", "uniform")
+
+#: Imperceptibility and acceptability thresholds in Delta E_L (Section V-B).
+IMPERCEPTIBLE = 2.5
+ACCEPTABLE = 6.0
+#: The stopping threshold's default: the imperceptibility threshold.
+THRESHOLD = IMPERCEPTIBLE
+#: Calibration multiplier of the ``previous`` and ``split`` estimates (docs/stopping.md);
+#: ``reference`` needs none.
+DEFAULT_SCALE = 1.05
+#: Pixels of the Monte Carlo global distance (Section V-D).
+GLOBAL_N = 2000
