@@ -4,7 +4,8 @@ The input colour space is always declared, never guessed:
 
 ``srgb-linear``
     Linear Rec. 709 / sRGB primaries, D65 white (what Mitsuba's ``*_rgb``
-    variants write). Matrix from colour-science.
+    variants write). Matrix as published in IEC 61966-2-1:1999 (equal to
+    colour-science's, checked by a test).
 ``cie-rgb``
     CIE 1931 RGB (700 / 546.1 / 435.8 nm primaries), the paper's renderer
     output: each channel is first scaled by (0.841, 1.089, 1.033) so that the
@@ -21,6 +22,8 @@ Y = 100 (colour-science's "Scale - Reference" domain).
 References
 ----------
 Albin et al. 2002, Section V-A, equation (3).
+IEC 61966-2-1:1999, Multimedia systems and equipment - Colour measurement and
+management - Part 2-1: Default RGB colour space - sRGB.
 """
 
 from __future__ import annotations
@@ -33,15 +36,19 @@ from .options import COLOUR_SPACES as SPACES
 MATRIX_CIE_RGB_TO_XYZ = np.array(
     [[0.49, 0.31, 0.20], [0.17697, 0.81240, 0.01063], [0.00, 0.01, 0.99]]
 )
+#: IEC 61966-2-1 linear sRGB -> XYZ, the published four-decimal matrix. A constant,
+#: not colour-science's copy: importing colour-science warns on every run where the
+#: optional SciPy is absent, and this matrix is all the metric took from it.
+MATRIX_SRGB_TO_XYZ = np.array(
+    [[0.4124, 0.3576, 0.1805], [0.2126, 0.7152, 0.0722], [0.0193, 0.1192, 0.9505]]
+)
 #: Paper Section V-A: per-channel scale turning the R = G = B = 1 source into D65.
 CIE_RGB_D65_SCALE = np.array([0.841, 1.089, 1.033])
 
 
 def _matrix(colour_space: str) -> np.ndarray:
     if colour_space == "srgb-linear":
-        import colour
-
-        return np.asarray(colour.RGB_COLOURSPACES["sRGB"].matrix_RGB_to_XYZ, dtype=np.float64)
+        return MATRIX_SRGB_TO_XYZ.copy()
     if colour_space == "cie-rgb":
         return MATRIX_CIE_RGB_TO_XYZ * CIE_RGB_D65_SCALE[None, :]
     if colour_space == "xyz":
