@@ -22,7 +22,7 @@ of samples per pixel for the next pass:
 
 References
 ----------
-Albin et al. 2002, Sections V-B and V-E (the maps); issue 3, item 4.
+Albin et al. 2002, Sections V-B and V-E (the maps).
 """
 
 from __future__ import annotations
@@ -31,21 +31,13 @@ import math
 
 import numpy as np
 
-from . import kernels
 from .validation import check_choice
 
 MODES = ("adaptive", "uniform")
-#: Values from which :func:`stochastic_round` with a kept running sum rounds, and
-#: :func:`spread_map` spreads, on the device: one launch instead of four host passes over
-#: the (cache-cold) sum, 0.36 ms against 1.24 ms with the caches flushed at 512²; the
-#: spread 1.6 ms against 5.5 ms.
-DEVICE_MIN = 1 << 16
 SOURCES = ("quadtree", "full")
 QUADTREE_KEYS = ("alpha", "k", "min_size", "n")
-#: Draws per quadtree region for allocation maps (the display default is 64). In the stopping
-#: study 4, 8 and 16 draws saved the same samples (128², 256²), as 32 did; at 512² 8 draws make
-#: the map from half the evaluations of 16, with weights as close to the full map's
-#: (correlation 0.85 against 0.86; 4 draws: 0.81).
+#: Draws per quadtree region for allocation maps (the display default is 64): the map is
+#: spread, floored and normalised before it sets a budget, so few draws suffice.
 ALLOCATION_N = 8
 
 
@@ -88,13 +80,6 @@ def spread_map(distance_map, radius: int) -> np.ndarray:
     if int(radius) != radius or radius < 0:
         raise ValueError(f"spread must be a non-negative whole number of pixels, got {radius}")
     r = int(radius)
-    if r > 0 and m.size >= DEVICE_MIN:
-        return kernels.spread(m, r)  # the same values, in a quarter of the time at 512²
-    return _spread_host(m, r)
-
-
-def _spread_host(m: np.ndarray, r: int) -> np.ndarray:
-    """:func:`spread_map` in numpy (small maps; the device's reference)."""
     finite = np.isfinite(m)
     m = np.where(finite, m, m[finite].max() if finite.any() else 0.0)
     if r == 0:
@@ -136,11 +121,6 @@ def stochastic_round(values, rng: np.random.Generator, *, scale: float = 1.0, ru
     total = float(c[-1]) * scale  # the last scaled value, as the host's product gives it
     # Float round-off must not cost or add a sample.
     last = round(total) if abs(total - round(total)) < 1e-6 * max(1.0, total) else None
-    # (A last value the fix lowers below its neighbour takes the host's monotone pass.)
-    if running is not None and v.size >= DEVICE_MIN and (last is None or last >= float(c[-2]) * scale):
-        u = rng.random()
-        edge = None if last is None else math.floor(last + u)
-        return kernels.systematic_round(c, scale, u, last_edge=edge).reshape(v.shape)
     c = np.multiply(c, scale, out=c if running is None else None)
     if last is not None:
         c[-1] = last
@@ -224,10 +204,7 @@ class Allocator:
 
         dist pools over the focus (2 degrees), so the map holds little detail finer
         than a focus: regions stop splitting at the focus width (``min_size``),
-        with ``n = 8`` draws each (:data:`ALLOCATION_N`): at 512 px about a twentieth
-        of the evaluations of the display defaults (16 px, 64 draws). In the stopping
-        study (`monitor experiment stopping`) 4, 8, 16 and 32 draws saved the same
-        samples: the map is spread, floored and normalised before it sets a budget.
+        with ``n = 8`` draws each (:data:`ALLOCATION_N`).
         """
         f = comparison.field
         width = float(np.mean(f.focus_x[0] + f.focus_x[1] + 1))

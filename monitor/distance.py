@@ -23,14 +23,16 @@ from __future__ import annotations
 import inspect
 import math
 import time
-import weakref
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
 
 from . import colour, kernels, llab
 from .field import VisualField
+from .options import CHROMAS, POOLS, SAMPLINGS, SURROUNDS
+from .quadtree import adaptive_map as _quadtree_map
+from .results import Result
 from .validation import check_choice
 
 PERCENTILES = (50, 90, 95, 99)
@@ -46,22 +48,7 @@ def _percentiles(values: np.ndarray) -> dict[str, float]:
 
 
 @dataclass(frozen=True)
-class _Result:
-    params: dict
-    seconds: float
-
-    def to_dict(self) -> dict:
-        """JSON-serialisable summary (no per-pixel arrays)."""
-        out = {}
-        for k, v in asdict(self).items():
-            if isinstance(v, np.ndarray):
-                continue
-            out[k] = v
-        return out
-
-
-@dataclass(frozen=True)
-class DistanceMap(_Result):
+class DistanceMap(Result):
     """dist(p) at every pixel; ``mean`` over the pixels where it is defined."""
 
     map: np.ndarray = field(repr=False, default=None)
@@ -71,7 +58,7 @@ class DistanceMap(_Result):
 
 
 @dataclass(frozen=True)
-class GlobalDistance(_Result):
+class GlobalDistance(Result):
     """Section V-D: mean of dist over ``n`` pixels drawn uniformly with replacement."""
 
     mean: float = float("nan")
@@ -151,48 +138,67 @@ def _check_ids(ids, shape) -> np.ndarray | None:
     return a.astype(np.uint32)
 
 
-def _ref(obj):
-    """A weak reference to ``obj`` (``None`` stays ``None``; objects without weak references give a dead one)."""
-    if obj is None:
-        return None
-    try:
-        return weakref.ref(obj)
-    except TypeError:
-        return lambda: None
-
-
-def _same(kept, obj) -> bool:
-    """Whether the weak reference ``kept`` (from :func:`_ref`) still points at ``obj`` itself."""
-    if kept is None or obj is None:
-        return kept is None and obj is None
-    return kept() is obj
-
-
 @dataclass(frozen=True)
-class Prepared:
-    """One image of a :class:`Comparison` on the device, and weak references to the arrays it came from."""
+class PreparedImage:
+    """An image or accumulation laid out on the device (:func:`prepare_image`): a value to pass to :class:`Comparison`.
 
-    source: Callable
-    count: Callable | None
-    white: bytes  # the RGB-to-XYZ matrix (with the white's scale) it was converted with
-    image: kernels.DeviceImage
+    It holds the device arrays only, not the host arrays it came from: the
+    caller may change those once it is made.
+    """
 
-    def holds(self, source, count, matrix: np.ndarray) -> bool:
-        """Whether it was prepared from these very objects, with this matrix, and is valid everywhere."""
-        return (_same(self.source, source) and _same(self.count, count) and self.white == matrix.tobytes()
-                and self.image.invalid == 0)
+    shape: tuple
+    colour_space: str
+    white_luminance: float
+    image: kernels.DeviceImage = field(repr=False)
+
+    @property
+    def accumulation(self) -> bool:
+        """Whether it was prepared from a radiance sum and sample counts."""
+        return self.image.count is not None
+
+    @property
+    def invalid(self) -> int:
+        """Pixels whose estimate is NaN, infinite or negative, or that hold no sample."""
+        return self.image.invalid
 
 
-def _reusable(reuse) -> list:
-    """``reuse`` as a list of Comparison and Prepared objects (None: empty)."""
-    if reuse is None:
-        return []
-    items = list(reuse) if isinstance(reuse, (list, tuple)) else [reuse]
-    for r in items:
-        if not isinstance(r, (Comparison, Prepared)):
-            raise TypeError(f"reuse must be a Comparison, a Comparison.prepared() image or a list of them, "
-                            f"got {type(r).__name__}")
-    return items
+def prepare_image(image, count=None, *, colour_space: str = "srgb-linear",
+                  white_luminance: float | None = None) -> PreparedImage:
+    """An (H, W, 3) linear image in ``colour_space`` on the device, for any number of :class:`Comparison` s.
+
+    With ``count`` ((H, W) sample counts, or None) ``image`` is a progressive
+    accumulation's radiance sum and each pixel's estimate is ``sum / count``
+    (divided on the device); pixels with no sample are invalid.
+    ``white_luminance``: the input luminance of the reference white, mapped to
+    Y = 100 (required).
+    """
+    img = _check_image("image", image)
+    colour.check_space(colour_space)
+    if white_luminance is None:
+        raise ValueError(
+            "white_luminance is required: the input luminance of the reference white "
+            "(e.g. the light source's), which maps to Y = 100"
+        )
+    if count is not None:
+        count = np.asarray(count)
+        if count.shape != img.shape[:2]:
+            raise ValueError(f"count must have the image's shape {img.shape[:2]}, got {count.shape}")
+    matrix = colour.to_xyz_matrix(colour_space, white_luminance=white_luminance)
+    return PreparedImage(img.shape[:2], colour_space, float(white_luminance),
+                         kernels.prepare_image(img, count, matrix))
+
+
+def _prepared(name: str, image, colour_space, white_luminance) -> PreparedImage:
+    """``image`` as a :class:`PreparedImage` in ``colour_space`` with ``white_luminance``."""
+    if not isinstance(image, PreparedImage):
+        return prepare_image(_check_image(name, image), colour_space=colour_space or "srgb-linear",
+                             white_luminance=white_luminance)
+    for option, want in (("colour_space", colour_space), ("white_luminance", white_luminance)):
+        got = getattr(image, option)
+        if want is not None and want != got:
+            raise ValueError(f"{name} was prepared with {option}={got!r}, not {want!r}: "
+                             "prepare it again or pass the same")
+    return image
 
 
 class Comparison:
@@ -201,7 +207,8 @@ class Comparison:
     Parameters
     ----------
     reference, test
-        (H, W, 3) linear images in ``colour_space``.
+        (H, W, 3) linear images in ``colour_space``, or images (and
+        accumulations) made by :func:`prepare_image`.
     ids
         (H, W) shape ids of each pixel's primary ray (Section IV-C), shared by
         both images; ``None`` makes the whole focus the target.
@@ -209,10 +216,12 @@ class Comparison:
         Camera apertures in degrees (equation 1); ``fov_y`` defaults to the
         pinhole value from the aspect ratio. Or give ``ppd`` (pixels per degree).
     colour_space
-        ``srgb-linear`` (Mitsuba), ``cie-rgb`` (the paper's files) or ``xyz``.
+        ``srgb-linear`` (Mitsuba; the default for arrays), ``cie-rgb`` (the
+        paper's files) or ``xyz``; a prepared image's by default.
     white_luminance
         Input luminance of the reference white, mapped to Y = 100 (the paper:
-        the light source). Required: it is a physical input.
+        the light source). Required for arrays: it is a physical input; a
+        prepared image's by default.
     luminance
         Absolute luminance of the white in cd/m^2, for S_C (paper 6.83e5).
     pool
@@ -225,212 +234,68 @@ class Comparison:
 
     def __init__(
         self, reference, test, *, ids=None, fov_x: float | None = None, fov_y: float | None = None,
-        ppd: float | None = None, colour_space: str = "srgb-linear",
+        ppd: float | None = None, colour_space: str | None = None,
         white_luminance: float | None = None, luminance: float = llab.L_PAPER,
         pool: str = "mean", surround: str = "smooth", chroma: str = "luo1996",
     ):
-        self._init(reference, test, None, ids=ids, fov_x=fov_x, fov_y=fov_y, ppd=ppd,
-                   colour_space=colour_space, white_luminance=white_luminance, luminance=luminance,
-                   pool=pool, surround=surround, chroma=chroma)
-
-    def _init(self, reference, test, counts, *, ids, fov_x, fov_y, ppd, colour_space, white_luminance,
-              luminance, pool, surround, chroma, reuse=None, defer=False):
-        kept = _reusable(reuse)
-        reuse = next((r for r in kept if isinstance(r, Comparison)), None)
-        ref = _check_image("reference", reference)
-        tst = _check_image("test", test)
-        if ref.shape != tst.shape:
-            raise ValueError(f"reference and test must have the same shape, got {ref.shape} and {tst.shape}")
-        h, w = ref.shape[:2]
-        same_ids = ids is not None and reuse is not None and reuse.shape == (h, w) and _same(reuse._ids_source, ids)
-        # The same ids object as the reused pair's, for the same image size: validated and converted then.
-        self.ids = reuse.ids if same_ids else _check_ids(ids, (h, w))
-        self._ids_source = _ref(ids)
-        colour.check_space(colour_space)
-        check_choice(pool, ("mean", "median"), "pool")
-        check_choice(surround, llab.SURROUNDS, "surround")
-        check_choice(chroma, llab.CHROMAS, "chroma")
-        if white_luminance is None:
-            raise ValueError(
-                "white_luminance is required: the input luminance of the reference white "
-                "(e.g. the light source's), which maps to Y = 100"
-            )
+        if colour_space is not None:
+            colour.check_space(colour_space)
+        check_choice(pool, POOLS, "pool")
+        check_choice(surround, SURROUNDS, "surround")
+        check_choice(chroma, CHROMAS, "chroma")
         if not (np.isfinite(luminance) and luminance > 0):
             raise ValueError(f"luminance must be a positive absolute luminance in cd/m^2, got {luminance}")
         if (fov_x is None) == (ppd is None):
             raise ValueError("give exactly one of fov_x (camera aperture, degrees) or ppd (pixels per degree)")
+        if fov_x is not None and not (np.isfinite(fov_x) and 0 < fov_x < 180):
+            raise ValueError(f"fov_x must lie in (0, 180) degrees, got {fov_x}")
+        ref = _prepared("reference", reference, colour_space, white_luminance)
+        tst = _prepared("test", test, ref.colour_space, ref.white_luminance)
+        if ref.shape != tst.shape:
+            raise ValueError(f"reference and test must have the same shape, got {(*ref.shape, 3)} and {(*tst.shape, 3)}")
+        h, w = ref.shape
+        self.ids = _check_ids(ids, (h, w))
         if fov_x is not None:
-            if not (np.isfinite(fov_x) and 0 < fov_x < 180):
-                raise ValueError(f"fov_x must lie in (0, 180) degrees, got {fov_x}")
-            viewing = ("camera", w, h, float(fov_x), None if fov_y is None else float(fov_y))
-        else:
-            viewing = ("ppd", w, h, float(ppd))
-        # The same viewing as the reused pair's: its field (and its extents on the device) serve.
-        same_field = reuse is not None and reuse._viewing == viewing
-        if same_field:
-            self.field = reuse.field
-        elif fov_x is not None:
             self.field = VisualField.from_camera(w, h, fov_x=float(fov_x), fov_y=fov_y)
         else:
             self.field = VisualField.from_ppd(w, h, ppd=float(ppd))
-        self._viewing = viewing
-        matrix = colour.to_xyz_matrix(colour_space, white_luminance=white_luminance)
-
-        t0 = time.perf_counter()
         self.shape = (h, w)
         self.pool, self.surround, self.chroma, self.luminance = pool, surround, chroma, float(luminance)
-        ref_count, test_count = (None, None) if counts is None else counts
-        image1 = ids_device = None
-        for p in kept:
-            for q in ((p.prepared("reference"), p.prepared("test")) if isinstance(p, Comparison) else (p,)):
-                if image1 is None and q.holds(reference, ref_count, matrix):
-                    image1 = q.image
-        if reuse is not None and same_ids and reuse.invalid == 0:
-            ids_device = reuse._F.ids
-        counts = (None, None) if counts is None else tuple(
-            None if c is None else kernels.to_device(c) for c in counts)
-        args = dict(rgb1=kernels.to_device(ref), rgb2=kernels.to_device(tst), shape=(h, w), matrix=matrix,
-                    field=self.field, ids=self.ids, count1=counts[0], count2=counts[1], image1=image1,
-                    ids_device=ids_device, like=reuse._F if same_field else None)
-        self._F, self._I1, self._I2, self._invalid = kernels.prepare(**args, settle=not defer)
-        # A deferred pair taken to be valid everywhere: checked at the first query (:meth:`_settle`).
-        self._pending = args if self._invalid is None else None
-        self.prepare_seconds = time.perf_counter() - t0
-        # Each image as given (weakly: no copy is kept alive), with its white: what a later pair may reuse.
-        self._sources = ((_ref(reference), _ref(ref_count)), (_ref(test), _ref(test_count)), matrix.tobytes())
+        self._F, self._I1, self._I2, self.invalid = kernels.pair(ref.image, tst.image, shape=(h, w),
+                                                                 field=self.field, ids=self.ids)
         self._params = {
-            "shape": [h, w], "colour_space": colour_space, "white_luminance": float(white_luminance),
+            "shape": [h, w], "colour_space": ref.colour_space, "white_luminance": ref.white_luminance,
             "luminance": self.luminance, "pool": pool, "surround": surround, "chroma": chroma,
             "ids": self.ids is not None,
         }
-
-    def _settle(self) -> bool:
-        """Check a deferred pair (``from_accumulations(defer=True)``); True where it was prepared again.
-
-        Waits for the device: after it the inputs are no longer read. Where the
-        test turns out to hold invalid pixels, the pair is prepared again as an
-        undeferred one would be, and earlier results must be computed again.
-        """
-        args = self._pending
-        if args is None:
-            return False
-        self._pending = None
-        invalid = self._I2.invalid
-        kernels.sync()
-        if invalid == 0:
-            self._invalid = 0
-            return False
-        self._F, self._I1, self._I2, self._invalid = kernels.prepare(**args)
-        return True
-
-    @property
-    def invalid(self) -> int:
-        """Pixels invalid in either image (excluded from every target and surround)."""
-        self._settle()
-        return self._invalid
 
     @property
     def params(self) -> dict:
         """Resolved parameters of the pair, JSON-serialisable."""
         return {**self._params, "invalid_pixels": self.invalid, **self.field.params}
 
-    def prepared(self, which: str) -> "Prepared":
-        """The ``"reference"`` or ``"test"`` image as laid out on the device, for a later pair's ``reuse``.
-
-        It holds the device arrays only, not the comparison (a monitor keeps the
-        estimate it will compare against for several passes).
-        """
-        test = which == "test"
-        image = self._image(which)
-        source, count = self._sources[test]
-        return Prepared(source, count, self._sources[2], image)
-
-    def _image(self, which: str) -> kernels.DeviceImage:
-        """The ``"reference"`` or ``"test"`` image on the device, the pair settled first."""
-        check_choice(which, ("reference", "test"), "which")
-        self._settle()
-        return self._I2 if which == "test" else self._I1
-
-    def focus_counts(self, which: str) -> np.ndarray:
-        """(H, W) float64: the ``"reference"`` or ``"test"`` accumulation's sample counts summed over each focus.
-
-        Section IV-A's focus, clipped at the edges, as :func:`monitor.stopping.focus_sum`
-        sums it on the host (the same values: sums of whole numbers below 2^24 per
-        pixel), from the counts already on the device. For pairs made by
-        :meth:`from_accumulations`.
-        """
-        image = self._image(which)
-        if image.count is None:
-            raise ValueError("focus_counts needs a pair of accumulations (Comparison.from_accumulations)")
-        return kernels.focus_sums(image.count, self._F)
-
-    @classmethod
-    def from_accumulations(cls, reference_sum, reference_count, test_sum, test_count, *,
-                           reuse: "Comparison | None" = None, defer: bool = False, **options) -> "Comparison":
-        """The pair as progressive accumulations: each pixel's image is ``sum / count``.
-
-        ``*_sum`` are (H, W, 3) radiance sums, ``*_count`` (H, W) sample counts or
-        ``None`` (the sum is the image itself). Pixels with no sample in either
-        accumulation are invalid (counted, excluded). Saves dividing and copying
-        the images on the host: the division runs in the kernel that prepares them.
-        Keyword options are those of :class:`Comparison`.
-
-        ``reuse``: an earlier comparison, or a sequence of comparisons and
-        :meth:`prepared` images, one of which holds these very
-        ``reference_sum`` and ``reference_count`` objects, unchanged since, as
-        its reference or its test (a monitor comparing each pass against one
-        kept estimate): that prepared image is taken instead of preparing it
-        again, when the white is the same and it is valid everywhere. The first
-        comparison also gives its ids, when ``ids`` is the very object it was
-        given, and its viewing field. What matches nothing is ignored.
-
-        ``defer``: return without waiting for the device to prepare the pair,
-        taking the test to be valid everywhere when the reference is; the first
-        query (or ``invalid``, ``params``) checks it, preparing the pair again
-        where it was not. The device then prepares the images while the caller
-        sets up its first query. The arrays given must stay unchanged until that
-        query returns (a render loop's monitor: the update returns after it).
-        """
-        counts = []
-        for name, c, img in (("reference", reference_count, reference_sum), ("test", test_count, test_sum)):
-            if c is not None:
-                c = np.asarray(c)
-                if c.shape != np.shape(img)[:2]:
-                    raise ValueError(f"{name} count must have the image's shape {np.shape(img)[:2]}, got {c.shape}")
-            counts.append(c)
-        options = {**_OPTIONS, **options}
-        unknown = set(options) - set(_OPTIONS)
-        if unknown:
-            raise TypeError(f"unknown options {sorted(unknown)}; the options are those of Comparison")
-        obj = cls.__new__(cls)
-        obj._init(reference_sum, test_sum, tuple(counts), reuse=reuse, defer=bool(defer), **options)
-        return obj
-
     def dist(self, centres, *, with_background: bool = False, with_counts: bool = False, layout: str = "auto"):
         """dist(p) at the flat pixel indices ``centres`` (row-major), float32.
 
         With ``with_background`` also returns both images' Y_b (percent) there;
-        with ``with_counts`` (a pair from :meth:`from_accumulations` with both
-        counts) the two counts summed over each centre's focus window, float64.
+        with ``with_counts`` (both images prepared as accumulations) the two
+        counts summed over each centre's focus window, float64.
         ``layout`` only changes the speed (see :func:`monitor.kernels.dist`).
         """
         c = np.asarray(centres)
         if c.size and (c.min() < 0 or c.max() >= self.shape[0] * self.shape[1]):
             raise ValueError(f"centres must be flat pixel indices in [0, {self.shape[0] * self.shape[1]})")
-        while True:
-            out = kernels.dist(
-                c, self._F, self._I1, self._I2, pool=self.pool, surround=self.surround,
-                luminance=self.luminance, chroma=self.chroma, with_background=with_background,
-                with_counts=with_counts, layout=layout,
-            )
-            if not self._settle():
-                return out
+        return kernels.dist(
+            c, self._F, self._I1, self._I2, pool=self.pool, surround=self.surround,
+            luminance=self.luminance, chroma=self.chroma, with_background=with_background,
+            with_counts=with_counts, layout=layout,
+        )
 
     def draw_centres(self, n: int, *, seed: int = 0, sampling: str = "uniform") -> np.ndarray:
         """The flat indices of the pixels :meth:`global_distance` evaluates (same arguments)."""
         if int(n) < 1:
             raise ValueError(f"n must be a positive number of sampled pixels, got {n}")
-        check_choice(sampling, ("uniform", "stratified"), "sampling")
+        check_choice(sampling, SAMPLINGS, "sampling")
         rng = np.random.default_rng(seed)
         H, W = self.shape
         if sampling == "uniform":
@@ -486,15 +351,12 @@ class Comparison:
 
     def adaptive_map(self, **kwargs):
         """Section V-E quadtree map; see :func:`monitor.quadtree.adaptive_map`."""
-        from .quadtree import adaptive_map
-
-        return adaptive_map(self, **kwargs)
+        return _quadtree_map(self, **kwargs)
 
 
-#: Keyword options of :class:`Comparison` and their defaults, from its signature.
-_OPTIONS = {name: p.default for name, p in inspect.signature(Comparison.__init__).parameters.items()
-            if p.kind is p.KEYWORD_ONLY}
-_COMPARISON_KEYS = tuple(_OPTIONS)
+#: Keyword options of :class:`Comparison`, from its signature.
+_COMPARISON_KEYS = tuple(name for name, p in inspect.signature(Comparison.__init__).parameters.items()
+                         if p.kind is p.KEYWORD_ONLY)
 
 
 def _split(kwargs):

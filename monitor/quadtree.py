@@ -24,11 +24,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .distance import _Result
+from .results import Result
 
 
 @dataclass(frozen=True)
-class AdaptiveMap(_Result):
+class AdaptiveMap(Result):
     """Quadtree leaves ``(y0, x0, h, w, value)`` and the map they paint."""
 
     leaves: list = field(default_factory=list, repr=False)

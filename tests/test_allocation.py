@@ -1,10 +1,9 @@
-"""Distance-steered sample budgets (numpy, the device rounding, and one real Comparison)."""
+"""Distance-steered sample budgets (numpy, and one real Comparison)."""
 
 import numpy as np
 import pytest
 from scipy import ndimage
 
-from monitor import allocation
 from monitor.allocation import Allocator, spread_map, stochastic_round, weights
 from monitor.distance import Comparison
 
@@ -62,16 +61,8 @@ def test_spread_is_a_max_filter_then_a_box_filter_with_replicated_edges(radius):
     np.testing.assert_allclose(spread_map(m, radius), want, rtol=1e-12, atol=1e-12)
 
 
-@pytest.mark.parametrize("shape,radius", [((256, 300), 2), ((260, 257), 1), ((1, 70000), 3), ((300, 240), 9)])
-def test_spread_on_the_device_gives_the_host_values_to_the_bit(shape, radius):
-    from monitor import kernels
-    from monitor.allocation import DEVICE_MIN, _spread_host
-
-    m = np.random.default_rng(3).random(shape) * 7.0
-    m[4 % shape[0], 2] = np.nan
-    assert m.size >= DEVICE_MIN  # spread_map takes the device here
-    np.testing.assert_array_equal(spread_map(m, radius), _spread_host(m, radius))
-    np.testing.assert_array_equal(kernels.spread(np.full((64, 64), np.nan), 2), np.zeros((64, 64)))
+def test_spread_of_a_map_undefined_everywhere_is_zero():
+    np.testing.assert_array_equal(spread_map(np.full((64, 64), np.nan), 2), np.zeros((64, 64)))
 
 
 def test_spread_fills_undefined_pixels_with_the_worst_value():
@@ -180,16 +171,14 @@ def test_weights_then_round_is_the_budget():
     np.testing.assert_array_equal(alloc.round(w, 4.0, step=5), alloc.budget(m, 4.0, step=5))
 
 
-def test_stochastic_round_on_the_device_is_the_host_rounding():
-    # A kept running sum over DEVICE_MIN values rounds in one launch: the same edges, to the bit.
+def test_a_kept_running_sum_rounds_like_a_fresh_one_at_any_scale():
     rng = np.random.default_rng(5)
     w = rng.random((256, 300)) ** 3 + 0.05
-    assert w.size >= allocation.DEVICE_MIN
     w *= w.size / w.sum()  # mean 1: whole totals at whole scales (the total's fix)
     running = np.cumsum(w.ravel())
     for scale in (1.0, 4.0, 3.3, 0.37, 0.3701, 17.0):  # whole totals but one
         for step in range(4):
-            host = allocation.stochastic_round(w, np.random.default_rng([1, step]), scale=scale)
-            dev = allocation.stochastic_round(w, np.random.default_rng([1, step]), scale=scale, running=running)
-            assert dev.dtype == np.int32 and dev.shape == w.shape
-            np.testing.assert_array_equal(dev, host)
+            fresh = stochastic_round(w, np.random.default_rng([1, step]), scale=scale)
+            kept = stochastic_round(w, np.random.default_rng([1, step]), scale=scale, running=running)
+            assert kept.dtype == np.int32 and kept.shape == w.shape
+            np.testing.assert_array_equal(kept, fresh)

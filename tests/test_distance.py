@@ -1,7 +1,5 @@
 """The distance kernel against the plain loop, the three outputs, and bad input."""
 
-import gc
-import weakref
 from pathlib import Path
 
 import numpy as np
@@ -10,7 +8,7 @@ import pytest
 import reference_impl as R
 from conftest import segmented_pair
 from monitor import colour
-from monitor.distance import Comparison, distance_map, global_distance
+from monitor.distance import Comparison, PreparedImage, distance_map, global_distance, prepare_image
 
 pytestmark = pytest.mark.usefixtures("jit_backend")
 
@@ -65,10 +63,11 @@ def _darken_left(a, b):
     ],
 )
 def test_constant_surround_rows_match_plain_loop(scale, transform, surround, rows, monkeypatch):
-    from monitor import kernels, llab
+    from monitor import llab
+    from monitor.kernels import launches
 
     # Every constant row met takes its table, however few its centres on these small images.
-    monkeypatch.setattr(kernels, "TABLE_MIN_VISITS", 0.0)
+    monkeypatch.setattr(launches, "TABLE_MIN_VISITS", 0.0)
     a, b, ids = segmented_pair(scale=scale, noise=0.2 * scale)
     if transform is not None:
         a, b = transform(a, b)
@@ -82,13 +81,11 @@ def test_constant_surround_rows_match_plain_loop(scale, transform, surround, row
         fast = cmp.dist(everywhere, layout=layout).reshape(slow.shape)
         assert np.nanmean(fast) == pytest.approx(np.nanmean(slow), rel=1e-5)
         np.testing.assert_allclose(fast, slow, rtol=2e-4, atol=1e-4)
-    assert len(cmp._F.tables) == len(rows - {-1})  # one cached table per constant row met
     med = Comparison(a, b, ids=ids, fov_x=20.0, white_luminance=1.0, surround=surround, pool="median")
     slow = _reference(a, b, ids, med, surround=surround, pool="median")
     fast = med.full_map().map
     assert np.nanmean(fast) == pytest.approx(np.nanmean(slow), rel=1e-5)
     np.testing.assert_allclose(fast, slow, rtol=2e-4, atol=1e-4)
-    assert len(med._F.tables) == len(rows - {-1})
 
 
 def test_kernel_without_ids_and_with_invalid_pixels():
@@ -114,7 +111,6 @@ def test_a_few_centres_without_a_host_round_trip_agree_with_a_whole_map():
     cmp = Comparison(a, b, ids=ids, fov_x=25.0, white_luminance=1.0)
     few = np.array([5, 77, 301])
     d, y1, y2 = cmp.dist(few, with_background=True)
-    assert not cmp._F.tables
     d_all, z1, z2 = cmp.dist(np.arange(a.shape[0] * a.shape[1]), with_background=True)
     np.testing.assert_allclose(d, d_all[few], rtol=1e-5)
     np.testing.assert_allclose(y1, z1[few], rtol=1e-6)
@@ -140,7 +136,7 @@ def test_replayed_launches_match_traced_ones_across_sizes_images_and_options(mon
     # dr.freeze records each configuration (preparation and distance launches) once and replays it
     # for any number of centres;
     # a recording that read a stale input or a baked size would show here.
-    from monitor import kernels
+    from monitor.kernels import device
 
     cases = []
     for seed, (h, w), opts in ((1, (40, 56), {}), (2, (40, 56), {}), (3, (33, 47), dict(surround="table")),
@@ -151,10 +147,8 @@ def test_replayed_launches_match_traced_ones_across_sizes_images_and_options(mon
             b[3, 4] = np.nan  # an invalid pixel: the validity's sums enter the background
         cases.append((a, b, ids, opts))
 
-    made_tables = []
-
     def run(freeze):
-        monkeypatch.setattr(kernels, "FREEZE", freeze)
+        monkeypatch.setattr(device, "FREEZE", freeze)
         out = []
         for a, b, ids, opts in cases:
             cmp = Comparison(a, b, ids=ids, fov_x=25.0, white_luminance=1.0, **opts)
@@ -164,23 +158,18 @@ def test_replayed_launches_match_traced_ones_across_sizes_images_and_options(mon
                     out.append(cmp.dist(c, layout=layout, with_background=True))
             # Every pixel: enough centres for the Table I row tables.
             out.append(cmp.dist(np.arange(a.shape[0] * a.shape[1])))
-            made_tables.append(bool(cmp._F.tables))
             # Accumulations: sums divided by integer counts, and the counts summed over each focus.
             counts = np.random.default_rng(1).integers(1, 9, a.shape[:2])
-            acc = Comparison.from_accumulations(a * counts[..., None], counts, b * counts[..., None], 2 * counts,
-                                                ids=ids, fov_x=25.0, white_luminance=1.0, **opts)
+            acc = Comparison(prepare_image(a * counts[..., None], counts, white_luminance=1.0),
+                             prepare_image(b * counts[..., None], 2 * counts, white_luminance=1.0),
+                             ids=ids, fov_x=25.0, **opts)
             out.append(acc.dist(np.arange(0, a.shape[0] * a.shape[1], 3), with_counts=True))
         return out
 
-    before = kernels._frozen.n_recordings
     replayed, traced = run(True), run(False)
-    assert any(made_tables) and not all(made_tables)
     for r, t in zip(replayed, traced):
         for x, y in zip(r, t):
             np.testing.assert_array_equal(x, y)
-    # A recording per image size, options, validity, layout and input kind (38 here), not per
-    # number of centres (five each, which would make over 80 for the sampled calls alone).
-    assert 0 < kernels._frozen.n_recordings - before <= 48
 
 
 def test_identical_images_have_zero_distance():
@@ -259,11 +248,13 @@ def test_bad_queries():
 
 
 def test_median_pooling_refuses_a_focus_beyond_its_scratch_buffer(monkeypatch):
-    from monitor import kernels
+    from monitor.kernels import launches
 
     cmp = Comparison(np.ones((16, 16, 3)), np.ones((16, 16, 3)), fov_x=30.0, white_luminance=1.0, pool="median")
-    monkeypatch.setattr(kernels, "MEDIAN_MAX_FOCUS", cmp._F.max_focus - 1)
-    with pytest.raises(ValueError, match=rf"focus of {cmp._F.max_focus} pixels exceeds {cmp._F.max_focus - 1}: use pool='mean'"):
+    f = cmp.field
+    focus = int(min(16, (f.focus_x[0] + f.focus_x[1] + 1).max())) * int(min(16, (f.focus_y[0] + f.focus_y[1] + 1).max()))
+    monkeypatch.setattr(launches, "MEDIAN_MAX_FOCUS", focus - 1)
+    with pytest.raises(ValueError, match=rf"focus of {focus} pixels exceeds {focus - 1}: use pool='mean'"):
         cmp.dist([0])
 
 
@@ -389,96 +380,59 @@ def test_accumulations_compare_like_their_images_and_empty_pixels_are_invalid():
     cb = rng.integers(1, 9, size=a.shape[:2])
     cb[4, 5] = 0  # no sample yet
     sa, sb = a * ca[..., None], b * cb[..., None]
-    acc = Comparison.from_accumulations(sa, ca, sb, cb, ids=ids, fov_x=20.0, white_luminance=1.0)
+    test = prepare_image(sb, cb, white_luminance=1.0)
+    assert test.accumulation and test.invalid == 1 and test.shape == a.shape[:2]
+    acc = Comparison(prepare_image(sa, ca, white_luminance=1.0), test, ids=ids, fov_x=20.0)
     bb = b.copy()
     bb[4, 5] = np.nan
     img = Comparison(a, bb, ids=ids, fov_x=20.0, white_luminance=1.0)
     assert acc.invalid == img.invalid == 1
     centres = np.arange(a.shape[0] * a.shape[1])
     before = acc.dist(centres)
-    sb[:] = 0.0  # the caller reuses its buffers: the comparison holds its own copy
+    sb[:] = 0.0  # the caller reuses its buffers: the prepared image holds its own copy
     np.testing.assert_allclose(acc.dist(centres), before)
     np.testing.assert_allclose(before, img.dist(centres), rtol=1e-5, atol=1e-6)
     # A count of None: the sum is the image itself.
-    same = Comparison.from_accumulations(a, None, sb + b, None, ids=ids, fov_x=20.0, white_luminance=1.0)
-    np.testing.assert_allclose(same.dist(centres), Comparison(a, b, ids=ids, fov_x=20.0, white_luminance=1.0).dist(centres))
+    same = Comparison(prepare_image(a, white_luminance=1.0), prepare_image(sb + b, white_luminance=1.0), ids=ids,
+                      fov_x=20.0)
+    np.testing.assert_array_equal(same.dist(centres), Comparison(a, b, ids=ids, fov_x=20.0, white_luminance=1.0).dist(centres))
 
 
 def test_accumulation_errors_are_one_line():
     a, b, ids = segmented_pair()
-    with pytest.raises(ValueError, match=r"test count must have the image's shape \(24, 32\), got \(3, 3\)"):
-        Comparison.from_accumulations(a, None, b, np.ones((3, 3)), fov_x=20.0, white_luminance=1.0)
-    with pytest.raises(TypeError, match=r"unknown options \['fovx'\]"):
-        Comparison.from_accumulations(a, None, b, None, fovx=20.0, white_luminance=1.0)
+    with pytest.raises(ValueError, match=r"count must have the image's shape \(24, 32\), got \(3, 3\)"):
+        prepare_image(b, np.ones((3, 3)), white_luminance=1.0)
+    with pytest.raises(ValueError, match="white_luminance is required"):
+        prepare_image(a)
 
 
-def test_deferred_pair_is_checked_at_its_first_query():
-    a, b, ids = segmented_pair(seed=4)
-    ca = np.full(a.shape[:2], 3)
-    kw = dict(ids=ids, fov_x=20.0, white_luminance=1.0)
-    centres = np.arange(a.shape[0] * a.shape[1])
-    sa = a * 3
-    first = Comparison.from_accumulations(sa, ca, b, None, **kw)
-    bad = b * 1.1
-    bad[2, 3] = np.nan
-    for test, invalid in ((b * 1.1, 0), (bad, 1)):
-        plain = Comparison.from_accumulations(sa, ca, test, None, **kw)
-        # Reusing a reference valid everywhere: the test is taken to be valid until the first query checks it.
-        deferred = Comparison.from_accumulations(sa, ca, test, None, reuse=first, defer=True, **kw)
-        assert deferred._I1 is first._I1
-        np.testing.assert_array_equal(deferred.dist(centres), plain.dist(centres))
-        assert deferred.invalid == plain.invalid == invalid
-        assert deferred.params == plain.params
-    lazy = Comparison.from_accumulations(sa, ca, bad, None, reuse=first, defer=True, **kw)
-    assert lazy.params["invalid_pixels"] == 1 and lazy.prepared("test").image.invalid == 1
-
-
-def test_reuse_takes_the_prepared_reference_only_while_it_is_the_same():
+def test_a_prepared_image_serves_several_pairs_like_its_array():
     a, b, ids = segmented_pair(seed=2)
     rng = np.random.default_rng(3)
     ca = rng.integers(1, 9, size=a.shape[:2])
     sa = a * ca[..., None]
-    sb = [b * (1.0 + 0.1 * k) for k in range(2)]
     kw = dict(ids=ids, fov_x=20.0, white_luminance=1.0)
     centres = np.arange(a.shape[0] * a.shape[1])
-    first = Comparison.from_accumulations(sa, ca, sb[0], None, **kw)
-    again = Comparison.from_accumulations(sa, ca, sb[1], None, reuse=first, **kw)
-    assert again._I1 is first._I1 and again._F.ids is first._F.ids
-    assert Comparison.from_accumulations(sa, ca, sb[1], None, reuse=first, **{**kw, "ids": ids.copy()})._F.ids is not first._F.ids
-    fresh = Comparison.from_accumulations(sa, ca, sb[1], None, **kw)
-    np.testing.assert_array_equal(again.dist(centres), fresh.dist(centres))
-    # The same viewing: the same field and device extents; another aperture: its own.
-    assert again.field is first.field and again._F.bl is first._F.bl
-    wider = Comparison.from_accumulations(sa, ca, sb[1], None, reuse=first, **{**kw, "fov_x": 10.0})
-    assert wider.field is not first.field and wider.field.params["fov_x"] == 10.0
-    np.testing.assert_array_equal(
-        wider.dist(centres), Comparison.from_accumulations(sa, ca, sb[1], None, **{**kw, "fov_x": 10.0}).dist(centres))
-    # Another object with the same values, another count or another white: prepared anew.
-    for ref, cnt, white in ((sa.copy(), ca, 1.0), (sa, ca.copy(), 1.0), (sa, ca, 2.0)):
-        other = Comparison.from_accumulations(ref, cnt, sb[1], None, reuse=first, **{**kw, "white_luminance": white})
-        assert other._I1 is not first._I1
-    # Invalid test pixels leave the reference's targets and surrounds too.
-    bad = sb[1].copy()
+    ref = prepare_image(sa, ca, white_luminance=1.0)
+    assert isinstance(ref, PreparedImage) and ref.invalid == 0
+    for k in range(2):
+        test = b * (1.0 + 0.1 * k)
+        fresh = Comparison(prepare_image(sa, ca, white_luminance=1.0), test, **kw)
+        np.testing.assert_array_equal(Comparison(ref, test, **kw).dist(centres), fresh.dist(centres))
+    # Invalid test pixels leave the prepared reference's targets and surrounds too, as arrays do.
+    bad = b.copy()
     bad[4, 5] = np.nan
-    reused = Comparison.from_accumulations(sa, ca, bad, None, reuse=first, **kw)
-    assert reused.invalid == 1
-    np.testing.assert_array_equal(reused.dist(centres), Comparison.from_accumulations(sa, ca, bad, None, **kw).dist(centres))
-    # The comparison does not keep the arrays it may be reused for alive.
-    gone = sa.copy()
-    kept = Comparison.from_accumulations(gone, ca, sb[0], None, **kw)
-    probe = weakref.ref(gone)
-    del gone
-    gc.collect()
-    assert probe() is None and kept.prepared("reference").source() is None
-    # A test accumulation compared as a later reference (a monitor's kept estimate): its image serves,
-    # from the comparison itself or from its prepared test alone, not when it had invalid pixels.
-    later = [Comparison.from_accumulations(sb[0], None, sa, ca, reuse=r, **kw) for r in (first, [first.prepared("test")])]
-    assert all(c._I1 is first._I2 for c in later)
-    np.testing.assert_array_equal(later[0].dist(centres), Comparison.from_accumulations(sb[0], None, sa, ca, **kw).dist(centres))
-    assert Comparison.from_accumulations(bad, None, sa, ca, reuse=reused, **kw)._I1 is not reused._I2
-    # Ids reused for another image size are still checked against it.
+    mixed = Comparison(ref, bad, **kw)
+    assert mixed.invalid == 1 and ref.invalid == 0
+    np.testing.assert_array_equal(mixed.dist(centres), Comparison(a, bad, **kw).dist(centres))
+    # The prepared image as a test, or against another prepared image with invalid pixels.
+    back = Comparison(prepare_image(bad, white_luminance=1.0), ref, **kw)
+    np.testing.assert_array_equal(back.dist(centres), Comparison(bad, a, **kw).dist(centres))
+    # The white and colour space are the prepared images' unless asked otherwise; a mismatch is refused.
+    assert Comparison(ref, ref, fov_x=20.0).params["white_luminance"] == 1.0
+    with pytest.raises(ValueError, match=r"reference was prepared with white_luminance=1.0, not 2.0: prepare it again"):
+        Comparison(ref, b, fov_x=20.0, white_luminance=2.0)
+    with pytest.raises(ValueError, match=r"test was prepared with colour_space='srgb-linear', not 'xyz'"):
+        Comparison(b, ref, fov_x=20.0, white_luminance=1.0, colour_space="xyz")
     with pytest.raises(ValueError, match="ids must have the image's shape"):
-        Comparison.from_accumulations(sa[:-1], ca[:-1], sb[1][:-1], None, reuse=first, **kw)
-    for wrong in ({}, [first, "x"]):
-        with pytest.raises(TypeError, match="reuse must be a Comparison, a Comparison.prepared.. image or a list of them, got"):
-            Comparison.from_accumulations(sa, ca, sb[1], None, reuse=wrong, **kw)
+        Comparison(ref, ref, ids=ids[:-1], fov_x=20.0)

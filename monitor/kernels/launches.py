@@ -1,9 +1,9 @@
-"""The distance kernel (paper Section V-B, steps 1-10), written once in Dr.Jit.
+"""The distance launches (paper Section V-B, steps 5-10), written once in Dr.Jit.
 
-For any set of centre pixels it computes, per centre and per image, the
-background luminance ``Y_b`` over the surround, the LLAB viewing conditions it
-sets, and Delta E_L over the target, pooled by mean or median. The full map, the
-Monte Carlo global distance and the quadtree all call :func:`dist`.
+For any set of centre pixels of a prepared pair (:mod:`monitor.kernels.prepare`)
+:func:`dist` computes, per centre and per image, the background luminance
+``Y_b`` over the surround, the LLAB viewing conditions it sets, and Delta E_L
+over the target, pooled by mean or median.
 
 Cost per centre: the 20-degree background costs O(rows), not O(rows x columns):
 for a fixed row offset the pyramid weight is ``min(a, 1 - |dx|/hx)``, flat in the
@@ -13,35 +13,20 @@ walked directly, twice: once to move its pixels from pyramid weight to weight 1
 and to take the target out of the surround, once for Delta E_L over the target
 with the centre's viewing conditions.
 
-Two launches per call: Y_b at every centre (:func:`_background_at`: Section IV-B
-step 6; on request also both accumulations' sample counts summed over the focus,
-which the monitor's calibration needs), then Delta E_L pooled over each target
-(:func:`_pooled`: steps 8-10). Where both images' Y_b fall in one constant row
-of Table I (dark or average; dim too with the stepped table), f(X), f(Y), f(Z)
-and C_L do not depend on the centre: a per-pixel table (:func:`_row_table`)
-leaves two exponentials per focus pixel instead of two whole LLABs (paper chroma
-only).
-
-Both launches, and an image's preparation, are recorded once per configuration
-with ``dr.freeze`` and replayed for any number of centres (:func:`_replay`): a
-call traces no kernel, which at a monitor's batch sizes cost about as much as
-the launches themselves.
+Two launches per call: Y_b at every centre (:func:`_background_at`, with on
+request both accumulations' sample counts summed over the focus, which the
+monitor's calibration needs), then Delta E_L pooled over each target
+(:func:`_pooled`). Where both images' Y_b fall in one constant row of Table I,
+f(X), f(Y), f(Z) and C_L do not depend on the centre: a per-pixel table
+(:func:`_row_table`) leaves two exponentials per focus pixel instead of two
+whole LLABs (paper chroma only). Both launches are replayed from ``dr.freeze``
+recordings, so a call traces no kernel.
 
 Each step is written once and laid out on SIMD lanes two ways: a lane per
 centre (neighbouring centres read neighbouring pixels, as in the full map) or a
-lane per focus column of each centre (:class:`_Columns`; scattered centres, as in
-the Monte Carlo draws, where a lane per centre would make every gather touch a
-cache line per lane). For the same reason each image's two row prefix sums are
-paired per column, and large launches read both images' four interleaved.
-
-:func:`prepare_image` lays an image out on the device in two launches: one
-over its pixels (validity, XYZ, the LLAB inputs, dividing radiance sums by
-sample counts on the way for progressive accumulations) and one walking its
-rows for the prefix sums; a monitor update touches each pixel once on the host.
-:func:`prepare` pairs two; an image prepared for one pair serves the next (a
-monitor compares each pass against the same earlier estimate for several
-passes), and may leave the launches running while its caller sets up the first
-query (``settle=False``).
+lane per focus column of each centre (:class:`_Columns`; scattered centres, as
+in the Monte Carlo draws, where a lane per centre would make every gather touch
+a cache line per lane).
 
 References
 ----------
@@ -51,18 +36,16 @@ sections 1-7.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field as dc_field
+from dataclasses import dataclass
 
 import drjit as dr
 import numpy as np
 
-from . import llab
-from .backend import jit
-from .field import VisualField
-from .validation import check_choice
-
-#: Id of pixels excluded from targets and surrounds (non-finite or negative input).
-INVALID_ID = 0xFFFFFFFF
+from .. import llab
+from ..backend import jit
+from ..validation import check_choice
+from .device import launch_input, replay
+from .prepare import INVALID_ID, DeviceField, DeviceImage
 
 #: How :func:`dist` lays centres out on SIMD lanes.
 LAYOUTS = ("auto", "centres", "columns")
@@ -71,369 +54,15 @@ LAYOUTS = ("auto", "centres", "columns")
 TABLE_STRIDE = 4
 
 #: A Table I row's table is made when its centres' focus pixels number at least this many
-#: times the image's pixels (:func:`_table_pays`). Measured on new 512² pairs, scattered
-#: centres: tables cost 1 ms more at 1.4, break even near 3, save 5 ms at 6.4 and 9 ms at 9.6.
+#: times the image's pixels (:func:`_table_pays`): a table costs about one LLAB pass.
 TABLE_MIN_VISITS = 3.0
 
 #: Largest focus (pixels) the median scratch buffer accepts per centre.
 MEDIAN_MAX_FOCUS = 1 << 16
 
-#: Centres of a launch from which the background reads the interleaved sums
-#: (:func:`_interleaved`, made once per pair): fewer read each image's own, unless an
-#: earlier launch of the pair has made them.
+#: Centres of a launch from which the background reads the interleaved sums (made once per
+#: pair): fewer read each image's own, unless an earlier launch of the pair has made them.
 INTERLEAVE_MIN = 1000
-
-
-@dataclass
-class DeviceImage:
-    """One image on the device: scaled luminance, the LLAB inputs and the background's prefix sums."""
-
-    Y: object  # Float (H*W), percent of the white; 0 where a pixel is not valid
-    enc: tuple  # Float x3: llab.encode of X/X_N, Y/Y_N, Z/Z_N (one gather per value for f)
-    S: object  # Float64 (H*(W+1)*2): per-row prefix sums of Y and of x*Y, paired per column (_row_prefix_pair)
-    valid: object  # Bool (H*W)
-    valid_count: object  # UInt32 (1): pixels valid, read on the first use of ``invalid``
-    pixels: int
-    count: object = None  # Float (H*W): the sample counts an accumulation was divided by, or None
-    _invalid: int | None = None
-
-    @property
-    def invalid(self) -> int:
-        """Pixels not valid (reading it waits for the launch that prepared the image)."""
-        if self._invalid is None:
-            self._invalid = self.pixels - int(self.valid_count[0])
-        return self._invalid
-
-
-@dataclass
-class DeviceField:
-    """The pair's shared device state: window extents, ids and validity, row tables."""
-
-    width: int
-    height: int
-    fl: object
-    fr: object
-    ft: object
-    fb: object
-    bl: object
-    br: object
-    bt: object
-    bb: object
-    ids: object  # UInt32 (H*W); INVALID_ID where a pixel is not valid
-    S: tuple  # both images' DeviceImage.S
-    V: object | None  # _row_prefix_pair of validity (None when every pixel is valid)
-    max_focus: int
-    focus_width: int  # widest focus (pixels)
-    tables: dict = dc_field(default_factory=dict)  # (Table I row, luminance) -> _row_table
-    _P: object = None  # the interleaved S, made on first use (:meth:`interleaved`)
-
-    def __post_init__(self):
-        # The launches read the sides as opaque scalars: one kernel for every image size.
-        m = jit()
-        self.W, self.H = dr.opaque(m.Int32, self.width), dr.opaque(m.Int32, self.height)
-
-    @property
-    def extents(self) -> tuple:
-        """The window extents ``fl, fr, ft, fb, bl, br, bt, bb``, in that order."""
-        return self.fl, self.fr, self.ft, self.fb, self.bl, self.br, self.bt, self.bb
-
-    def interleaved(self):
-        """Float64 (H*(W+1)*4): both images' row prefix sums of Y and x*Y, interleaved (made once)."""
-        if self._P is None:
-            self._P = _interleaved(*self.S, self.height, self.width)
-            dr.eval(self._P)
-        return self._P
-
-
-#: Byte alignment of the host buffers :func:`_launch_input` maps.
-ALIGN = 64
-
-
-def _launch_input(kind, a: np.ndarray):
-    """``kind`` (a Dr.Jit array type) mapping a copy of ``a`` in a buffer aligned to :data:`ALIGN` bytes.
-
-    A recording of :func:`_replay` holds for mapped inputs of one alignment:
-    numpy's small buffers vary, and would make every call record anew.
-    """
-    a = np.asarray(a)
-    raw = np.empty(a.nbytes + ALIGN, dtype=np.uint8)
-    start = -raw.ctypes.data % ALIGN
-    out = raw[start:start + a.nbytes].view(a.dtype)
-    out[...] = a.ravel()
-    return kind(out)
-
-
-def sync() -> None:
-    """Wait for every launch queued on the device (inputs mapped from host buffers are read by then)."""
-    dr.sync_thread()
-
-
-def to_device(a: np.ndarray):
-    """A numeric (H, W[, C]) array as a flat device array (float32, int32, uint32 and int64 as they are, others float64).
-
-    On the CPU backend this may share the numpy buffer: :func:`prepare` reads it
-    and synchronises before it returns (with ``settle=False``, the caller's
-    first query does), so the caller may then overwrite it.
-    """
-    m = jit()
-    a = np.asarray(a)
-    kind = {np.dtype(np.float32): m.Float, np.dtype(np.int32): m.Int32, np.dtype(np.uint32): m.UInt32,
-            np.dtype(np.int64): m.Int64}.get(a.dtype)
-    if kind is not None:
-        return kind(np.ascontiguousarray(a).ravel())
-    return m.Float64(np.ascontiguousarray(a, dtype=np.float64).ravel())
-
-
-@dr.syntax
-def _row_prefix_pair(Y, h: int, w: int):
-    """Per-row exclusive prefix sums of ``Y`` and ``x * Y`` (Float64, H*(W+1)*2): row y, column x at ``2 (y (W+1) + x)``.
-
-    The pair a background row reads at one column shares a cache line (a
-    background row of a few centres reads half the lines it read with the two
-    sums apart). A lane per row walks its columns and writes the pairs in place:
-    one launch, 0.4-0.5 ms at 512² against 1.1 ms for the gather, conversion and
-    Dr.Jit block prefix sum it replaces.
-    """
-    m = jit()
-    out = dr.empty(m.Float64, h * (w + 1) * 2)  # every entry is written
-    row = dr.arange(m.UInt32, h)
-    at = row * (2 * (w + 1))
-    src = row * w
-    s0 = m.Float64(0)
-    s1 = m.Float64(0)
-    x = m.UInt32(0)
-    while x <= w:
-        dr.scatter(out, s0, at)
-        dr.scatter(out, s1, at + 1)
-        v = m.Float64(dr.gather(type(Y), Y, src + x, x < w))
-        s0 += v
-        s1 += m.Float64(x) * v
-        at += 2
-        x += 1
-    return out
-
-
-def _interleaved(S1, S2, h: int, w: int):
-    """Both images' sums of :func:`_row_prefix_pair` as Y1, xY1, Y2, xY2 per column: one cache line a background row reads."""
-    m = jit()
-    j = dr.arange(m.UInt32, h * (w + 1) * 4)
-    k = j & 3
-    at = (j >> 2) * 2 + (k & 1)
-    return dr.select(k < 2, dr.gather(m.Float64, S1, at, k < 2), dr.gather(m.Float64, S2, at, k >= 2))
-
-
-def prepare_image(rgb, count, *, shape, matrix: np.ndarray, valid=None) -> DeviceImage:
-    """One image of a pair on the device (Section V-A, V-B steps 1-4).
-
-    ``rgb``: a flat (H*W*3) device array from :func:`to_device`, linear RGB;
-    ``matrix``: RGB to XYZ with the white's scale folded in (domain 100). With a
-    ``count`` (flat H*W device array) ``rgb`` is a radiance sum and each pixel's
-    estimate is ``sum / count``. A pixel is invalid where its estimate is NaN,
-    infinite or negative, its count is 0, or ``valid`` (a Bool array: the other
-    image's validity) is false: it gets zero luminance, so it leaves every sum.
-    """
-    h, w = shape
-    M = np.asarray(matrix, dtype=np.float64).tolist()  # Python floats: numpy scalars would pull lanes to the host
-    Y, enc, ok, kept, S, valid_count = _replay(_prepare_launch, rgb, count, valid, M, h, w)
-    return DeviceImage(Y=Y, enc=enc, S=S, valid=ok, valid_count=valid_count, pixels=h * w, count=kept)
-
-
-def _prepare_launch(rgb, count, valid, M, h: int, w: int):
-    """:func:`prepare_image`'s two launches (through :func:`_replay`)."""
-    m = jit()
-    idx = dr.arange(m.UInt32, h * w)
-    ch = [m.Float64(dr.gather(type(rgb), rgb, idx * 3 + k)) for k in range(3)]
-    ok = m.Bool(True) if valid is None else m.Bool(valid)
-    if count is not None:
-        n = m.Float64(dr.gather(type(count), count, idx))
-        inv = 1.0 / n  # one float64 division, not three: the slowest vector instruction here
-        ch = [v * inv for v in ch]
-        ok &= n > 0
-    for v in ch:
-        # NaN fails ">= 0"; infinities fail the finiteness test.
-        ok &= (v >= 0.0) & dr.isfinite(v)
-    # The device's own copy (exact below 2^24 samples): ``count`` may map the caller's buffer.
-    kept = None if count is None else m.Float(n)
-    xyz = [dr.select(ok, M[k][0] * ch[0] + M[k][1] * ch[1] + M[k][2] * ch[2], 0.0) for k in range(3)]
-    enc = tuple(llab.encode(m.Float(xyz[k] * (1.0 / llab.XYZ_N[k]))) for k in range(3))
-    Y = m.Float(xyz[1])
-    dr.eval(Y, enc, ok, kept)
-    # The background's sums from the same float32 Y as the focus's (Section IV-B step 6).
-    S = _row_prefix_pair(Y, h, w)
-    valid_count = dr.count(ok)
-    dr.eval(S, valid_count)
-    return Y, enc, ok, kept, S, valid_count
-
-
-def prepare(rgb1, rgb2, *, shape, matrix: np.ndarray, field: VisualField, ids: np.ndarray | None,
-            count1=None, count2=None, image1: DeviceImage | None = None, ids_device=None,
-            like: DeviceField | None = None, settle: bool = True) -> tuple[DeviceField, DeviceImage, DeviceImage, int | None]:
-    """Validate, convert and lay out a pair on the device (Section V-A, V-B steps 1-4).
-
-    ``rgb1``, ``rgb2`` (and ``count1``, ``count2``): as in :func:`prepare_image`.
-    A pixel invalid in either image is invalid in both: it gets
-    :data:`INVALID_ID` and leaves every target and surround. ``image1``: the
-    first image prepared earlier from the same arrays (its own validity), reused
-    when both images are valid everywhere; ``ids_device``: ``ids`` on the
-    device from such a pair (``DeviceField.ids`` of a pair with no invalid
-    pixel). ``like``: a pair prepared earlier with this very ``field``: its
-    window extents on the device are taken. Returns the field, both images and
-    the number of invalid pixels.
-
-    ``settle=False``, with the first image valid everywhere: the second is taken
-    to be valid everywhere too, without waiting for the device to count (the
-    launches run on while the caller sets up its queries); the count is None and
-    the inputs are still being read. The caller checks ``I2.invalid`` before it
-    uses any result, and prepares the pair again, settled, where it is not 0.
-    """
-    m = jit()
-    h, w = shape
-    if ids_device is None and ids is not None and (ids == INVALID_ID).any():
-        raise ValueError(f"shape id {INVALID_ID} is reserved for invalid pixels")
-    I1 = image1 if image1 is not None and image1.invalid == 0 else prepare_image(
-        rgb1, count1, shape=shape, matrix=matrix)
-    I2 = prepare_image(rgb2, count2, shape=shape, matrix=matrix, valid=None if I1.invalid == 0 else I1.valid)
-    speculate = not settle and I1.invalid == 0
-    invalid = 0 if speculate else I2.invalid  # I2.valid is both images' validity
-    if invalid > I1.invalid:  # I2 has invalid pixels of its own: take them out of I1 too
-        I1 = prepare_image(rgb1, count1, shape=shape, matrix=matrix, valid=I2.valid)
-    if ids is None:
-        ids_d = m.UInt32(0)
-    elif ids_device is not None and not invalid:
-        ids_d = ids_device
-    else:
-        ids_d = _launch_input(m.UInt32, np.asarray(ids, dtype=np.uint32))
-    V = None
-    if invalid:
-        ids_d = dr.select(I2.valid, ids_d, m.UInt32(INVALID_ID))
-        V = _row_prefix_pair(dr.select(I2.valid, m.Float(1.0), 0.0), h, w)
-    if like is not None:
-        extents = like.extents
-        max_focus, focus_width = like.max_focus, like.focus_width
-    else:
-        extents = tuple(_launch_input(m.Int32, np.asarray(a, dtype=np.int32))
-                        for a in (*field.focus_x, *field.focus_y, *field.background_x, *field.background_y))
-        fx = np.minimum(field.focus_x[0] + field.focus_x[1] + 1, w)
-        fy = np.minimum(field.focus_y[0] + field.focus_y[1] + 1, h)
-        max_focus, focus_width = int(fx.max()) * int(fy.max()), int(fx.max())
-    F = DeviceField(w, h, *extents, ids=ids_d, S=(I1.S, I2.S), V=V, max_focus=max_focus, focus_width=focus_width)
-    dr.eval(F.ids, F.V)
-    if speculate:
-        return F, I1, I2, None
-    # The inputs may share the caller's buffers (to_device): finish reading them now.
-    sync()
-    return F, I1, I2, invalid
-
-
-@dr.syntax
-def _walk_prefix(v, lanes: int, steps: int, lane_stride: int, step_stride: int):
-    """Exclusive prefix sums (Float64) along ``lanes`` walks of ``steps`` values each.
-
-    Lane ``l`` reads ``v[l lane_stride + s step_stride]`` for ``s < steps`` and
-    writes its sums before each value and after the last at ``l (steps + 1) + s``.
-    """
-    m = jit()
-    out = dr.empty(m.Float64, lanes * (steps + 1))  # every entry is written
-    lane = dr.arange(m.UInt32, lanes)
-    at = lane * (steps + 1)
-    src = lane * lane_stride
-    total = m.Float64(0)
-    s = m.UInt32(0)
-    while s <= steps:
-        dr.scatter(out, total, at + s)
-        total += m.Float64(dr.gather(type(v), v, src + s * step_stride, s < steps))
-        s += 1
-    return out
-
-
-def _focus_sums_launch(v, fl, fr, ft, fb, h: int, w: int):
-    """:func:`focus_sums`' launches: rows of prefix sums, window rows, columns of those, windows."""
-    m = jit()
-    i = dr.arange(m.UInt32, h * w)
-    y = i // w
-    x = i - y * w
-    xi, yi = m.Int32(x), m.Int32(y)
-    P = _walk_prefix(v, h, w, w, 1)
-    x0 = m.UInt32(dr.maximum(xi - dr.gather(m.Int32, fl, x), 0))
-    x1 = m.UInt32(dr.minimum(xi + dr.gather(m.Int32, fr, x), w - 1))
-    base = y * (w + 1)
-    rows = dr.gather(m.Float64, P, base + x1 + 1) - dr.gather(m.Float64, P, base + x0)
-    dr.eval(rows)
-    Q = _walk_prefix(rows, w, h, 1, w)
-    y0 = m.UInt32(dr.maximum(yi - dr.gather(m.Int32, ft, y), 0))
-    y1 = m.UInt32(dr.minimum(yi + dr.gather(m.Int32, fb, y), h - 1))
-    base = x * (h + 1)
-    out = dr.gather(m.Float64, Q, base + y1 + 1) - dr.gather(m.Float64, Q, base + y0)
-    dr.eval(out)
-    return out
-
-
-def focus_sums(v, F: DeviceField) -> np.ndarray:
-    """(H, W) float64: the flat (H*W) device array ``v`` summed over each pixel's clipped focus.
-
-    Separable (the window's columns depend on the column only, its rows on the
-    row only): a lane per row walks its prefix sums, a lane per pixel takes its
-    window's row, and the same down the columns. Sums of whole numbers (sample
-    counts) are exact, and equal :func:`monitor.stopping.focus_sum`'s to the bit.
-    """
-    out = _replay(_focus_sums_launch, v, F.fl, F.fr, F.ft, F.fb, F.height, F.width)
-    return out.numpy().reshape(F.height, F.width)
-
-
-def _spread_launch(v, h: int, w: int, radius: int):
-    """:func:`spread`'s launches (the order of :func:`monitor.allocation._filter1d`'s operations)."""
-    m = jit()
-    finite = dr.isfinite(v)
-    top = dr.max(dr.select(finite, v, -dr.inf))
-    v = dr.select(finite, v, dr.select(dr.isfinite(top), top, 0.0))
-    i = dr.arange(m.UInt32, h * w)
-    y = m.Int32(i // w)
-    x = m.Int32(i) - y * w
-    # Opaque: a literal divisor becomes a product with its (rounded) reciprocal.
-    taps = dr.opaque(m.Float64, 2 * radius + 1)
-    for mean in (False, True):
-        for axis in (0, 1):
-            dr.eval(v)
-
-            def at(d, v=v, axis=axis):
-                if axis == 0:
-                    return dr.gather(m.Float64, v, m.UInt32(dr.clip(y + d, 0, h - 1) * w + x))
-                return dr.gather(m.Float64, v, m.UInt32(y * w + dr.clip(x + d, 0, w - 1)))
-
-            out = at(-radius)
-            for d in range(1 - radius, radius + 1):
-                out = out + at(d) if mean else dr.maximum(out, at(d))
-            v = out / taps if mean else out
-    dr.eval(v)
-    return v
-
-
-def spread(distance_map: np.ndarray, radius: int) -> np.ndarray:
-    """:func:`monitor.allocation.spread_map` on the device, the same values to the bit (radius > 0)."""
-    h, w = distance_map.shape
-    v = to_device(np.asarray(distance_map, dtype=np.float64))
-    return _replay(_spread_launch, v, h, w, int(radius)).numpy().reshape(h, w)
-
-
-def systematic_round(running: np.ndarray, scale: float, u: float, *, last_edge: int | None = None) -> np.ndarray:
-    """``floor(scale R_i + u) - floor(scale R_(i-1) + u)`` as int32, ``R`` a running sum (float64).
-
-    The edges as :func:`monitor.allocation.stochastic_round` makes them on the
-    host (a product, then a sum, each rounded; no fused multiply-add), in one
-    launch. ``last_edge``: the last edge when the caller fixes it (a whole total).
-    """
-    m = jit()
-    R = to_device(np.asarray(running, dtype=np.float64))
-    n = dr.width(R)
-    # Opaque: new values each pass, one compiled kernel.
-    scale, u = dr.opaque(m.Float64, scale), dr.opaque(m.Float64, u)
-    i = dr.arange(m.UInt32, n)
-    edge = dr.floor(R * scale + u)
-    if last_edge is not None:
-        edge = dr.select(i == n - 1, dr.opaque(m.Float64, last_edge), edge)
-    # floor(0 * scale + u) = 0 before the first value.
-    before = dr.select(i > 0, dr.floor(dr.gather(m.Float64, R, i - 1, i > 0) * scale + u), 0.0)
-    return m.Int32(edge - before).numpy()
 
 
 def _params(Y_b, surround, luminance, chroma):
@@ -447,8 +76,7 @@ def _log_f(v, s, slope):
     """log f from its code ``v`` (:func:`llab.encode`): ``s v`` above EPSILON.
 
     The linear segment's logarithm is a branch: a SIMD packet with no pixel
-    below EPSILON (dark pixels come in regions) skips it. Measured at 512²: the
-    launch of the whole LLAB 10-20 % faster than with a logarithm on every lane.
+    below EPSILON (dark pixels come in regions) skips it.
     """
     out = v * s
     if v <= llab.ENCODED_LINEAR:
@@ -813,35 +441,14 @@ def _pool_launch(c, lane, Yb1, Yb2, A: _Arrays, surround, luminance, chroma, tab
     return acc, n
 
 
-#: Launches recorded by dr.freeze and replayed while their inputs keep their types,
-#: Python values and mapped memory's alignment (sizes may change): a monitor's update then
-#: traces none of them (1.4 ms less per batch of 64 centres at 512², 0.3 ms per image
-#: prepared). ``False``: trace every call.
-FREEZE = True
-#: Recordings kept (least recently used dropped): one per image size, focus width, layout,
-#: options and inputs present.
-FREEZE_LIMIT = 64
-_frozen = dr.freeze(lambda launch, *args: launch(*args), auto_opaque=False, limit=FREEZE_LIMIT,
-                    warn_after=1 << 30)
-
-
-def _replay(launch, *args):
-    """``launch(*args)`` through its dr.freeze recording (:data:`FREEZE`).
-
-    ``launch`` reads only its arguments: a recording checks those, and would
-    replay stale values of arrays it reached any other way.
-    """
-    return _frozen(launch, *args) if FREEZE else launch(*args)
-
-
 def _background_at(c, lane, F: DeviceField, A: _Arrays, counts=None):
     """Section IV-B step 6: both images' Y_b at the centres ``c`` (evaluated; ``lane``: :func:`_lanes`).
 
     With ``counts`` (as in :func:`_focus_sums`) also returns their focus sums, from the same launch.
     """
     # Interleaved sums once a launch of this pair has made them (the same values as S).
-    P = F.interleaved() if F._P is not None or dr.width(c) >= INTERLEAVE_MIN else None
-    return _replay(_background_launch, c, lane, A, P, counts)
+    P = F.interleaved() if F.has_interleaved or dr.width(c) >= INTERLEAVE_MIN else None
+    return replay(_background_launch, c, lane, A, P, counts)
 
 
 def _pooled(c, lane, Yb1, Yb2, F: DeviceField, A: _Arrays, *, surround, luminance, chroma, table=None,
@@ -849,7 +456,7 @@ def _pooled(c, lane, Yb1, Yb2, F: DeviceField, A: _Arrays, *, surround, luminanc
     """Section V-B steps 8-10 at the centres ``c`` seen on ``Yb1``, ``Yb2``: target sum and count."""
     if scratch is not None:  # median pooling writes each value: traced, not replayed
         return _pool_launch(c, None, Yb1, Yb2, A, surround, luminance, chroma, table, scratch, F.max_focus)
-    return _replay(_pool_launch, c, lane, Yb1, Yb2, A, surround, luminance, chroma, table)
+    return replay(_pool_launch, c, lane, Yb1, Yb2, A, surround, luminance, chroma, table)
 
 
 def _row_table(F: DeviceField, I1: DeviceImage, I2: DeviceImage, row: int, luminance: float):
@@ -863,7 +470,7 @@ def _row_table(F: DeviceField, I1: DeviceImage, I2: DeviceImage, row: int, lumin
         F_S, _, F_C = llab.TABLE_I[row]
         s, slope = (float(v) for v in llab.f_coefficients(F_S))  # Python floats keep the arrays float32
         fcsc = float(F_C * llab.S_C(luminance))
-        F.tables[key] = _replay(_row_table_launch, I1.enc, I2.enc, s, slope, fcsc, F.width * F.height)
+        F.tables[key] = replay(_row_table_launch, I1.enc, I2.enc, s, slope, fcsc, F.width * F.height)
     return F.tables[key]
 
 
@@ -943,7 +550,7 @@ def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, 
             f"median pooling holds the whole focus per centre; focus of {F.max_focus} pixels "
             f"exceeds {MEDIAN_MAX_FOCUS}: use pool='mean' or a smaller image"
         )
-    c = _launch_input(m.UInt32, sorted_c)
+    c = launch_input(m.UInt32, sorted_c)
     # Both launches replay their recordings (_replay): any number of centres, no tracing.
     A = _Arrays.of(F, I1, I2)
     lane = _lanes(c, A, layout)
@@ -969,7 +576,7 @@ def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, 
         if sel.size == sorted_c.size:
             cs, ls, b1, b2 = c, lane, Yb1, Yb2
         else:  # from the host copies: no device round trip
-            cs, b1, b2 = (_launch_input(t, v[sel]) for t, v in ((m.UInt32, sorted_c), (m.Float, yb1), (m.Float, yb2)))
+            cs, b1, b2 = (launch_input(t, v[sel]) for t, v in ((m.UInt32, sorted_c), (m.Float, yb1), (m.Float, yb2)))
             ls = _lanes(cs, A, layout)
         table = None if r < 0 else _row_table(F, I1, I2, int(r), luminance)
         scratch = None if pool == "mean" else dr.full(m.Float, np.inf, sel.size * F.max_focus)

@@ -1,0 +1,486 @@
+"""The convergence monitor: a hook a progressive loop calls after each pass (docs/stopping.md)."""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import time
+from dataclasses import asdict, dataclass, field, replace
+
+import numpy as np
+
+from .. import llab
+from ..allocation import Allocator
+from ..distance import Comparison, PreparedImage, prepare_image, stratified_centres
+from ..io import decode_array, encode_array
+from ..options import GLOBAL_N, POLICIES, SAMPLINGS, THRESHOLD
+from ..validation import check_choice, check_number
+from . import policies, sequential
+from .policies import Snapshot
+from .rule import CONFIDENCE, PATIENCE, StopRule, default_scale
+from .sequential import SEQUENTIAL_BATCH, Spread
+
+STATE_VERSION = 4
+#: The allocation map is made anew when the mean spp has grown by this factor since the
+#: last one: where error is visible changes slowly, and the budgets follow the map every pass.
+REFRESH = 4.0
+
+
+@dataclass(frozen=True)
+class Decision:
+    """What the monitor says after one update.
+
+    ``distance`` is the calibrated estimate of the current image's distance to
+    the converged one (Delta E_L), ``raw_distance`` the distance actually
+    measured between the compared images, ``spp`` the mean samples per pixel so
+    far, ``eta_spp`` the mean spp at which ``distance`` would reach the threshold
+    if it falls like ``1 / sqrt(spp)``, ``centres`` the number of centres
+    evaluated, at most ``n`` (sequential sampling stops early when the decision
+    is clear). ``next_budget`` is the (H, W) int32
+    budget of the next pass (``None`` without an allocator or when stopping);
+    ``map`` the calibrated distance map it came from (``None`` when none was made).
+    """
+
+    stop: bool
+    reason: str
+    distance: float
+    stderr: float
+    raw_distance: float
+    spp: float
+    pass_index: int
+    streak: int
+    eta_spp: float
+    elapsed: float
+    centres: int = 0
+    params: dict = field(repr=False, default_factory=dict)
+    next_budget: np.ndarray | None = field(repr=False, default=None)
+    map: np.ndarray | None = field(repr=False, default=None)
+
+    def to_dict(self) -> dict:
+        """Strict-JSON record: no per-pixel arrays (the budget's total and range), None for NaN."""
+        out = {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+               for k, v in asdict(self).items() if k not in ("next_budget", "map", "params")}
+        b = self.next_budget
+        out["next_budget"] = None if b is None else {
+            "total": int(b.sum()), "min": int(b.min()), "max": int(b.max())}
+        return out
+
+
+@dataclass(frozen=True)
+class AllocationMap:
+    """A calibrated allocation map, the mean spp it was made at, and its weights' running sum."""
+
+    spp: float
+    map: np.ndarray
+    weights: np.ndarray
+    running: np.ndarray
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """One update's estimate (:meth:`ConvergenceMonitor._measure`); NaN distances where nothing was compared."""
+
+    distance: float = float("nan")
+    stderr: float = float("nan")
+    raw: float = float("nan")
+    centres: int = 0
+    batch: int | None = None  # the next update's first batch
+    compared: tuple[int, Snapshot] | None = None  # ``previous``: where in the history it compared, and that snapshot prepared
+    test: PreparedImage | None = None  # the current accumulation as prepared
+    map: AllocationMap | None = None  # the allocation map the budget follows (made now or kept)
+    new_map: bool = False  # whether ``map`` was made at this update
+
+
+def _digest(a) -> str | None:
+    if a is None:
+        return None
+    a = np.ascontiguousarray(a)
+    h = hashlib.sha256(a.dtype.str.encode() + str(a.shape).encode())
+    h.update(a.tobytes())
+    return h.hexdigest()
+
+
+class ConvergenceMonitor:
+    """Decides after each pass of a progressive render whether it is perceptually done.
+
+    Parameters
+    ----------
+    policy
+        ``previous`` (the estimate ``lag`` passes ago), ``reference`` (a given
+        high-spp image) or ``split`` (even against odd half buffers); see
+        docs/stopping.md for how each is calibrated.
+    reference
+        (H, W, 3) image for ``policy="reference"``, in ``colour_space``.
+    threshold, patience, confidence, min_spp, max_spp, time_budget
+        The stop rule (:class:`~monitor.stopping.rule.StopRule`): the
+        imperceptibility threshold in Delta E_L (2.5, Section V-B), the
+        consecutive below-threshold updates needed to stop, the one-sided
+        confidence in [0.5, 1) that the mean is below the threshold, the mean
+        spp before which the monitor never converges and at which it stops
+        regardless (``None``: no cap), and the wall-clock seconds after which it
+        stops (``None``: no budget; measured from construction unless ``update``
+        is given ``elapsed``).
+    n, seed
+        Centres of the Monte Carlo global distance (Section V-D), at most, and
+        the seed from which every pass's draws derive.
+    lag, scale
+        What ``previous`` compares against: ``"half"`` (the kept estimate with
+        the largest spp not above half the current one) or a number of passes
+        back (1: the literal previous pass); and a multiplier on every
+        policy's calibration factor (``None``: :func:`~monitor.stopping.rule.default_scale`).
+    fov_x, fov_y, ppd, ids, colour_space, white_luminance, luminance, pool, surround, chroma
+        Viewing and metric options of :class:`~monitor.distance.Comparison`.
+    allocation
+        An :class:`~monitor.allocation.Allocator` for the next pass's budget, or
+        ``None`` (the loop keeps its own, uniform, budget).
+    pass_spp
+        Mean budget of the next pass; ``None`` repeats the last pass's mean.
+    sequential
+        Evaluate a first batch of centres, and more only while the decision is
+        not yet clear (:mod:`monitor.stopping.sequential`). With uniform draws
+        these are prefixes of the same ``n`` draws, so it decides as all ``n``
+        would except, rarely, above the threshold, where it can only delay a stop.
+    sampling
+        ``"stratified"`` (default): each stage of centres is one pixel per cell
+        of its own jittered grid over the image
+        (:func:`~monitor.distance.stratified_centres`); ``"uniform"``: the
+        paper's draws, uniform with replacement.
+    """
+
+    def __init__(
+        self, *, policy: str = "previous", reference=None, threshold: float = THRESHOLD,
+        patience: int = PATIENCE, min_spp: float = 0, max_spp: float | None = None,
+        time_budget: float | None = None, n: int = GLOBAL_N, seed: int = 0, lag: int | str = "half",
+        scale: float | None = None, confidence: float = CONFIDENCE, fov_x: float | None = None,
+        fov_y: float | None = None, ppd: float | None = None, ids=None,
+        colour_space: str = "srgb-linear", white_luminance: float | None = None,
+        luminance: float = llab.L_PAPER, pool: str = "mean", surround: str = "smooth",
+        chroma: str = "luo1996", allocation: Allocator | None = None, pass_spp: float | None = None,
+        sequential: bool = True, sampling: str = "stratified",
+    ):
+        check_choice(policy, POLICIES, "policy")
+        if (policy == "reference") != (reference is not None):
+            raise ValueError("give a reference image exactly when policy='reference'")
+        self.rule = StopRule(threshold=threshold, patience=patience, confidence=confidence, min_spp=min_spp,
+                             max_spp=max_spp, time_budget=time_budget)
+        self.n = check_number("n", n, low=1, integer=True)
+        self.seed = check_number("seed", seed, low=0, integer=True)
+        if isinstance(lag, str) and lag != "half":
+            raise ValueError(f"lag must be 'half' or a positive number of passes, got {lag!r}")
+        self.lag = lag if lag == "half" else check_number("lag", lag, low=1, integer=True)
+        self.scale = check_number("scale", default_scale(policy) if scale is None else scale, low=0,
+                                  low_inclusive=False)
+        self.pass_spp = check_number("pass_spp", pass_spp, low=0, low_inclusive=False, allow_none=True)
+        if allocation is not None and not isinstance(allocation, Allocator):
+            raise TypeError(f"allocation must be a monitor.allocation.Allocator or None, got {type(allocation).__name__}")
+        if white_luminance is None:
+            raise ValueError("white_luminance is required: the input luminance of the reference white (e.g. the light's)")
+        if (fov_x is None) == (ppd is None):
+            raise ValueError("give exactly one of fov_x (camera aperture, degrees) or ppd (pixels per degree)")
+        self.policy, self.allocation = policy, allocation
+        self.sequential = bool(sequential)
+        self.sampling = check_choice(sampling, SAMPLINGS, "sampling")
+        # Copies: the monitor's prepared reference serves every update.
+        self.reference = None if reference is None else np.array(reference, copy=True)
+        if self.reference is not None and (self.reference.ndim != 3 or self.reference.shape[2] != 3):
+            raise ValueError(f"reference must be an (H, W, 3) image, got shape {self.reference.shape}")
+        self.ids = None if ids is None else np.array(ids, copy=True)
+        self._digests = {"reference_sha256": _digest(self.reference), "ids_sha256": _digest(self.ids)}
+        self._metric = {
+            "fov_x": fov_x, "fov_y": fov_y, "ppd": ppd, "colour_space": colour_space,
+            "white_luminance": white_luminance, "luminance": luminance, "pool": pool,
+            "surround": surround, "chroma": chroma,
+        }
+        self.pass_index = 0
+        self.streak = 0
+        self.last_spp = 0.0
+        self._history: list[Snapshot] = []  # accumulations kept for `previous`
+        self._map: AllocationMap | None = None  # the allocation map last made
+        self._reference_image: PreparedImage | None = None  # `reference`, prepared at the first update
+        self._area = None  # (image shape, mean focus area)
+        self._batch = SEQUENTIAL_BATCH  # centres of the next update's first batch
+        self._elapsed0 = 0.0
+        self._t0 = time.monotonic()
+
+    threshold = property(lambda self: self.rule.threshold, doc="The stop rule's threshold (Delta E_L).")
+    patience = property(lambda self: self.rule.patience, doc="The stop rule's patience (updates).")
+    confidence = property(lambda self: self.rule.confidence, doc="The stop rule's one-sided confidence.")
+    min_spp = property(lambda self: self.rule.min_spp, doc="The stop rule's least mean spp to converge.")
+    max_spp = property(lambda self: self.rule.max_spp, doc="The stop rule's mean spp cap, or None.")
+    time_budget = property(lambda self: self.rule.time_budget, doc="The stop rule's time budget (s), or None.")
+
+    # ------------------------------------------------------------------ params
+    @property
+    def params(self) -> dict:
+        """Resolved parameters, JSON-serialisable (the reference and ids by digest)."""
+        return {
+            "policy": self.policy, "threshold": self.threshold, "patience": self.patience,
+            "min_spp": self.min_spp, "max_spp": self.max_spp, "time_budget": self.time_budget,
+            "n": self.n, "seed": self.seed, "lag": self.lag, "scale": self.scale,
+            "confidence": self.confidence, "pass_spp": self.pass_spp, "sequential": self.sequential,
+            "sampling": self.sampling,
+            **self._metric,
+            "allocation": None if self.allocation is None else self.allocation.params,
+            **self._digests,
+        }
+
+    # ------------------------------------------------------------------ update
+    def update(self, accum_sum, count, *, ids=None, half=None, elapsed: float | None = None,
+               next_spp: float | None = None, copy: bool = True) -> Decision:
+        """Take the accumulation after a pass and decide.
+
+        Parameters
+        ----------
+        accum_sum, count
+            (H, W, 3) radiance sum and the (H, W) sample count (or one number).
+        ids
+            (H, W) shape ids for this update (default: the constructor's).
+        half
+            ``(sum_even, count_even, sum_odd, count_odd)``, required by ``split``.
+        elapsed
+            Seconds since the render started (default: the monitor's clock).
+        next_spp
+            Mean budget of the next pass (default: ``pass_spp``, else the last pass's).
+        copy
+            ``False``: ``accum_sum`` and ``count`` are the caller's to give away (fresh
+            arrays, such as :class:`~monitor.render.ProgressiveRenderer`'s ``sum`` and
+            ``count`` return), so ``previous`` keeps them as they are instead of copying
+            them; they must not change afterwards.
+        """
+        # ``previous`` checks growth against its latest snapshot.
+        floor = self._history[-1].count if self.policy == "previous" and self._history else None
+        s, c = policies.accumulation("accumulation", accum_sum, count, floor=floor)
+        ids = self.ids if ids is None else np.asarray(ids)
+        if self.reference is not None and self.reference.shape != s.shape:
+            raise ValueError(f"reference has shape {self.reference.shape} but the accumulation has {s.shape}")
+        if elapsed is None:
+            elapsed = self._elapsed0 + time.monotonic() - self._t0
+        elapsed = check_number("elapsed", elapsed, low=0)
+        spp = policies.mean_count(c)
+        budget_spp = None
+        if self.allocation is not None:
+            budget_spp = next_spp if next_spp is not None else (self.pass_spp or spp - self.last_spp)
+            if not budget_spp > 0:
+                raise ValueError(
+                    f"the next pass's mean budget must be positive, got {budget_spp} (the count did not "
+                    "grow since the last update); give next_spp or pass_spp"
+                )
+        keep = self.policy == "previous" and policies.keeps(self._history, spp, self.lag)
+        if keep and copy:  # the caller's loop keeps accumulating into its own buffers
+            s, c = np.array(s, copy=True), np.array(c, copy=True)
+        measured = self._measure(s, c, half, ids, spp, keep)
+        budget = self._allocate(measured.map, c.shape, budget_spp)
+        return self._commit(measured, s, c, spp, keep, elapsed, budget)
+
+    def _measure(self, s, c, half, ids, spp, keep) -> Measurement:
+        """The calibrated global distance of the accumulation ``s``, ``c`` (and its allocation map when due)."""
+        pair = self._pair(s, c, half, spp)
+        if pair is None:
+            return Measurement()
+        (a, count_a), (b, count_b), factor, compared = pair
+        cmp = Comparison(a, b, ids=ids, **self._metric)
+        centres, values, distance, stderr, spread = self._global(cmp, factor)
+        done = np.isfinite(values)
+        cal_map, new_map = None, False
+        if self.allocation is not None and self.allocation.mode == "adaptive":
+            cal_map = self._map
+            if cal_map is None or spp >= REFRESH * cal_map.spp:
+                fresh = self.allocation.distance_map(cmp, step=self._seed("allocation"), initial=(centres, values))
+                if factor is not None:
+                    fresh *= factor(policies.focus_sum(count_a, cmp), policies.focus_sum(count_b, cmp))
+                fresh *= self.scale
+                w = self.allocation.weights(fresh)
+                cal_map, new_map = AllocationMap(spp, fresh, w, np.cumsum(w.ravel())), True
+        return Measurement(
+            distance=distance, stderr=stderr, raw=float(values[done].mean()) if done.any() else float("nan"),
+            centres=int(values.size), batch=self._next_first_batch(spread, distance, spp, keep),
+            compared=compared, test=b, map=cal_map, new_map=new_map,
+        )
+
+    def _allocate(self, cal_map: AllocationMap | None, shape, budget_spp) -> np.ndarray | None:
+        """The next pass's budget: ``cal_map``'s weights (uniform without one), rounded."""
+        if self.allocation is None:
+            return None
+        if cal_map is None or cal_map.weights.shape != shape:
+            w = np.ones(shape)
+            weights, running = w, np.cumsum(w.ravel())
+        else:
+            weights, running = cal_map.weights, cal_map.running
+        return self.allocation.round(weights, float(budget_spp), step=self._seed("allocation"), running=running)
+
+    def _commit(self, measured: Measurement, s, c, spp, keep, elapsed, budget) -> Decision:
+        """Nothing before changed the monitor: the update's outcome is kept here, and decided."""
+        if measured.batch is not None:
+            self._batch = measured.batch
+        if measured.new_map:
+            self._map = measured.map
+        if self.policy == "reference" and measured.compared is not None:
+            self._reference_image = measured.compared[1]
+        if self.policy == "previous":
+            history = list(self._history)
+            if measured.compared is not None:
+                at, snapshot = measured.compared
+                history[at] = snapshot
+            new = Snapshot(spp, s, c, measured.test) if keep else None
+            self._history = policies.kept_history(history, spp, self.lag, new)
+        verdict = self.rule.decide(measured.distance, measured.stderr, spp=spp, elapsed=elapsed, streak=self.streak)
+        self.streak = verdict.streak
+        d = measured.distance
+        eta = spp * (d / self.threshold) ** 2 if math.isfinite(d) else float("nan")
+        decision = Decision(
+            stop=verdict.stop, reason=verdict.reason, distance=d, stderr=measured.stderr,
+            raw_distance=measured.raw, spp=spp, pass_index=self.pass_index, streak=verdict.streak,
+            eta_spp=float(eta), elapsed=elapsed, centres=measured.centres, params=self.params,
+            next_budget=None if verdict.stop else budget, map=None if measured.map is None else measured.map.map,
+        )
+        self.pass_index += 1
+        self.last_spp = spp
+        return decision
+
+    def _prepare(self, accum_sum, count=None) -> PreparedImage:
+        return prepare_image(accum_sum, count, colour_space=self._metric["colour_space"],
+                             white_luminance=self._metric["white_luminance"])
+
+    def _pair(self, s, c, half, spp):
+        """``((a, its count), (b, its count), factor, compared)`` to measure, or None (warm-up).
+
+        ``a`` and ``b`` are prepared images; ``factor(n_a, n_b)``: the policy's
+        calibration (docs/stopping.md) from the counts of ``a`` and ``b`` summed
+        over each focus, None where it is 1. ``compared``: for ``reference``
+        ``(0, the prepared reference)``, for ``previous`` ``(index in the
+        history, the snapshot with its prepared image)``, else None.
+        """
+        if self.policy == "reference":
+            ref = self._reference_image or self._prepare(self.reference)
+            return (ref, None), (self._prepare(s, c), c), None, (0, ref)
+        if self.policy == "split":
+            if half is None or len(half) != 4:
+                raise ValueError("policy='split' needs half=(sum_even, count_even, sum_odd, count_odd)")
+            se, ce = policies.accumulation("even half", half[0], half[1])
+            so, co = policies.accumulation("odd half", half[2], half[3])
+            if se.shape != s.shape or so.shape != s.shape:
+                raise ValueError(f"half buffers must have the accumulation's shape {s.shape}, got {se.shape} and {so.shape}")
+            if not (ce.any() and co.any()):
+                return None
+            return (self._prepare(se, ce), ce), (self._prepare(so, co), co), policies.split_factor, None
+        at = policies.compared_snapshot(self._history, spp, self.lag)
+        if at is None:
+            return None
+        old = self._history[at]
+        if old.prepared is None:
+            old = replace(old, prepared=self._prepare(old.sum, old.count))
+        return (old.prepared, old.count), (self._prepare(s, c), c), policies.previous_factor, (at, old)
+
+    def _global(self, cmp, factor):
+        """Section V-D with the calibration ``factor``, evaluated in stages (:mod:`monitor.stopping.sequential`).
+
+        ``uniform`` sampling draws the ``n`` centres up front from the pass's
+        seed and each stage evaluates a longer prefix of them; ``stratified``
+        draws each stage as its own jittered grid over the image (at most ``n``
+        centres in all). With ``sequential`` a first batch (``self._batch``) is
+        evaluated, and evaluation ends as soon as the calibrated mean is clear
+        of the threshold; otherwise the next stage grows the centres to the
+        number the measured spread says makes the decision clear, at least
+        twice the last, at most ``n``. ``factor``: the policy's calibration from
+        both accumulations' counts summed over each centre's focus (which the
+        kernel sums in the same launch), or None (1). Returns the centres
+        evaluated, their values, the mean, its stderr and their :class:`Spread`.
+        """
+        seed = self._seed("global")
+        drawn = cmp.draw_centres(self.n, seed=seed) if self.sampling == "uniform" else None
+        centres = np.empty(0, dtype=np.int64)
+        values = np.empty(0, dtype=np.float32)
+        f = np.empty(0)
+        stages = []  # stratified: where each stage's grid lies in ``values``
+        images = None
+        if self.policy != "reference":
+            images = (cmp.shape[0] * cmp.shape[1] - cmp.invalid, self._mean_focus_area(cmp))
+        stop = self.n if not self.sequential else min(self.n, self._batch)
+        while True:
+            if drawn is not None:
+                batch = drawn[centres.size:stop]
+            else:
+                rng = np.random.default_rng([seed, len(stages)])
+                batch = stratified_centres(cmp.shape, stop - centres.size, rng, at_most=True)
+                stages.append(slice(centres.size, centres.size + batch.size))
+            if factor is None:
+                d, fb = cmp.dist(batch), np.ones(batch.size)
+            else:
+                d, n_a, n_b = cmp.dist(batch, with_counts=True)
+                fb = factor(n_a, n_b)
+            centres, values, f = (np.concatenate(p) for p in ((centres, batch), (values, d), (f, fb * self.scale)))
+            v = values.astype(np.float64) * f
+            distance, stderr, spread = sequential.mean_stderr(v, stages, images=images)
+            if sequential.is_clear(distance, stderr, self.threshold) or stop >= self.n:
+                break
+            stop = min(self.n, max(2 * stop, sequential.centres_needed(spread, distance, self.threshold)))
+        return centres, values, distance, stderr, spread
+
+    def _mean_focus_area(self, cmp) -> float:
+        """The mean focus area (pixels) of ``cmp``'s viewing, kept per image shape (the viewing is the monitor's)."""
+        if self._area is None or self._area[0] != cmp.shape:
+            self._area = (cmp.shape, float(policies.focus_area(cmp).mean()))
+        return self._area[1]
+
+    def _next_first_batch(self, spread: Spread, distance, spp, keep) -> int:
+        """:func:`~monitor.stopping.sequential.next_batch` for the update after this one (``keep``: this one is kept)."""
+        return sequential.next_batch(spread, distance, threshold=self.threshold, n=self.n, spp=spp,
+                                     step=spp - self.last_spp, switches=self._switches(spp, spp + (spp - self.last_spp), keep))
+
+    def _switches(self, spp, later, keep) -> bool:
+        """Whether ``previous`` (lag "half") compares an update at ``later`` spp against a newer snapshot than now."""
+        if self.policy != "previous" or self.lag != "half":
+            return False
+        kept = [h.spp for h in self._history] + ([spp] if keep else [])
+
+        def used(at):
+            return max((t for t in kept if policies.at_most_half(t, at)), default=None)
+
+        return used(later) != used(spp)
+
+    def _seed(self, what: str) -> int:
+        """A seed for this pass's draws of ``what``: a function of (seed, pass, what) only."""
+        tag = {"global": 0, "allocation": 1}[what]
+        return int(np.random.SeedSequence([self.seed, self.pass_index, tag]).generate_state(1)[0])
+
+    # ------------------------------------------------------------------ state
+    def state(self) -> dict:
+        """Everything needed to resume with identical decisions, JSON-serialisable.
+
+        Arrays the monitor holds (the estimates ``previous`` compares against)
+        are stored exactly, base64-encoded; the reference and constructor ids
+        are not stored (give them again to :meth:`from_state`), only their digests.
+        """
+        return {
+            "version": STATE_VERSION, "params": self.params, "pass_index": self.pass_index,
+            "streak": self.streak, "last_spp": self.last_spp, "batch": self._batch,
+            "elapsed": self._elapsed0 + time.monotonic() - self._t0,
+            "history": [{"spp": h.spp, "sum": encode_array(h.sum), "count": encode_array(h.count)}
+                        for h in self._history],
+            "map": None if self._map is None else {"spp": self._map.spp, "map": encode_array(self._map.map)},
+        }
+
+    @classmethod
+    def from_state(cls, state: dict, *, reference=None, ids=None) -> "ConvergenceMonitor":
+        """Rebuild a monitor from :meth:`state`; ``reference`` and ``ids`` as originally given."""
+        if not isinstance(state, dict) or state.get("version") != STATE_VERSION:
+            got = state.get("version") if isinstance(state, dict) else type(state).__name__
+            raise ValueError(f"not a monitor state of version {STATE_VERSION} (got {got!r}): made by another "
+                             "version of monitor, it cannot be resumed; render again")
+        p = dict(state["params"])
+        for name, given in (("reference", reference), ("ids", ids)):
+            want = p.pop(f"{name}_sha256")
+            if _digest(None if given is None else np.asarray(given)) != want:
+                raise ValueError(f"{name} differs from the one the state was saved with; pass the same {name}")
+        alloc = p.pop("allocation")
+        m = cls(**p, reference=reference, ids=ids, allocation=None if alloc is None else Allocator(**alloc))
+        m.pass_index, m.streak, m.last_spp = int(state["pass_index"]), int(state["streak"]), float(state["last_spp"])
+        m._elapsed0 = float(state["elapsed"])
+        m._batch = int(state.get("batch", SEQUENTIAL_BATCH))
+        m._history = [Snapshot(float(h["spp"]), decode_array(h["sum"]), decode_array(h["count"]))
+                      for h in state["history"]]
+        if state.get("map") is not None and m.allocation is not None:
+            saved = decode_array(state["map"]["map"])
+            w = m.allocation.weights(saved)
+            m._map = AllocationMap(float(state["map"]["spp"]), saved, w, np.cumsum(w.ravel()))
+        return m
