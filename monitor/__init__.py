@@ -16,6 +16,8 @@ __version__ = "0.1.0"
 
 _LAZY = {
     "Comparison": "distance",
+    "PreparedImage": "distance",
+    "prepare_image": "distance",
     "DistanceMap": "distance",
     "GlobalDistance": "distance",
     "distance_map": "distance",
@@ -30,6 +32,8 @@ _LAZY = {
     "dispersion_maps": "dispersion",
     "ConvergenceMonitor": "stopping",
     "Decision": "stopping",
+    "StopRule": "stopping",
+    "default_scale": "stopping",
     "Allocator": "allocation",
     "RenderSettings": "loop",
     "render": "loop",

@@ -37,3 +37,7 @@ THRESHOLD = IMPERCEPTIBLE
 DEFAULT_SCALE = 1.05
 #: Pixels of the Monte Carlo global distance (Section V-D).
 GLOBAL_N = 2000
+#: Consecutive below-threshold updates the stop rule needs to stop.
+PATIENCE = 2
+#: One-sided confidence that the Monte Carlo mean is below the threshold.
+CONFIDENCE = 0.95

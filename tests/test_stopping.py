@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from monitor.allocation import Allocator
-from monitor.distance import Comparison, stratified_centres
+from monitor.distance import Comparison, prepare_image, stratified_centres
 from monitor.stopping import (REFRESH, SAMPLINGS, SEQUENTIAL_BATCH, SEQUENTIAL_Z, SEQUENTIAL_Z_ABOVE,
-                              ConvergenceMonitor, Decision, focus_sum)
+                              ConvergenceMonitor, Decision, focus_sum, policies)
 
 H = W = 48
 VIEW = dict(fov_x=40.0, white_luminance=1.0)
@@ -311,6 +311,11 @@ def test_from_state_refuses_another_reference_or_a_foreign_state(world):
         ConvergenceMonitor.from_state({"version": 99})
 
 
+def kept(monitor):
+    """The snapshots ``previous`` keeps, as :meth:`ConvergenceMonitor.state` saves them."""
+    return [policies.Snapshot(h["spp"], None, None) for h in monitor.state()["history"]]
+
+
 def test_previous_keeps_snapshots_at_doubling_spp_and_compares_near_half(world):
     truth, ids = world
     m = make("previous", truth, ids)
@@ -319,28 +324,31 @@ def test_previous_keeps_snapshots_at_doubling_spp_and_compares_near_half(world):
     for _ in range(16):
         proc.render_pass(4)
         spp = proc.count.mean()
-        snap = m._reference_snapshot(spp)
-        used.append(None if snap is None else snap[1].mean())
+        history = kept(m)
+        at = policies.compared_snapshot(history, spp, "half")
+        used.append(None if at is None else history[at].spp)
         m.update(proc.sum, proc.count)
-        assert len(m._history) <= 3
+        assert len(kept(m)) <= 3
     assert used[0] is None
     for k, s in enumerate(used[1:], start=2):
         n = 4 * k
         assert n / 4 < s <= n / 2  # the largest kept power-of-two spp not above half
 
 
-def test_given_away_arrays_are_kept_as_they_are_with_the_same_decisions(world):
-    # copy=False: fresh arrays handed over (a renderer's sum and count) are kept, not copied.
+def test_given_away_arrays_and_copies_decide_alike(world):
+    # copy=False: fresh arrays handed over (a renderer's sum and count) are kept, not copied; with
+    # copy=True the caller may go on writing into its arrays.
     truth, ids = world
-    monitors = [make("previous", truth, ids) for _ in range(2)]
+    monitors = [make("previous", truth, ids) for _ in range(3)]
     proc = NoiseRenderer(truth)
     for _ in range(6):
         proc.render_pass(4)
         total = proc.sum.copy(), proc.count.copy()
-        kept, copied = monitors[0].update(*total, copy=False), monitors[1].update(*total)
-        assert record(kept) == record(copied)
-        assert (monitors[0]._history[-1][1] is total[0]) == (monitors[0]._history[-1][0] == kept.spp)
-        assert all(h[1] is not total[0] for h in monitors[1]._history)
+        scribbled = proc.sum.copy(), proc.count.copy()
+        given, copied = monitors[0].update(*total, copy=False), monitors[1].update(*total)
+        overwritten = monitors[2].update(*scribbled)
+        scribbled[0][:] = 0.0
+        assert record(given) == record(copied) == record(overwritten)
 
 
 def test_the_forecast_knows_when_previous_will_compare_against_a_newer_snapshot(world):
@@ -353,9 +361,10 @@ def test_the_forecast_knows_when_previous_will_compare_against_a_newer_snapshot(
     for _ in range(12):
         proc.render_pass(4)
         spp = float(proc.count.mean())
-        snap = m._reference_snapshot(spp)
-        used.append(None if snap is None else snap[1].mean())
-        foreseen.append(m._switches(spp, spp + 4, m._keeps(spp)))
+        history = kept(m)
+        at = policies.compared_snapshot(history, spp, "half")
+        used.append(None if at is None else history[at].spp)
+        foreseen.append(policies.switches(history, spp, spp + 4, policies.keeps(history, spp, "half")))
         m.update(proc.sum, proc.count)
     assert foreseen[:-1] == [a != b for a, b in zip(used[:-1], used[1:])]
     assert any(foreseen) and not all(foreseen)
@@ -370,24 +379,18 @@ def test_factor_counts_match_a_plain_loop_over_each_focus(world):
         y0, y1, x0, x1 = cmp.field.window(y, x)
         assert got[y, x] == a[y0:y1 + 1, x0:x1 + 1].sum()
     # The focus area (uniform counts) is the product of the clipped window's height and width.
-    np.testing.assert_array_equal(make("previous", truth, ids)._focus_area(cmp, mean=False), focus_sum(np.ones((H, W)), cmp))
+    np.testing.assert_array_equal(policies.focus_area(cmp), focus_sum(np.ones((H, W)), cmp))
     # The kernel's sums at the centres it evaluates (both layouts), of both accumulations' counts.
     b = a + np.random.default_rng(1).integers(1, 5, size=(H, W))
-    acc = Comparison.from_accumulations(truth * a[..., None], a, truth * b[..., None], b, ids=ids, **VIEW)
+    acc = Comparison(prepare_image(truth * a[..., None], a, white_luminance=1.0),
+                     prepare_image(truth * b[..., None], b, white_luminance=1.0), ids=ids, **VIEW)
     at = np.array([0, 17 + 5 * W, H * W - 1, 20 * W, 123, 124])
     for layout in ("centres", "columns"):
         _, n_a, n_b = acc.dist(at, with_counts=True, layout=layout)
         np.testing.assert_array_equal(n_a, got.ravel()[at])
         np.testing.assert_array_equal(n_b, focus_sum(b, cmp).ravel()[at])
-    # The whole maps summed on the device, as the refreshed allocation map's calibration takes them.
-    np.testing.assert_array_equal(acc.focus_counts("reference"), got)
-    np.testing.assert_array_equal(acc.focus_counts("test"), focus_sum(b, cmp))
     with pytest.raises(ValueError, match="with_counts needs both images prepared from accumulations"):
         cmp.dist(at, with_counts=True)
-    with pytest.raises(ValueError, match="focus_counts needs a pair of accumulations"):
-        cmp.focus_counts("test")
-    with pytest.raises(ValueError, match="which"):
-        acc.focus_counts("both")
 
 
 def test_adaptive_budgets_follow_the_noise_and_keep_the_total(world):
@@ -436,7 +439,7 @@ def test_decision_is_frozen_and_json_serialisable(world):
 
 
 @pytest.mark.parametrize("kwargs,match", [
-    (dict(policy="oracle"), "policy must be one of previous, reference, split, got 'oracle'"),
+    (dict(policy="oracle"), "policy must be one of previous, split, reference, got 'oracle'"),
     (dict(policy="reference"), "give a reference image exactly when policy='reference'"),
     (dict(reference=np.zeros((4, 4, 3))), "give a reference image exactly when policy='reference'"),
     (dict(policy="reference", reference=np.zeros((4, 4))), r"reference must be an \(H, W, 3\) image"),
@@ -562,3 +565,43 @@ def test_readme_example_runs_and_stops_below_the_threshold(jit_backend, capsys):
     assert "converged" in capsys.readouterr().out
     true = Comparison(ns["truth"], ns["image"], ids=ns["ids"], **VIEW).global_distance(n=2000).mean
     assert true < 2.5
+
+
+def test_the_stop_rule_gives_each_reason_and_counts_the_streak():
+    from monitor.stopping import StopRule, default_scale
+
+    rule = StopRule(threshold=2.5, patience=2, confidence=0.5, min_spp=16, max_spp=64, time_budget=10.0)
+    assert rule.z == 0.0 and StopRule().z > 1.6
+    v = rule.decide(float("nan"), float("nan"), spp=4)
+    assert (v.stop, v.reason, v.streak) == (False, "warmup", 0)
+    v = rule.decide(3.0, 0.1, spp=8, streak=1)
+    assert (v.stop, v.reason, v.streak) == (False, "continue", 0)
+    v = rule.decide(2.0, 0.1, spp=8)
+    assert (v.stop, v.reason, v.streak) == (False, "patience", 1)
+    v = rule.decide(2.0, 0.1, spp=8, streak=v.streak)
+    assert (v.stop, v.reason, v.streak) == (False, "min_spp", 2)
+    v = rule.decide(2.0, 0.1, spp=16, streak=1)
+    assert (v.stop, v.reason, v.streak) == (True, "converged", 2)
+    assert rule.decide(3.0, 0.1, spp=64).reason == "max_spp"
+    assert rule.decide(3.0, 0.1, spp=32, elapsed=10.0).reason == "time_budget"
+    # A replay's factor multiplies the estimate and its margin; None (a trace's NaN) is never below.
+    assert rule.decide(2.4, 0.0, spp=16, streak=1, factor=1.1).reason == "continue"
+    assert rule.decide(None, None, spp=16, streak=1).reason == "warmup"
+    assert default_scale("reference") == 1.0 and default_scale("previous") == default_scale("split") > 1.0
+    with pytest.raises(ValueError, match="policy must be one of"):
+        default_scale("oracle")
+    with pytest.raises(ValueError, match=r"max_spp \(8\) must not be below min_spp \(16\)"):
+        StopRule(min_spp=16, max_spp=8)
+
+
+def test_the_monitor_decides_as_its_stop_rule(world):
+    from monitor.stopping import StopRule
+
+    truth, ids = world
+    m = make("previous", truth, ids, max_spp=200, confidence=0.9, patience=3)
+    rule = StopRule(threshold=2.5, patience=3, confidence=0.9, max_spp=200)
+    streak = 0
+    for d in run(m, NoiseRenderer(truth, seed=2)):
+        v = rule.decide(d.distance, d.stderr, spp=d.spp, elapsed=d.elapsed, streak=streak)
+        assert (v.stop, v.reason, v.streak) == (d.stop, d.reason, d.streak)
+        streak = v.streak

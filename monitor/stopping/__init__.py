@@ -23,9 +23,10 @@ threshold of Section V-B).
 
 from ..options import SAMPLINGS
 from .monitor import REFRESH, STATE_VERSION, ConvergenceMonitor, Decision
+from . import policies
 from .policies import focus_sum
 from .rule import StopRule, Verdict, default_scale
 from .sequential import SEQUENTIAL_BATCH, SEQUENTIAL_Z, SEQUENTIAL_Z_ABOVE
 
 __all__ = ["REFRESH", "SAMPLINGS", "SEQUENTIAL_BATCH", "SEQUENTIAL_Z", "SEQUENTIAL_Z_ABOVE", "STATE_VERSION",
-           "ConvergenceMonitor", "Decision", "StopRule", "Verdict", "default_scale", "focus_sum"]
+           "ConvergenceMonitor", "Decision", "StopRule", "Verdict", "default_scale", "focus_sum", "policies"]

@@ -13,11 +13,11 @@ from .. import llab
 from ..allocation import Allocator
 from ..distance import Comparison, PreparedImage, prepare_image, stratified_centres
 from ..io import decode_array, encode_array
-from ..options import GLOBAL_N, POLICIES, SAMPLINGS, THRESHOLD
+from ..options import CONFIDENCE, GLOBAL_N, PATIENCE, POLICIES, SAMPLINGS, THRESHOLD
 from ..validation import check_choice, check_number
 from . import policies, sequential
 from .policies import Snapshot
-from .rule import CONFIDENCE, PATIENCE, StopRule, default_scale
+from .rule import StopRule, default_scale
 from .sequential import SEQUENTIAL_BATCH, Spread
 
 STATE_VERSION = 4
@@ -424,19 +424,11 @@ class ConvergenceMonitor:
 
     def _next_first_batch(self, spread: Spread, distance, spp, keep) -> int:
         """:func:`~monitor.stopping.sequential.next_batch` for the update after this one (``keep``: this one is kept)."""
-        return sequential.next_batch(spread, distance, threshold=self.threshold, n=self.n, spp=spp,
-                                     step=spp - self.last_spp, switches=self._switches(spp, spp + (spp - self.last_spp), keep))
-
-    def _switches(self, spp, later, keep) -> bool:
-        """Whether ``previous`` (lag "half") compares an update at ``later`` spp against a newer snapshot than now."""
-        if self.policy != "previous" or self.lag != "half":
-            return False
-        kept = [h.spp for h in self._history] + ([spp] if keep else [])
-
-        def used(at):
-            return max((t for t in kept if policies.at_most_half(t, at)), default=None)
-
-        return used(later) != used(spp)
+        step = spp - self.last_spp
+        switches = (self.policy == "previous" and self.lag == "half"
+                    and policies.switches(self._history, spp, spp + step, keep))
+        return sequential.next_batch(spread, distance, threshold=self.threshold, n=self.n, spp=spp, step=step,
+                                     switches=switches)
 
     def _seed(self, what: str) -> int:
         """A seed for this pass's draws of ``what``: a function of (seed, pass, what) only."""

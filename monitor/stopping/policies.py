@@ -98,6 +98,19 @@ def kept_history(history: list, spp: float, lag, new: Snapshot | None) -> list:
     return h
 
 
+def switches(history: list, spp: float, later: float, keep: bool) -> bool:
+    """Whether ``previous`` (lag "half") compares an update at ``later`` spp against a newer snapshot than one at ``spp``.
+
+    ``keep``: the update at ``spp`` is kept too (:func:`keeps`).
+    """
+    kept = [h.spp for h in history] + ([spp] if keep else [])
+
+    def used(at):
+        return max((t for t in kept if at_most_half(t, at)), default=None)
+
+    return used(later) != used(spp)
+
+
 def focus_bounds(field, shape, ys, xs):
     """Each pixel's focus rows ``[y0, y1)`` and columns ``[x0, x1)`` (Section IV-A), clipped."""
     h, w = shape

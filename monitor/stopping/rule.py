@@ -10,13 +10,8 @@ import math
 from dataclasses import dataclass
 from statistics import NormalDist
 
-from ..options import DEFAULT_SCALE, POLICIES, THRESHOLD
+from ..options import CONFIDENCE, DEFAULT_SCALE, PATIENCE, POLICIES, THRESHOLD
 from ..validation import check_choice, check_number
-
-#: Consecutive below-threshold updates needed to stop, by default.
-PATIENCE = 2
-#: One-sided confidence that the Monte Carlo mean is below the threshold, by default.
-CONFIDENCE = 0.95
 
 
 def default_scale(policy: str) -> float:
@@ -63,7 +58,7 @@ class StopRule:
         set_(self, "min_spp", check_number("min_spp", self.min_spp, low=0))
         set_(self, "max_spp", check_number("max_spp", self.max_spp, low=0, low_inclusive=False, allow_none=True))
         if self.max_spp is not None and self.max_spp < self.min_spp:
-            raise ValueError(f"max_spp ({self.max_spp}) must not be below min_spp ({self.min_spp})")
+            raise ValueError(f"max_spp ({self.max_spp:g}) must not be below min_spp ({self.min_spp:g})")
         set_(self, "time_budget", check_number("time_budget", self.time_budget, low=0, low_inclusive=False,
                                                allow_none=True))
         set_(self, "confidence", check_number("confidence", self.confidence, low=0.5))
