@@ -69,11 +69,6 @@ def extents(n: int, aperture_deg: float, alpha_p_deg: float) -> tuple[np.ndarray
     return before, after
 
 
-def pyramid_weight(dx, dy, hx, hy):
-    """Background weight ``max(0, 1 - max(|dx|/hx, |dy|/hy))`` (Fig. 4)."""
-    return np.maximum(0.0, 1.0 - np.maximum(np.abs(dx) / hx, np.abs(dy) / hy))
-
-
 @dataclass(frozen=True)
 class VisualField:
     """Per-column and per-row window extents of an image, for focus and background.

@@ -29,6 +29,11 @@ def extent_pair(n, aperture, alpha_p):
     return np.array(out_b), np.array(out_a)
 
 
+def pyramid_weight(dx, dy, hx, hy):
+    """Background weight ``max(0, 1 - max(|dx|/hx, |dy|/hy))`` (Fig. 4)."""
+    return max(0.0, 1.0 - max(abs(dx) / hx, abs(dy) / hy))
+
+
 def dist_at(y, x, xyz1, xyz2, ids, fld, valid, *, pool="mean", surround="smooth",
             L=llab.L_PAPER, chroma="luo1996"):
     H, W = ids.shape
@@ -55,7 +60,7 @@ def dist_at(y, x, xyz1, xyz2, ids, fld, valid, *, pool="mean", surround="smooth"
             else:
                 hx = bl + 1 if dx < 0 else br + 1
                 hy = bt + 1 if dy < 0 else bb + 1
-                w = max(0.0, 1.0 - max(abs(dx) / hx, abs(dy) / hy))
+                w = pyramid_weight(dx, dy, hx, hy)
             wsum += w
             sums[0] += w * xyz1[yy, xx, 1]
             sums[1] += w * xyz2[yy, xx, 1]

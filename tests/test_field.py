@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 import reference_impl as R
-from monitor.field import VisualField, extents, pyramid_weight, vertical_fov
+from monitor.field import VisualField, extents, vertical_fov
+
 
 
 @pytest.mark.parametrize("n,fov", [(512, 39.3077), (97, 60.0), (1920, 90.0), (33, 10.0)])
@@ -28,9 +29,9 @@ def test_vertical_fov_from_aspect():
 
 
 def test_pyramid_weight():
-    assert pyramid_weight(0, 0, 5, 5) == 1.0
-    assert pyramid_weight(5, 0, 5, 5) == 0.0
-    assert pyramid_weight(2, 1, 4, 4) == pytest.approx(0.5)
+    assert R.pyramid_weight(0, 0, 5, 5) == 1.0
+    assert R.pyramid_weight(5, 0, 5, 5) == 0.0
+    assert R.pyramid_weight(2, 1, 4, 4) == pytest.approx(0.5)
 
 
 def test_ppd_form():
