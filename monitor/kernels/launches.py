@@ -294,6 +294,14 @@ def _count_terms(q, counts):
     return tuple(m.Float64(dr.gather(m.Float, C, q)) for C in counts)
 
 
+def _focus_step(sums, totals, q, dxf, dyf, cid, ids, Y1, Y2, counts):
+    """``sums`` and ``totals`` with focus pixel q's terms added (:func:`_weight_terms`, :func:`_count_terms`)."""
+    sums = _added(sums, _weight_terms(q, dxf, dyf, cid, ids, Y1, Y2))
+    if counts is not None:
+        totals = _added(totals, _count_terms(q, counts))
+    return sums, totals
+
+
 @dr.syntax
 def _focus_sums(g: _Centres, F: _Arrays, counts=None):
     """Focus (a lane per centre): weight 1 instead of the pyramid; the target leaves the surround.
@@ -318,9 +326,7 @@ def _focus_sums(g: _Centres, F: _Arrays, counts=None):
         while x <= fx1:
             dxf = dr.abs(Float(x - cx)) / dr.select(x < cx, hl, hr)
             q = m.UInt32(y * W + x)
-            sums = _added(sums, _weight_terms(q, dxf, dyf, cid, ids, Y1, Y2))
-            if counts is not None:
-                totals = _added(totals, _count_terms(q, counts))
+            sums, totals = _focus_step(sums, totals, q, dxf, dyf, cid, ids, Y1, Y2, counts)
             x += 1
         y += 1
     return sums + totals
@@ -340,9 +346,7 @@ def _focus_sums_columns(k: _Columns, F: _Arrays, counts=None):
     while active & (y <= fy1):
         dyf = dr.abs(Float(y - cy)) / dr.select(y < cy, ht, hb)
         q = m.UInt32(y * W + x)
-        sums = _added(sums, _weight_terms(q, dxf, dyf, cid, ids, Y1, Y2))
-        if counts is not None:
-            totals = _added(totals, _count_terms(q, counts))
+        sums, totals = _focus_step(sums, totals, q, dxf, dyf, cid, ids, Y1, Y2, counts)
         y += 1
     return sums + totals
 
