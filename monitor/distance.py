@@ -1,7 +1,9 @@
 """Perceptual distance between two rendered images (paper Sections V-B and V-D).
 
-:class:`Comparison` validates a pair once, moves it to the device, and then
-computes any of the three outputs from the same kernel:
+:func:`prepare_image` lays an image (or a progressive accumulation) out on the
+device and returns a :class:`PreparedImage`, a value the caller holds and may pass
+to any number of pairs. :class:`Comparison` takes two arrays or prepared images
+and computes any of the three outputs from the same kernel:
 
 - :meth:`Comparison.full_map`: dist(p) at every pixel (Section V-B);
 - :meth:`Comparison.global_distance`: the mean of dist over ``n`` random pixels,

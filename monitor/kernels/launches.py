@@ -107,7 +107,7 @@ def _llab_at(enc, q, s, slope, z, fcsc, chroma):
 class _Arrays:
     """What the distance launches read of a pair: device arrays (and the focus width) only.
 
-    :func:`_replay` records the launches with dr.freeze, which checks every input
+    :func:`~monitor.kernels.device.replay` records the launches with dr.freeze, which checks every input
     of a recording: these arrays, not the pair's caches and counts.
     """
 
@@ -267,7 +267,7 @@ class _Columns:
     """A lane per (centre, focus column) of :class:`_Centres` ``g``: ``width`` lanes per centre.
 
     ``lane``: ``arange(centres * width)``, made by the caller (a size the recorded
-    launches of :func:`_replay` take from their inputs, not from a literal).
+    launches of :func:`~monitor.kernels.device.replay` take from their inputs, not from a literal).
     """
 
     def __init__(self, g: _Centres, width: int, lane):
@@ -479,7 +479,7 @@ def _row_table(F: DeviceField, I1: DeviceImage, I2: DeviceImage, row: int, lumin
 
 
 def _row_table_launch(enc1, enc2, s: float, slope: float, fcsc: float, pixels: int):
-    """:func:`_row_table`'s launch (through :func:`_replay`)."""
+    """:func:`_row_table`'s launch (through :func:`~monitor.kernels.device.replay`)."""
     m = jit()
     q = dr.arange(m.UInt32, pixels)
     f1, f2 = (_f_at(enc, q, s, slope) for enc in (enc1, enc2))
@@ -555,7 +555,7 @@ def dist(centres: np.ndarray, F: DeviceField, I1: DeviceImage, I2: DeviceImage, 
             f"exceeds {MEDIAN_MAX_FOCUS}: use pool='mean' or a smaller image"
         )
     c = launch_input(m.UInt32, sorted_c)
-    # Both launches replay their recordings (_replay): any number of centres, no tracing.
+    # Both launches replay their recordings (device.replay): any number of centres, no tracing.
     A = _Arrays.of(F, I1, I2)
     lane = _lanes(c, A, layout)
     Yb1, Yb2, counts = _background_at(c, lane, F, A, (I1.count, I2.count) if with_counts else None)
