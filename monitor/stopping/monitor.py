@@ -6,6 +6,7 @@ import hashlib
 import math
 import time
 from dataclasses import asdict, dataclass, field, replace
+from typing import Callable
 
 import numpy as np
 
@@ -77,6 +78,35 @@ class AllocationMap:
 
 
 @dataclass(frozen=True)
+class Pair:
+    """What an update compares: two prepared images, their counts and the policy's correction.
+
+    ``factor(n_a, n_b)``: the calibration (docs/stopping.md) from the counts of
+    ``a`` and ``b`` summed over each focus, None where it is 1.
+    ``snapshot_at``: for ``previous``, where in the history ``a`` lies.
+    """
+
+    a: PreparedImage
+    b: PreparedImage
+    count_a: np.ndarray | None
+    count_b: np.ndarray
+    factor: Callable | None = None
+    snapshot_at: int | None = None
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """The Monte Carlo global distance of a pair (:meth:`ConvergenceMonitor._global`): the centres evaluated,
+    their values, the calibrated mean, its standard error and their spread."""
+
+    centres: np.ndarray
+    values: np.ndarray
+    distance: float
+    stderr: float
+    spread: Spread
+
+
+@dataclass(frozen=True)
 class Measurement:
     """One update's estimate (:meth:`ConvergenceMonitor._measure`); NaN distances where nothing was compared."""
 
@@ -85,8 +115,7 @@ class Measurement:
     raw: float = float("nan")
     centres: int = 0
     batch: int | None = None  # the next update's first batch
-    compared: tuple[int, Snapshot] | None = None  # ``previous``: where in the history it compared, and that snapshot prepared
-    test: PreparedImage | None = None  # the current accumulation as prepared
+    pair: Pair | None = None  # what was compared
     map: AllocationMap | None = None  # the allocation map the budget follows (made now or kept)
     new_map: bool = False  # whether ``map`` was made at this update
 
@@ -197,7 +226,7 @@ class ConvergenceMonitor:
         self._history: list[Snapshot] = []  # accumulations kept for `previous`
         self._map: AllocationMap | None = None  # the allocation map last made
         self._reference_image: PreparedImage | None = None  # `reference`, prepared at the first update
-        self._area = None  # (image shape, mean focus area)
+        self._areas: dict = {}  # image shape -> mean focus area (the viewing is the monitor's)
         self._batch = SEQUENTIAL_BATCH  # centres of the next update's first batch
         self._elapsed0 = 0.0
         self._t0 = time.monotonic()
@@ -277,24 +306,25 @@ class ConvergenceMonitor:
         pair = self._pair(s, c, half, spp)
         if pair is None:
             return Measurement()
-        (a, count_a), (b, count_b), factor, compared = pair
-        cmp = Comparison(a, b, ids=ids, **self._metric)
-        centres, values, distance, stderr, spread = self._global(cmp, factor)
-        done = np.isfinite(values)
+        cmp = Comparison(pair.a, pair.b, ids=ids, **self._metric)
+        est = self._global(cmp, pair.factor)
+        done = np.isfinite(est.values)
         cal_map, new_map = None, False
         if self.allocation is not None and self.allocation.mode == "adaptive":
             cal_map = self._map
             if cal_map is None or spp >= REFRESH * cal_map.spp:
-                fresh = self.allocation.distance_map(cmp, step=self._seed("allocation"), initial=(centres, values))
-                if factor is not None:
-                    fresh *= factor(policies.focus_sum(count_a, cmp), policies.focus_sum(count_b, cmp))
+                fresh = self.allocation.distance_map(cmp, step=self._seed("allocation"),
+                                                     initial=(est.centres, est.values))
+                if pair.factor is not None:
+                    fresh *= pair.factor(policies.focus_sum(pair.count_a, cmp), policies.focus_sum(pair.count_b, cmp))
                 fresh *= self.scale
                 w = self.allocation.weights(fresh)
                 cal_map, new_map = AllocationMap(spp, fresh, w, np.cumsum(w.ravel())), True
         return Measurement(
-            distance=distance, stderr=stderr, raw=float(values[done].mean()) if done.any() else float("nan"),
-            centres=int(values.size), batch=self._next_first_batch(spread, distance, spp, keep),
-            compared=compared, test=b, map=cal_map, new_map=new_map,
+            distance=est.distance, stderr=est.stderr,
+            raw=float(est.values[done].mean()) if done.any() else float("nan"), centres=int(est.values.size),
+            batch=self._next_first_batch(est.spread, est.distance, spp, keep), pair=pair, map=cal_map,
+            new_map=new_map,
         )
 
     def _allocate(self, cal_map: AllocationMap | None, shape, budget_spp) -> np.ndarray | None:
@@ -314,14 +344,14 @@ class ConvergenceMonitor:
             self._batch = measured.batch
         if measured.new_map:
             self._map = measured.map
-        if self.policy == "reference" and measured.compared is not None:
-            self._reference_image = measured.compared[1]
+        pair = measured.pair
+        if self.policy == "reference" and pair is not None:
+            self._reference_image = pair.a
         if self.policy == "previous":
             history = list(self._history)
-            if measured.compared is not None:
-                at, snapshot = measured.compared
-                history[at] = snapshot
-            new = Snapshot(spp, s, c, measured.test) if keep else None
+            if pair is not None:  # the compared snapshot keeps its prepared image
+                history[pair.snapshot_at] = replace(history[pair.snapshot_at], prepared=pair.a)
+            new = Snapshot(spp, s, c, None if pair is None else pair.b) if keep else None
             self._history = policies.kept_history(history, spp, self.lag, new)
         verdict = self.rule.decide(measured.distance, measured.stderr, spp=spp, elapsed=elapsed, streak=self.streak)
         self.streak = verdict.streak
@@ -341,18 +371,11 @@ class ConvergenceMonitor:
         return prepare_image(accum_sum, count, colour_space=self._metric["colour_space"],
                              white_luminance=self._metric["white_luminance"])
 
-    def _pair(self, s, c, half, spp):
-        """``((a, its count), (b, its count), factor, compared)`` to measure, or None (warm-up).
-
-        ``a`` and ``b`` are prepared images; ``factor(n_a, n_b)``: the policy's
-        calibration (docs/stopping.md) from the counts of ``a`` and ``b`` summed
-        over each focus, None where it is 1. ``compared``: for ``reference``
-        ``(0, the prepared reference)``, for ``previous`` ``(index in the
-        history, the snapshot with its prepared image)``, else None.
-        """
+    def _pair(self, s, c, half, spp) -> Pair | None:
+        """What the policy compares the accumulation ``s``, ``c`` with, or None (warm-up)."""
         if self.policy == "reference":
             ref = self._reference_image or self._prepare(self.reference)
-            return (ref, None), (self._prepare(s, c), c), None, (0, ref)
+            return Pair(ref, self._prepare(s, c), None, c)
         if self.policy == "split":
             if half is None or len(half) != 4:
                 raise ValueError("policy='split' needs half=(sum_even, count_even, sum_odd, count_odd)")
@@ -362,16 +385,15 @@ class ConvergenceMonitor:
                 raise ValueError(f"half buffers must have the accumulation's shape {s.shape}, got {se.shape} and {so.shape}")
             if not (ce.any() and co.any()):
                 return None
-            return (self._prepare(se, ce), ce), (self._prepare(so, co), co), policies.split_factor, None
+            return Pair(self._prepare(se, ce), self._prepare(so, co), ce, co, policies.split_factor)
         at = policies.compared_snapshot(self._history, spp, self.lag)
         if at is None:
             return None
         old = self._history[at]
-        if old.prepared is None:
-            old = replace(old, prepared=self._prepare(old.sum, old.count))
-        return (old.prepared, old.count), (self._prepare(s, c), c), policies.previous_factor, (at, old)
+        a = old.prepared or self._prepare(old.sum, old.count)
+        return Pair(a, self._prepare(s, c), old.count, c, policies.previous_factor, at)
 
-    def _global(self, cmp, factor):
+    def _global(self, cmp, factor) -> Estimate:
         """Section V-D with the calibration ``factor``, evaluated in stages (:mod:`monitor.stopping.sequential`).
 
         ``uniform`` sampling draws the ``n`` centres up front from the pass's
@@ -383,8 +405,7 @@ class ConvergenceMonitor:
         number the measured spread says makes the decision clear, at least
         twice the last, at most ``n``. ``factor``: the policy's calibration from
         both accumulations' counts summed over each centre's focus (which the
-        kernel sums in the same launch), or None (1). Returns the centres
-        evaluated, their values, the mean, its stderr and their :class:`Spread`.
+        kernel sums in the same launch), or None (1).
         """
         seed = self._seed("global")
         drawn = cmp.draw_centres(self.n, seed=seed) if self.sampling == "uniform" else None
@@ -392,9 +413,9 @@ class ConvergenceMonitor:
         values = np.empty(0, dtype=np.float32)
         f = np.empty(0)
         stages = []  # stratified: where each stage's grid lies in ``values``
-        images = None
+        images = {}  # the compared images' own noise (docs/stopping.md), which ``reference`` measures directly
         if self.policy != "reference":
-            images = (cmp.shape[0] * cmp.shape[1] - cmp.invalid, self._mean_focus_area(cmp))
+            images = dict(pixels=cmp.shape[0] * cmp.shape[1] - cmp.invalid, focus_area=self._mean_focus_area(cmp))
         stop = self.n if not self.sequential else min(self.n, self._batch)
         while True:
             if drawn is not None:
@@ -410,17 +431,17 @@ class ConvergenceMonitor:
                 fb = factor(n_a, n_b)
             centres, values, f = (np.concatenate(p) for p in ((centres, batch), (values, d), (f, fb * self.scale)))
             v = values.astype(np.float64) * f
-            distance, stderr, spread = sequential.mean_stderr(v, stages, images=images)
+            distance, stderr, spread = sequential.mean_stderr(v, stages, **images)
             if sequential.is_clear(distance, stderr, self.threshold) or stop >= self.n:
                 break
             stop = min(self.n, max(2 * stop, sequential.centres_needed(spread, distance, self.threshold)))
-        return centres, values, distance, stderr, spread
+        return Estimate(centres, values, distance, stderr, spread)
 
     def _mean_focus_area(self, cmp) -> float:
         """The mean focus area (pixels) of ``cmp``'s viewing, kept per image shape (the viewing is the monitor's)."""
-        if self._area is None or self._area[0] != cmp.shape:
-            self._area = (cmp.shape, float(policies.focus_area(cmp).mean()))
-        return self._area[1]
+        if cmp.shape not in self._areas:
+            self._areas[cmp.shape] = float(policies.focus_area(cmp).mean())
+        return self._areas[cmp.shape]
 
     def _next_first_batch(self, spread: Spread, distance, spp, keep) -> int:
         """:func:`~monitor.stopping.sequential.next_batch` for the update after this one (``keep``: this one is kept)."""

@@ -49,13 +49,13 @@ class Spread:
     finite: int
 
 
-def mean_stderr(v: np.ndarray, stages=(), *, images: tuple[int, float] | None = None):
+def mean_stderr(v: np.ndarray, stages=(), *, pixels: int | None = None, focus_area: float = 0.0):
     """Mean of the finite calibrated centre values ``v``, its standard error and their :class:`Spread`.
 
     ``stages``: slices of ``v``, each one grid of stratified draws (collapsed
-    strata); none: uniform draws (the sample variance). ``images``: ``(valid
-    pixels, mean focus area)`` where the compared images' own noise adds to the
-    error (``previous``, ``split``), else None.
+    strata); none: uniform draws (the sample variance). ``pixels`` (the valid
+    pixels) and ``focus_area`` (the mean focus area) where the compared images'
+    own noise adds to the error (``previous``, ``split``); None: it does not.
     """
     ok = np.isfinite(v)
     k = int(np.count_nonzero(ok))
@@ -72,9 +72,8 @@ def mean_stderr(v: np.ndarray, stages=(), *, images: tuple[int, float] | None = 
     else:
         per_centre = var
     se2 = per_centre / k
-    if images is not None:
-        pixels, area = images
-        se2 += 2.0 * min(var * area, mean * mean) / max(pixels, 1)
+    if pixels is not None:
+        se2 += 2.0 * min(var * focus_area, mean * mean) / max(pixels, 1)
     stderr = math.sqrt(se2)
     return mean, stderr, Spread(per_centre, stderr ** 2 - per_centre / k, v.size, k)
 
