@@ -32,8 +32,8 @@ CORNELL_RADIANCE = (18.387, 13.9873, 6.75357)
 
 
 def _cornell_dict(width=RES, height=RES, **film):
-    d = mi.cornell_box()
-    d["sensor"]["film"].update(width=width, height=height, **film)
+    d = mi.cornell_box()  # its film's Gaussian filter made the loop's box, as the bundled scene has it
+    d["sensor"]["film"].update(width=width, height=height, rfilter={"type": "box"}, **film)
     return d
 
 
@@ -146,10 +146,9 @@ def test_white_luminance_is_rec709_y_of_the_light(scene):
 
 
 def test_white_luminance_without_radiance():
-    d = {k: v for k, v in mi.cornell_box().items() if k != "light"}
-    d["sensor"]["film"].update(width=8, height=8)
+    d = {k: v for k, v in _cornell_dict(8, 8).items() if k != "light"}
     d["point"] = {"type": "point", "position": [0, 0.5, 0], "intensity": {"type": "rgb", "value": 1}}
-    with pytest.raises(SceneError, match="positive radiance"):
+    with pytest.raises(SceneError, match="has a radiance to take the white from"):
         white_luminance(load_scene(d))
 
 
@@ -329,7 +328,7 @@ def test_bad_budgets_and_seeds(scene):
 def test_bad_integrators_and_films(scene):
     with pytest.raises(ValueError, match="max_depth=3 contradicts the integrator dict's max_depth=5"):
         ProgressiveRenderer(scene, max_depth=3, integrator={"type": "path", "max_depth": 5})
-    with pytest.raises(ValueError, match="'prb' is not a primal sampling integrator"):
+    with pytest.raises(ValueError, match="PRBIntegrator cannot be driven pass by pass"):
         ProgressiveRenderer(scene, integrator={"type": "prb"})
     with pytest.raises(ValueError, match="integrator .* did not load"):
         ProgressiveRenderer(scene, integrator={"type": "nosuchintegrator"})

@@ -91,27 +91,36 @@ def _make_integrator(scene, integrator, max_depth):
 
     if integrator is None and max_depth is None:
         chosen = scene.integrator()
-        return chosen if chosen is not None else mi.load_dict({"type": "path"})
-    spec = dict(integrator) if integrator is not None else {"type": "path"}
-    if max_depth is not None:
-        if "max_depth" in spec and spec["max_depth"] != max_depth:
-            raise ValueError(
-                f"max_depth={max_depth} contradicts the integrator dict's max_depth="
-                f"{spec['max_depth']}; give one of them"
-            )
-        spec["max_depth"] = max_depth
-    try:
-        chosen = mi.load_dict(spec)
-    except (RuntimeError, TypeError) as e:
-        raise ValueError(f"integrator {spec!r} did not load: {' '.join(str(e).split())}") from None
-    # Python AD integrators (prb, ...) subclass SamplingIntegrator with another sample()
+        if chosen is None:
+            chosen = mi.load_dict({"type": "path"})
+    else:
+        spec = dict(integrator) if integrator is not None else {"type": "path"}
+        if max_depth is not None:
+            if "max_depth" in spec and spec["max_depth"] != max_depth:
+                raise ValueError(
+                    f"max_depth={max_depth} contradicts the integrator dict's max_depth="
+                    f"{spec['max_depth']}; give one of them"
+                )
+            spec["max_depth"] = max_depth
+        try:
+            chosen = mi.load_dict(spec)
+        except (RuntimeError, TypeError) as e:
+            raise ValueError(f"integrator {spec!r} did not load: {' '.join(str(e).split())}") from None
+    # The loop calls integrator.sample(scene, sampler, ray): particle tracers (ptracer) and
+    # Python AD integrators (prb, ...) have no such primal per-ray sample.
     ad_integrator = getattr(mi, "CppADIntegrator", ())
     if not isinstance(chosen, mi.SamplingIntegrator) or isinstance(chosen, ad_integrator):
-        raise ValueError(
-            f"integrator type {spec.get('type')!r} is not a primal sampling integrator "
-            "(such as 'path'); the progressive loop calls integrator.sample(scene, sampler, ray)"
+        raise SceneError(
+            f"integrator {_class_name(chosen)} cannot be driven pass by pass (it is not a primal "
+            "sampling integrator); use 'path' or 'volpath' in the scene, or pass --max-depth N for a path tracer"
         )
     return chosen
+
+
+def _class_name(obj) -> str:
+    """A Mitsuba object's own class name (Python integrators report their base class's)."""
+    name = obj.class_name()
+    return type(obj).__name__ if name in ("", "SamplingIntegrator") else name
 
 
 class ProgressiveRenderer:

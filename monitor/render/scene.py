@@ -16,6 +16,8 @@ and V-A.
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import math
 import os
 import re
@@ -29,6 +31,8 @@ __all__ = [
     "BUNDLED_SCENE",
     "SceneError",
     "ensure_variant",
+    "parse_resolution",
+    "scene_digest",
     "load_scene",
     "camera_fov",
     "white_luminance",
@@ -83,6 +87,51 @@ def _resolution(resolution) -> tuple[int, int] | None:
     return int(pair[0]), int(pair[1])
 
 
+def parse_resolution(text: str) -> tuple[int, int]:
+    """``"W"`` or ``"WxH"`` (pixels) as ``(width, height)``; a single number is a square film."""
+    parts = str(text).lower().split("x")
+    try:
+        size = tuple(int(p) for p in parts)
+    except ValueError:
+        size = ()
+    if len(size) == 1:
+        size = size * 2
+    if len(size) != 2 or min(size) < 1:
+        raise SceneError(f"resolution must be W or WxH in pixels (e.g. 256 or 320x180), got {text!r}")
+    return size
+
+
+def scene_digest(scene) -> str | None:
+    """SHA-256 of a scene file's bytes (None for a dict or a loaded scene): a resume checks it."""
+    if scene is not None and not isinstance(scene, (str, os.PathLike)):
+        return None
+    path = Path(BUNDLED_SCENE if scene is None else scene)
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+@contextlib.contextmanager
+def _assets_beside(path: Path | None):
+    """Resolve a scene file's relative asset paths against its own folder, from any working folder.
+
+    Mitsuba looks files up through the thread's file resolver: the scene's folder goes
+    first while it loads, and the resolver is restored after.
+    """
+    import mitsuba as mi
+
+    if path is None:
+        yield
+        return
+    resolver = mi.file_resolver() if hasattr(mi, "file_resolver") else mi.Thread.thread().file_resolver()
+    kept = [str(resolver[i]) for i in range(len(resolver))]
+    resolver.prepend(str(path.resolve().parent))
+    try:
+        yield
+    finally:
+        resolver.clear()
+        for folder in kept:
+            resolver.append(folder)
+
+
 def _mitsuba_message(error: Exception) -> str:
     """Mitsuba's error text without its ``[file.cpp:123]`` prefixes, on one line."""
     text = re.sub(r"\[[\w.]+:\d+\]\s*", "", str(error))
@@ -93,8 +142,9 @@ def _parse(scene, config):
     """``(parser state, description)`` of a path or dict scene."""
     import mitsuba as mi
 
+    path = None
     if scene is None or isinstance(scene, (str, os.PathLike)):
-        path = Path(BUNDLED_SCENE if scene is None else scene)
+        path = Path(BUNDLED_SCENE if scene is None else scene).resolve()
         what = f"scene file {path}"
         if not path.is_file():
             raise SceneError(f"{what} does not exist; give an existing Mitsuba XML scene file")
@@ -108,12 +158,13 @@ def _parse(scene, config):
             f"got {type(scene).__name__}"
         )
     try:
-        return parse(), what
+        with _assets_beside(path):
+            return parse(), what, path
     except RuntimeError as e:
         raise SceneError(f"{what} did not load: {_mitsuba_message(e)}") from None
 
 
-def _check_parsed(state, what: str) -> None:
+def _check_parsed(state, what: str, box_filter: bool) -> None:
     import mitsuba as mi
 
     types = {node.type for node in state.nodes}
@@ -121,6 +172,28 @@ def _check_parsed(state, what: str) -> None:
         raise SceneError(f"{what} has no sensor; add one (e.g. a perspective camera with an hdrfilm)")
     if mi.ObjectType.Emitter not in types:
         raise SceneError(f"{what} has no emitter; add a light (e.g. an area emitter on a shape)")
+    # The loop adds each sample to the pixel it lands in (a box filter), so that per-pixel
+    # budgets and sample counts stay exact; a film naming another filter is refused, never
+    # rendered differently in silence. A film that names none gets the loop's box.
+    for node in state.nodes:
+        if node.type == mi.ObjectType.ReconstructionFilter:
+            name = node.props.plugin_name()
+            if name == "box":
+                continue
+            if not box_filter:
+                raise SceneError(
+                    f"{what}'s film has a '{name}' reconstruction filter; the progressive loop adds each "
+                    "sample to its own pixel (a box filter): use <rfilter type=\"box\"/> or --box-filter")
+            node.props = _box_filter_props(node.props)
+
+
+def _box_filter_props(props):
+    import mitsuba as mi
+
+    box = mi.Properties("box")
+    if props.id():
+        box.set_id(props.id())
+    return box
 
 
 def _set_film_size(state, size: tuple[int, int], what: str) -> None:
@@ -140,7 +213,7 @@ def _check_loaded(scene, what: str) -> None:
         raise SceneError(f"{what} has no emitter; add a light (e.g. an area emitter on a shape)")
 
 
-def load_scene(scene=None, *, resolution=None):
+def load_scene(scene=None, *, resolution=None, box_filter: bool = False):
     """Load a scene for progressive rendering, one shape per object.
 
     Parameters
@@ -150,8 +223,11 @@ def load_scene(scene=None, *, resolution=None):
         ``mi.load_dict``-style dict, or an already loaded scene (returned as is after the
         checks).
     resolution : int or (width, height), optional
-        Overrides the size of every film in the scene. Not possible for an already loaded
-        scene unless it matches.
+        Overrides the size of every film in the scene (None keeps the film's). Not possible
+        for an already loaded scene unless it matches.
+    box_filter : bool
+        Render a film whose reconstruction filter is not a box with a box filter (the
+        loop's own) instead of refusing it.
 
     Returns
     -------
@@ -162,7 +238,8 @@ def load_scene(scene=None, *, resolution=None):
     ------
     SceneError
         A file that does not exist or does not load, a dict Mitsuba rejects, no sensor,
-        no emitter, or a bad resolution.
+        no emitter, a bad resolution, or a film filter other than a box (without
+        ``box_filter``).
     """
     import mitsuba as mi
 
@@ -180,13 +257,14 @@ def load_scene(scene=None, *, resolution=None):
 
     config = mi.parser.ParserConfig(variant)
     config.merge_meshes = False
-    state, what = _parse(scene, config)
-    _check_parsed(state, what)
+    state, what, path = _parse(scene, config)
+    _check_parsed(state, what, box_filter)
     if size is not None:
         _set_film_size(state, size, what)
     try:
-        mi.parser.transform_all(config, state)
-        loaded = mi.parser.instantiate(config, state)
+        with _assets_beside(path):
+            mi.parser.transform_all(config, state)
+            loaded = mi.parser.instantiate(config, state)
     except RuntimeError as e:
         raise SceneError(f"{what} did not load: {_mitsuba_message(e)}") from None
     if not isinstance(loaded, mi.Scene):
@@ -251,13 +329,29 @@ def _emitter_rgb(emitter, uv: np.ndarray) -> np.ndarray:
     return np.stack([np.asarray(value[c], dtype=np.float64) for c in range(3)], axis=-1)
 
 
-def white_luminance(scene) -> float:
-    """Luminance of the brightest emitter's radiance, in the renderer's units.
+def _environment_rgb(emitter, n: int = 32) -> np.ndarray:
+    """(2 n^2, 3) RGB radiance of an environment emitter over a latitude-longitude grid of directions."""
+    import drjit as dr
+    import mitsuba as mi
 
-    Each emitter is evaluated head-on at a 4x4 grid of surface coordinates (so a
-    textured area light counts its brightest sampled texel); the luminance is
-    Rec. 709 Y of the linear sRGB radiance (:func:`monitor.colour.luminance`). Delta
-    lights (point, spot, directional) have no radiance and count as 0.
+    theta = (np.arange(n) + 0.5) * np.pi / n
+    phi = (np.arange(2 * n) + 0.5) * np.pi / n
+    t, p = (a.ravel() for a in np.meshgrid(theta, phi))
+    d = np.stack([np.sin(t) * np.cos(p), np.cos(t), np.sin(t) * np.sin(p)], axis=-1)
+    si = dr.zeros(mi.SurfaceInteraction3f, len(d))
+    si.wi = mi.Vector3f(-d[:, 0], -d[:, 1], -d[:, 2])  # arriving from direction d
+    value = emitter.eval(si)
+    return np.stack([np.asarray(value[c], dtype=np.float64) for c in range(3)], axis=-1)
+
+
+def white_luminance(scene) -> float:
+    """Luminance of the brightest emitter's radiance, in the renderer's units (the ``emitter`` viewing).
+
+    Area emitters are evaluated head-on at a 4x4 grid of surface coordinates (a
+    textured light counts its brightest sampled texel), environment emitters over a
+    grid of directions (the brightest); the luminance is Rec. 709 Y of the linear
+    sRGB radiance (:func:`monitor.colour.luminance`). Point, spot and directional
+    lights have no radiance and count as 0.
 
     For the bundled Cornell box the light's radiance is RGB (18.387, 13.9873, 6.75357),
     Y = 14.40.
@@ -265,26 +359,33 @@ def white_luminance(scene) -> float:
     Raises
     ------
     SceneError
-        No emitter has a finite, positive radiance: pass the white luminance to the
-        metric explicitly.
+        No emitter has a finite, positive radiance: view the picture on a display
+        instead, or give the white luminance explicitly.
 
     References
     ----------
     Albin et al. (2002), Section V-A (the white the XYZ values are scaled to).
     """
+    import mitsuba as mi
+
     from ..colour import luminance
 
     u = (np.arange(4) + 0.5) / 4
     uv = np.stack(np.meshgrid(u, u), axis=-1).reshape(-1, 2)
+    delta = mi.EmitterFlags.DeltaPosition | mi.EmitterFlags.DeltaDirection
     best = 0.0
     for emitter in scene.emitters():
-        y = luminance(_emitter_rgb(emitter, uv))
+        if mi.has_flag(emitter.flags(), delta):
+            continue
+        infinite = mi.has_flag(emitter.flags(), mi.EmitterFlags.Infinite)
+        y = luminance(_environment_rgb(emitter) if infinite else _emitter_rgb(emitter, uv))
         y = y[np.isfinite(y)]
         if y.size:
             best = max(best, float(y.max()))
     if not best > 0:
         raise SceneError(
-            f"none of the scene's {len(scene.emitters())} emitters has a positive radiance "
-            "(delta lights have none); give the white luminance explicitly"
+            f"none of the scene's {len(scene.emitters())} emitters has a radiance to take the white from "
+            "(point, spot and directional lights have none); view it as a display shows it, or give the "
+            "white luminance explicitly"
         )
     return best
