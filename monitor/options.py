@@ -37,3 +37,6 @@ THRESHOLD = IMPERCEPTIBLE
 DEFAULT_SCALE = 1.05
 #: Pixels of the Monte Carlo global distance (Section V-D).
 GLOBAL_N = 2000
+#: How the observer sees the image (monitor.viewing): on a display (the default), in the
+#: scene (the paper's emitter white), or against a given white.
+VIEWINGS = ("display", "emitter", "white")

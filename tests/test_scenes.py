@@ -154,3 +154,12 @@ def test_scene_digest_follows_the_file(tmp_path):
     path.write_text(path.read_text().replace('value="40"', 'value="41"'))
     assert scene_digest(path) != first
     assert scene_digest({"type": "scene"}) is None
+
+
+def test_an_orthographic_sensor_renders_without_a_field_of_view(tmp_path):
+    path = write_scene(tmp_path)
+    path.write_text(path.read_text().replace('<sensor type="perspective">\n    <float name="fov" value="40"/>',
+                                             '<sensor type="orthographic">'))
+    r = ProgressiveRenderer(path)
+    r.render_pass(1)
+    assert r.fov_x is None and r.fov_y is None and r.image().mean() > 0

@@ -150,8 +150,10 @@ class ProgressiveRenderer:
     ids : ndarray, (H, W) uint32
         Primary-ray shape ids (computed once); ``shape_names[ids]`` names them.
     shape_names : list of str
-    fov_x, fov_y : float
-        Camera apertures in degrees (:func:`monitor.render.camera_fov`).
+    fov_x, fov_y : float or None
+        Camera apertures in degrees (:func:`monitor.render.camera_fov`); None for a
+        sensor without a field of view (orthographic), which the metric sees in pixels
+        per degree.
     white_luminance : float or None
         :func:`monitor.render.white_luminance`, None when no emitter has a radiance.
     seed, pass_index : int
@@ -187,7 +189,10 @@ class ProgressiveRenderer:
         self.width, self.height = (int(v) for v in film.size())
         self.integrator = _make_integrator(self.scene, integrator, max_depth)
         self.ids, self.shape_names = shape_ids(self.scene, face_ids=face_ids, sensor=self.sensor)
-        self.fov_x, self.fov_y = camera_fov(self.sensor)
+        try:
+            self.fov_x, self.fov_y = camera_fov(self.sensor)
+        except SceneError:  # an orthographic sensor: the metric needs pixels per degree instead
+            self.fov_x = self.fov_y = None
         try:
             self.white_luminance = white_luminance(self.scene)
         except SceneError:
