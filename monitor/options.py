@@ -41,3 +41,6 @@ GLOBAL_N = 2000
 PATIENCE = 2
 #: One-sided confidence that the Monte Carlo mean is below the threshold.
 CONFIDENCE = 0.95
+#: How the observer sees the image (monitor.viewing): on a display (the default), in the
+#: scene (the paper's emitter white), or against a given white.
+VIEWINGS = ("display", "emitter", "white")

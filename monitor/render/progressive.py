@@ -91,27 +91,36 @@ def _make_integrator(scene, integrator, max_depth):
 
     if integrator is None and max_depth is None:
         chosen = scene.integrator()
-        return chosen if chosen is not None else mi.load_dict({"type": "path"})
-    spec = dict(integrator) if integrator is not None else {"type": "path"}
-    if max_depth is not None:
-        if "max_depth" in spec and spec["max_depth"] != max_depth:
-            raise ValueError(
-                f"max_depth={max_depth} contradicts the integrator dict's max_depth="
-                f"{spec['max_depth']}; give one of them"
-            )
-        spec["max_depth"] = max_depth
-    try:
-        chosen = mi.load_dict(spec)
-    except (RuntimeError, TypeError) as e:
-        raise ValueError(f"integrator {spec!r} did not load: {' '.join(str(e).split())}") from None
-    # Python AD integrators (prb, ...) subclass SamplingIntegrator with another sample()
+        if chosen is None:
+            chosen = mi.load_dict({"type": "path"})
+    else:
+        spec = dict(integrator) if integrator is not None else {"type": "path"}
+        if max_depth is not None:
+            if "max_depth" in spec and spec["max_depth"] != max_depth:
+                raise ValueError(
+                    f"max_depth={max_depth} contradicts the integrator dict's max_depth="
+                    f"{spec['max_depth']}; give one of them"
+                )
+            spec["max_depth"] = max_depth
+        try:
+            chosen = mi.load_dict(spec)
+        except (RuntimeError, TypeError) as e:
+            raise ValueError(f"integrator {spec!r} did not load: {' '.join(str(e).split())}") from None
+    # The loop calls integrator.sample(scene, sampler, ray): particle tracers (ptracer) and
+    # Python AD integrators (prb, ...) have no such primal per-ray sample.
     ad_integrator = getattr(mi, "CppADIntegrator", ())
     if not isinstance(chosen, mi.SamplingIntegrator) or isinstance(chosen, ad_integrator):
-        raise ValueError(
-            f"integrator type {spec.get('type')!r} is not a primal sampling integrator "
-            "(such as 'path'); the progressive loop calls integrator.sample(scene, sampler, ray)"
+        raise SceneError(
+            f"integrator {_class_name(chosen)} cannot be driven pass by pass (it is not a primal "
+            "sampling integrator); use 'path' or 'volpath' in the scene, or pass --max-depth N for a path tracer"
         )
     return chosen
+
+
+def _class_name(obj) -> str:
+    """A Mitsuba object's own class name (Python integrators report their base class's)."""
+    name = obj.class_name()
+    return type(obj).__name__ if name in ("", "SamplingIntegrator") else name
 
 
 class ProgressiveRenderer:
@@ -141,8 +150,10 @@ class ProgressiveRenderer:
     ids : ndarray, (H, W) uint32
         Primary-ray shape ids (computed once); ``shape_names[ids]`` names them.
     shape_names : list of str
-    fov_x, fov_y : float
-        Camera apertures in degrees (:func:`monitor.render.camera_fov`).
+    fov_x, fov_y : float or None
+        Camera apertures in degrees (:func:`monitor.render.camera_fov`); None for a
+        sensor without a field of view (orthographic), which the metric sees in pixels
+        per degree.
     white_luminance : float or None
         :func:`monitor.render.white_luminance`, None when no emitter has a radiance.
     seed, pass_index : int
@@ -178,7 +189,10 @@ class ProgressiveRenderer:
         self.width, self.height = (int(v) for v in film.size())
         self.integrator = _make_integrator(self.scene, integrator, max_depth)
         self.ids, self.shape_names = shape_ids(self.scene, face_ids=face_ids, sensor=self.sensor)
-        self.fov_x, self.fov_y = camera_fov(self.sensor)
+        try:
+            self.fov_x, self.fov_y = camera_fov(self.sensor)
+        except SceneError:  # an orthographic sensor: the metric needs pixels per degree instead
+            self.fov_x = self.fov_y = None
         try:
             self.white_luminance = white_luminance(self.scene)
         except SceneError:
