@@ -36,6 +36,7 @@ from .options import CHROMAS, POOLS, SAMPLINGS, SURROUNDS
 from .quadtree import adaptive_map as _quadtree_map
 from .results import Result
 from .validation import check_choice
+from .viewing import Viewing
 
 PERCENTILES = (50, 90, 95, 99)
 #: Centres per kernel launch for full maps (progress granularity, bounded memory).
@@ -150,8 +151,13 @@ class PreparedImage:
 
     shape: tuple
     colour_space: str
-    white_luminance: float
+    viewing: Viewing
     image: kernels.DeviceImage = field(repr=False)
+
+    @property
+    def white_luminance(self) -> float:
+        """The input luminance mapped to Y = 100 (:attr:`viewing`'s white)."""
+        return self.viewing.white_luminance
 
     @property
     def accumulation(self) -> bool:
@@ -164,41 +170,36 @@ class PreparedImage:
         return self.image.invalid
 
 
-def prepare_image(image, count=None, *, colour_space: str = "srgb-linear",
+def prepare_image(image, count=None, *, colour_space: str = "srgb-linear", viewing: Viewing | None = None,
                   white_luminance: float | None = None) -> PreparedImage:
     """An (H, W, 3) linear image in ``colour_space`` on the device, for any number of :class:`Comparison` s.
 
     With ``count`` ((H, W) sample counts, or None) ``image`` is a progressive
     accumulation's radiance sum and each pixel's estimate is ``sum / count``
     (divided on the device); pixels with no sample are invalid.
-    ``white_luminance``: the input luminance of the reference white, mapped to
-    Y = 100 (required).
+    ``viewing``: how the observer sees it (:class:`monitor.viewing.Viewing`;
+    default the display, white 1, clipped at 1); ``white_luminance``: the
+    explicit white instead (the input luminance mapped to Y = 100, nothing clipped).
     """
     img = _check_image("image", image)
     colour.check_space(colour_space)
-    if white_luminance is None:
-        raise ValueError(
-            "white_luminance is required: the input luminance of the reference white "
-            "(e.g. the light source's), which maps to Y = 100"
-        )
+    seen = Viewing.of(viewing, white_luminance) or Viewing.display()
     if count is not None:
         count = np.asarray(count)
         if count.shape != img.shape[:2]:
             raise ValueError(f"count must have the image's shape {img.shape[:2]}, got {count.shape}")
-    matrix = colour.to_xyz_matrix(colour_space, white_luminance=white_luminance)
-    return PreparedImage(img.shape[:2], colour_space, float(white_luminance),
-                         kernels.prepare_image(img, count, matrix))
+    matrix = colour.to_xyz_matrix(colour_space, white_luminance=seen.white_luminance)
+    return PreparedImage(img.shape[:2], colour_space, seen, kernels.prepare_image(img, count, matrix, seen.clip))
 
 
-def _prepared(name: str, image, colour_space, white_luminance) -> PreparedImage:
-    """``image`` as a :class:`PreparedImage` in ``colour_space`` with ``white_luminance``."""
+def _prepared(name: str, image, colour_space, viewing) -> PreparedImage:
+    """``image`` as a :class:`PreparedImage` in ``colour_space`` seen with ``viewing`` (None: as prepared, or the display)."""
     if not isinstance(image, PreparedImage):
-        return prepare_image(_check_image(name, image), colour_space=colour_space or "srgb-linear",
-                             white_luminance=white_luminance)
-    for option, want in (("colour_space", colour_space), ("white_luminance", white_luminance)):
+        return prepare_image(_check_image(name, image), colour_space=colour_space or "srgb-linear", viewing=viewing)
+    for option, want in (("colour_space", colour_space), ("viewing", viewing)):
         got = getattr(image, option)
         if want is not None and want != got:
-            raise ValueError(f"{name} was prepared with {option}={got!r}, not {want!r}: "
+            raise ValueError(f"{name} was prepared with {option} {str(got)!r}, not {str(want)!r}: "
                              "prepare it again or pass the same")
     return image
 
@@ -220,10 +221,12 @@ class Comparison:
     colour_space
         ``srgb-linear`` (Mitsuba; the default for arrays), ``cie-rgb`` (the
         paper's files) or ``xyz``; a prepared image's by default.
-    white_luminance
-        Input luminance of the reference white, mapped to Y = 100 (the paper:
-        the light source). Required for arrays: it is a physical input; a
-        prepared image's by default.
+    viewing, white_luminance
+        How the observer sees the images (:class:`monitor.viewing.Viewing`):
+        by default the display (white 1, channels clipped at 1; a prepared
+        image's viewing if it has one), or ``white_luminance``, an explicit
+        input luminance mapped to Y = 100 with nothing clipped (the paper's
+        light source).
     luminance
         Absolute luminance of the white in cd/m^2, for S_C (paper 6.83e5).
     pool
@@ -236,7 +239,7 @@ class Comparison:
 
     def __init__(
         self, reference, test, *, ids=None, fov_x: float | None = None, fov_y: float | None = None,
-        ppd: float | None = None, colour_space: str | None = None,
+        ppd: float | None = None, colour_space: str | None = None, viewing: Viewing | None = None,
         white_luminance: float | None = None, luminance: float = llab.L_PAPER,
         pool: str = "mean", surround: str = "smooth", chroma: str = "luo1996",
     ):
@@ -251,8 +254,9 @@ class Comparison:
             raise ValueError("give exactly one of fov_x (camera aperture, degrees) or ppd (pixels per degree)")
         if fov_x is not None and not (np.isfinite(fov_x) and 0 < fov_x < 180):
             raise ValueError(f"fov_x must lie in (0, 180) degrees, got {fov_x}")
-        ref = _prepared("reference", reference, colour_space, white_luminance)
-        tst = _prepared("test", test, ref.colour_space, ref.white_luminance)
+        seen = Viewing.of(viewing, white_luminance)
+        ref = _prepared("reference", reference, colour_space, seen)
+        tst = _prepared("test", test, ref.colour_space, ref.viewing)
         if ref.shape != tst.shape:
             raise ValueError(f"reference and test must have the same shape, got {(*ref.shape, 3)} and {(*tst.shape, 3)}")
         h, w = ref.shape
@@ -266,7 +270,7 @@ class Comparison:
         self._F, self._I1, self._I2, self.invalid = kernels.pair(ref.image, tst.image, shape=(h, w),
                                                                  field=self.field, ids=self.ids)
         self._params = {
-            "shape": [h, w], "colour_space": ref.colour_space, "white_luminance": ref.white_luminance,
+            "shape": [h, w], "colour_space": ref.colour_space, **ref.viewing.params,
             "luminance": self.luminance, "pool": pool, "surround": surround, "chroma": chroma,
             "ids": self.ids is not None,
         }

@@ -90,6 +90,20 @@ class Viewing:
             raise ValueError("the white viewing needs --white-luminance Y")
         return cls.display(exposure)
 
+    @classmethod
+    def of(cls, viewing: "Viewing | None", white_luminance: float | None) -> "Viewing | None":
+        """The API's ``viewing=`` or ``white_luminance=`` (the explicit white) as one value; None if neither."""
+        if viewing is not None and white_luminance is not None:
+            raise ValueError("give viewing or white_luminance, not both (white_luminance is Viewing.white)")
+        if viewing is not None and not isinstance(viewing, Viewing):
+            raise TypeError(f"viewing must be a monitor.viewing.Viewing, got {type(viewing).__name__}")
+        return cls.white(white_luminance) if white_luminance is not None else viewing
+
+    def __str__(self) -> str:
+        if self.model == "display":
+            return f"display at {self.exposure:g} EV"
+        return f"{'emitter' if self.model == 'emitter' else 'explicit'} white {self.white_luminance:g}"
+
     @property
     def clip(self) -> float | None:
         """Input value at which each channel is clipped (display), or None."""

@@ -9,6 +9,7 @@ import reference_impl as R
 from conftest import segmented_pair
 from monitor import colour
 from monitor.distance import Comparison, PreparedImage, distance_map, global_distance, prepare_image
+from monitor.viewing import Viewing
 
 pytestmark = pytest.mark.usefixtures("jit_backend")
 
@@ -219,8 +220,8 @@ def test_progress_callback_reaches_total():
         (dict(test=np.zeros((8, 8, 4)), reference=np.zeros((8, 8, 4))), r"must be an \(H, W, 3\) image"),
         (dict(ids=np.zeros((8, 7), int)), r"ids must have the image's shape \(8, 8\), got \(8, 7\)"),
         (dict(ids=np.full((8, 8), 0.5)), "ids must be non-negative whole numbers"),
-        (dict(white_luminance=None), "white_luminance is required"),
-        (dict(white_luminance=0.0), "white_luminance must be a finite positive"),
+        (dict(white_luminance=0.0), "white luminance must be a finite positive"),
+        (dict(viewing=Viewing.display()), "give viewing or white_luminance, not both"),
         (dict(fov_x=None), "give exactly one of fov_x"),
         (dict(ppd=10.0), "give exactly one of fov_x"),
         (dict(fov_x=200.0), r"fov_x must lie in \(0, 180\)"),
@@ -402,8 +403,8 @@ def test_accumulation_errors_are_one_line():
     a, b, ids = segmented_pair()
     with pytest.raises(ValueError, match=r"count must have the image's shape \(24, 32\), got \(3, 3\)"):
         prepare_image(b, np.ones((3, 3)), white_luminance=1.0)
-    with pytest.raises(ValueError, match="white_luminance is required"):
-        prepare_image(a)
+    with pytest.raises(TypeError, match="viewing must be a monitor.viewing.Viewing, got float"):
+        prepare_image(a, viewing=1.0)
 
 
 def test_a_prepared_image_serves_several_pairs_like_its_array():
@@ -430,9 +431,9 @@ def test_a_prepared_image_serves_several_pairs_like_its_array():
     np.testing.assert_array_equal(back.dist(centres), Comparison(bad, a, **kw).dist(centres))
     # The white and colour space are the prepared images' unless asked otherwise; a mismatch is refused.
     assert Comparison(ref, ref, fov_x=20.0).params["white_luminance"] == 1.0
-    with pytest.raises(ValueError, match=r"reference was prepared with white_luminance=1.0, not 2.0: prepare it again"):
+    with pytest.raises(ValueError, match=r"reference was prepared with viewing 'explicit white 1', not 'explicit white 2': prepare it again"):
         Comparison(ref, b, fov_x=20.0, white_luminance=2.0)
-    with pytest.raises(ValueError, match=r"test was prepared with colour_space='srgb-linear', not 'xyz'"):
+    with pytest.raises(ValueError, match=r"test was prepared with colour_space 'srgb-linear', not 'xyz'"):
         Comparison(b, ref, fov_x=20.0, white_luminance=1.0, colour_space="xyz")
     with pytest.raises(ValueError, match="ids must have the image's shape"):
         Comparison(ref, ref, ids=ids[:-1], fov_x=20.0)

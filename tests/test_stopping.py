@@ -12,6 +12,7 @@ import pytest
 
 from monitor.allocation import Allocator
 from monitor.distance import Comparison, prepare_image, stratified_centres
+from monitor.viewing import Viewing
 from monitor.stopping import (REFRESH, SAMPLINGS, SEQUENTIAL_BATCH, SEQUENTIAL_Z, SEQUENTIAL_Z_ABOVE,
                               ConvergenceMonitor, Decision, focus_sum, policies)
 
@@ -455,7 +456,7 @@ def test_decision_is_frozen_and_json_serialisable(world):
     (dict(scale=float("nan")), "scale must be a finite number, got nan"),
     (dict(confidence=1.0), r"confidence must lie in \[0.5, 1\), got 1.0"),
     (dict(confidence=0.2), "confidence must be >= 0.5, got 0.2"),
-    (dict(white_luminance=None), "white_luminance is required"),
+    (dict(viewing=Viewing.display()), "give viewing or white_luminance, not both"),
     (dict(ppd=30.0), "give exactly one of fov_x"),
 ])
 def test_constructor_errors_are_one_line(kwargs, match):

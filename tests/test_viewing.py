@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from monitor.viewing import Viewing
@@ -44,3 +45,68 @@ def test_bad_viewings_name_the_way_out():
         Viewing.resolve("emitter", white_luminance=2)
     with pytest.raises(ValueError, match="the emitter viewing needs the scene's emitters"):
         Viewing.resolve("emitter")
+
+
+# ------------------------------------------------------------------ the metric under each viewing
+
+def _pair(seed=0, shape=(24, 32)):
+    rng = np.random.default_rng(seed)
+    a = rng.uniform(0.0, 3.0, (*shape, 3))  # a third of the channels above the display's white
+    b = a * rng.uniform(0.8, 1.2, a.shape)
+    return a, b
+
+
+def test_the_display_sees_the_clipped_picture():
+    from monitor.distance import Comparison
+
+    a, b = _pair()
+    shown = Comparison(a, b, fov_x=30.0).full_map()
+    clipped = Comparison(np.minimum(a, 1), np.minimum(b, 1), fov_x=30.0, white_luminance=1.0).full_map()
+    np.testing.assert_allclose(shown.map, clipped.map, rtol=1e-5, atol=1e-6)
+    assert shown.params["viewing"] == "display" and clipped.params["viewing"] == "white"
+    # Exposure: rgb * 2**e clipped at 1, white 1, is rgb clipped at 2**-e, white 2**-e.
+    brighter = Comparison(a, b, fov_x=30.0, viewing=Viewing.display(exposure=1)).full_map()
+    same = Comparison(np.minimum(a * 2, 1), np.minimum(b * 2, 1), fov_x=30.0, white_luminance=1.0).full_map()
+    np.testing.assert_allclose(brighter.map, same.map, rtol=1e-4, atol=1e-5)
+    assert brighter.params["exposure"] == 1.0 and brighter.params["white_luminance"] == 0.5
+
+
+def test_an_explicit_white_clips_nothing():
+    from monitor.distance import Comparison
+
+    a, b = _pair(1)
+    unclipped = Comparison(a, b, fov_x=30.0, white_luminance=3.0).full_map().map
+    clipped = Comparison(np.minimum(a, 1), np.minimum(b, 1), fov_x=30.0, white_luminance=3.0).full_map().map
+    assert not np.allclose(unclipped, clipped)
+
+
+def test_the_monitor_resumes_with_its_viewing():
+    from monitor.stopping import ConvergenceMonitor
+
+    a, _ = _pair(2)
+    rng = np.random.default_rng(3)
+    count = np.full(a.shape[:2], 4)
+    mon = ConvergenceMonitor(policy="previous", fov_x=30.0, viewing=Viewing.display(exposure=-1), max_spp=64)
+    total = np.zeros_like(a)
+    for _ in range(3):
+        total += rng.gamma(16.0, a / 4.0)
+        d = mon.update(total, count * (_ + 1))
+    assert d.distance > 0
+    again = ConvergenceMonitor.from_state(mon.state())
+    assert again.viewing == Viewing.display(exposure=-1)
+    assert mon.params["viewing"] == Viewing.display(exposure=-1).params
+    total += rng.gamma(16.0, a / 4.0)
+    assert again.update(total, count * 4).distance == mon.update(total, count * 4).distance
+
+
+def test_a_picture_clipped_white_everywhere_is_converged_at_once():
+    from monitor.stopping import ConvergenceMonitor
+
+    mon = ConvergenceMonitor(policy="previous", fov_x=30.0, patience=1, max_spp=64)
+    rng = np.random.default_rng(4)
+    total, count = np.zeros((16, 16, 3)), np.zeros((16, 16))
+    for k in range(4):
+        total += rng.uniform(8.0, 20.0, total.shape) * 4  # every sample far above the display's white
+        count += 4
+        d = mon.update(total, count)
+    assert d.stop and d.reason == "converged" and d.distance == 0.0

@@ -115,24 +115,28 @@ def _interleaved(S1, S2, h: int, w: int):
     return dr.select(k < 2, dr.gather(m.Float64, S1, at, k < 2), dr.gather(m.Float64, S2, at, k >= 2))
 
 
-def prepare_image(rgb: np.ndarray, count: np.ndarray | None, matrix: np.ndarray) -> DeviceImage:
+def prepare_image(rgb: np.ndarray, count: np.ndarray | None, matrix: np.ndarray,
+                  clip: float | None = None) -> DeviceImage:
     """One (H, W, 3) linear RGB image on the device (Section V-A, V-B steps 1-4).
 
     ``matrix``: RGB to XYZ with the white's scale folded in (domain 100). With a
     ``count`` ((H, W) sample counts) ``rgb`` is a radiance sum and each pixel's
     estimate is ``sum / count``. A pixel is invalid where its estimate is NaN,
     infinite or negative or its count is 0: it gets zero luminance, so it leaves
-    every sum. Returns once the inputs are read (the caller may overwrite them).
+    every sum. ``clip``: each channel of a valid pixel is clipped there, as a
+    display clips it (:mod:`monitor.viewing`). Returns once the inputs are read
+    (the caller may overwrite them).
     """
     h, w = rgb.shape[:2]
     M = np.asarray(matrix, dtype=np.float64).tolist()  # Python floats: numpy scalars would pull lanes to the host
     c = None if count is None else to_device(count)
-    Y, enc, ok, kept, S, valid_count = replay(_prepare_launch, to_device(rgb), c, M, h, w)
+    Y, enc, ok, kept, S, valid_count = replay(_prepare_launch, to_device(rgb), c, M,
+                                              None if clip is None else float(clip), h, w)
     sync()  # the inputs may share the caller's buffers (to_device)
     return DeviceImage(Y=Y, enc=enc, S=S, valid=ok, invalid=h * w - int(valid_count[0]), count=kept)
 
 
-def _prepare_launch(rgb, count, M, h: int, w: int):
+def _prepare_launch(rgb, count, M, clip, h: int, w: int):
     """:func:`prepare_image`'s two launches (through :func:`replay`)."""
     m = jit()
     idx = dr.arange(m.UInt32, h * w)
@@ -146,6 +150,8 @@ def _prepare_launch(rgb, count, M, h: int, w: int):
     for v in ch:
         # NaN fails ">= 0"; infinities fail the finiteness test.
         ok &= (v >= 0.0) & dr.isfinite(v)
+    if clip is not None:
+        ch = [dr.minimum(v, clip) for v in ch]
     # The device's own copy (exact below 2^24 samples): ``count`` may map the caller's buffer.
     kept = None if count is None else m.Float(n)
     xyz = [dr.select(ok, M[k][0] * ch[0] + M[k][1] * ch[1] + M[k][2] * ch[2], 0.0) for k in range(3)]

@@ -16,6 +16,7 @@ from ..distance import Comparison, PreparedImage, prepare_image, stratified_cent
 from ..io import decode_array, encode_array
 from ..options import CONFIDENCE, GLOBAL_N, PATIENCE, POLICIES, SAMPLINGS, THRESHOLD
 from ..validation import check_choice, check_number
+from ..viewing import Viewing
 from . import policies, sequential
 from .policies import Snapshot
 from .rule import StopRule, default_scale
@@ -157,8 +158,9 @@ class ConvergenceMonitor:
         the largest spp not above half the current one) or a number of passes
         back (1: the literal previous pass); and a multiplier on every
         policy's calibration factor (``None``: :func:`~monitor.stopping.rule.default_scale`).
-    fov_x, fov_y, ppd, ids, colour_space, white_luminance, luminance, pool, surround, chroma
-        Viewing and metric options of :class:`~monitor.distance.Comparison`.
+    fov_x, fov_y, ppd, ids, colour_space, viewing, white_luminance, luminance, pool, surround, chroma
+        Viewing and metric options of :class:`~monitor.distance.Comparison`
+        (by default the display viewing: white 1, channels clipped at 1).
     allocation
         An :class:`~monitor.allocation.Allocator` for the next pass's budget, or
         ``None`` (the loop keeps its own, uniform, budget).
@@ -182,7 +184,7 @@ class ConvergenceMonitor:
         time_budget: float | None = None, n: int = GLOBAL_N, seed: int = 0, lag: int | str = "half",
         scale: float | None = None, confidence: float = CONFIDENCE, fov_x: float | None = None,
         fov_y: float | None = None, ppd: float | None = None, ids=None,
-        colour_space: str = "srgb-linear", white_luminance: float | None = None,
+        colour_space: str = "srgb-linear", viewing: Viewing | None = None, white_luminance: float | None = None,
         luminance: float = llab.L_PAPER, pool: str = "mean", surround: str = "smooth",
         chroma: str = "luo1996", allocation: Allocator | None = None, pass_spp: float | None = None,
         sequential: bool = True, sampling: str = "stratified",
@@ -202,8 +204,7 @@ class ConvergenceMonitor:
         self.pass_spp = check_number("pass_spp", pass_spp, low=0, low_inclusive=False, allow_none=True)
         if allocation is not None and not isinstance(allocation, Allocator):
             raise TypeError(f"allocation must be a monitor.allocation.Allocator or None, got {type(allocation).__name__}")
-        if white_luminance is None:
-            raise ValueError("white_luminance is required: the input luminance of the reference white (e.g. the light's)")
+        self.viewing = Viewing.of(viewing, white_luminance) or Viewing.display()
         if (fov_x is None) == (ppd is None):
             raise ValueError("give exactly one of fov_x (camera aperture, degrees) or ppd (pixels per degree)")
         self.policy, self.allocation = policy, allocation
@@ -217,7 +218,7 @@ class ConvergenceMonitor:
         self._digests = {"reference_sha256": _digest(self.reference), "ids_sha256": _digest(self.ids)}
         self._metric = {
             "fov_x": fov_x, "fov_y": fov_y, "ppd": ppd, "colour_space": colour_space,
-            "white_luminance": white_luminance, "luminance": luminance, "pool": pool,
+            "viewing": self.viewing, "luminance": luminance, "pool": pool,
             "surround": surround, "chroma": chroma,
         }
         self.pass_index = 0
@@ -248,7 +249,7 @@ class ConvergenceMonitor:
             "n": self.n, "seed": self.seed, "lag": self.lag, "scale": self.scale,
             "confidence": self.confidence, "pass_spp": self.pass_spp, "sequential": self.sequential,
             "sampling": self.sampling,
-            **self._metric,
+            **self._metric, "viewing": self.viewing.params,
             "allocation": None if self.allocation is None else self.allocation.params,
             **self._digests,
         }
@@ -368,8 +369,7 @@ class ConvergenceMonitor:
         return decision
 
     def _prepare(self, accum_sum, count=None) -> PreparedImage:
-        return prepare_image(accum_sum, count, colour_space=self._metric["colour_space"],
-                             white_luminance=self._metric["white_luminance"])
+        return prepare_image(accum_sum, count, colour_space=self._metric["colour_space"], viewing=self.viewing)
 
     def _pair(self, s, c, half, spp) -> Pair | None:
         """What the policy compares the accumulation ``s``, ``c`` with, or None (warm-up)."""
@@ -486,6 +486,7 @@ class ConvergenceMonitor:
             if _digest(None if given is None else np.asarray(given)) != want:
                 raise ValueError(f"{name} differs from the one the state was saved with; pass the same {name}")
         alloc = p.pop("allocation")
+        p["viewing"] = Viewing.from_params(p["viewing"])
         m = cls(**p, reference=reference, ids=ids, allocation=None if alloc is None else Allocator(**alloc))
         m.pass_index, m.streak, m.last_spp = int(state["pass_index"]), int(state["streak"]), float(state["last_spp"])
         m._elapsed0 = float(state["elapsed"])

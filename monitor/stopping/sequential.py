@@ -116,7 +116,7 @@ def next_batch(spread: Spread, distance: float, *, threshold: float, n: int, spp
     :data:`SEQUENTIAL_BATCH`, at most ``n``, and ``n`` where the distance is
     foreseen at or across the threshold.
     """
-    if not math.isfinite(distance):
+    if not (math.isfinite(distance) and distance > 0):  # nothing to see (e.g. a picture clipped white)
         return SEQUENTIAL_BATCH
     ratio = spread.drawn / max(spread.finite, 1)
     exponent = SWITCH_EXPONENT if switches else 0.5
