@@ -125,20 +125,37 @@ def _check_image(name: str, img) -> np.ndarray:
     return a
 
 
-def _check_ids(ids, shape) -> np.ndarray | None:
+def shape_labels(ids, shape=None) -> np.ndarray | None:
+    """(H, W) shape ids as the kernels' uint32 labels (Section IV-C: only equality matters).
+
+    Any integer labels are accepted, negative ones (-1 for "no hit") and
+    0xFFFFFFFF included, and whole-valued floats (EXR channels); they are
+    renumbered where they fall outside [0, 0xFFFFFFFF), the kernels' mark of an
+    invalid pixel, keeping which pixels share a label. ``shape``: the image's
+    (H, W), checked when given.
+    """
     if ids is None:
         return None
     a = np.asarray(ids)
-    if a.shape != shape:
-        raise ValueError(f"ids must have the image's shape {shape}, got {a.shape}")
+    if shape is not None and a.shape != tuple(shape):
+        raise ValueError(f"ids must have the image's shape {tuple(shape)}, got {a.shape}")
+    if a.ndim != 2:
+        raise ValueError(f"ids must be an (H, W) array of labels, got shape {a.shape}")
     if np.issubdtype(a.dtype, np.floating):
-        if not (np.isfinite(a).all() and (a == np.round(a)).all() and (a >= 0).all()):
-            raise ValueError("ids must be non-negative whole numbers (one id per shape)")
-    elif not np.issubdtype(a.dtype, np.integer):
-        raise ValueError(f"ids must be integers, got dtype {a.dtype}")
-    if a.size and (a.min() < 0 or a.max() >= 2**32):
-        raise ValueError(f"ids must lie in [0, 2**32), got range [{a.min()}, {a.max()}]")
-    return a.astype(np.uint32)
+        bad = ~(np.isfinite(a) & (a == np.round(a)))
+        if bad.any():
+            y, x = np.argwhere(bad)[0]
+            raise ValueError(f"ids must be whole numbers (one label per shape), got {a[y, x]!r} at pixel ({y}, {x})")
+        a = a.astype(np.int64)
+    elif not (np.issubdtype(a.dtype, np.integer) or a.dtype == np.bool_):
+        raise ValueError(f"ids must be integer labels, got dtype {a.dtype}")
+    if a.size == 0:
+        return a.astype(np.uint32)
+    if a.dtype == np.uint32 and a.max() < kernels.INVALID_ID:
+        return a
+    if a.min() >= 0 and a.max() < kernels.INVALID_ID:
+        return a.astype(np.uint32)
+    return np.unique(a, return_inverse=True)[1].reshape(a.shape).astype(np.uint32)
 
 
 @dataclass(frozen=True)
@@ -260,7 +277,7 @@ class Comparison:
         if ref.shape != tst.shape:
             raise ValueError(f"reference and test must have the same shape, got {(*ref.shape, 3)} and {(*tst.shape, 3)}")
         h, w = ref.shape
-        self.ids = _check_ids(ids, (h, w))
+        self.ids = shape_labels(ids, (h, w))
         if fov_x is not None:
             self.field = VisualField.from_camera(w, h, fov_x=float(fov_x), fov_y=fov_y)
         else:

@@ -219,7 +219,8 @@ def test_progress_callback_reaches_total():
         (dict(test=np.zeros((8, 9, 3))), r"reference and test must have the same shape, got \(8, 8, 3\) and \(8, 9, 3\)"),
         (dict(test=np.zeros((8, 8, 4)), reference=np.zeros((8, 8, 4))), r"must be an \(H, W, 3\) image"),
         (dict(ids=np.zeros((8, 7), int)), r"ids must have the image's shape \(8, 8\), got \(8, 7\)"),
-        (dict(ids=np.full((8, 8), 0.5)), "ids must be non-negative whole numbers"),
+        (dict(ids=np.full((8, 8), 0.5)), r"ids must be whole numbers \(one label per shape\), got 0.5 at pixel \(0, 0\)"),
+        (dict(ids=np.full((8, 8), "a")), "ids must be integer labels, got dtype <U1"),
         (dict(white_luminance=0.0), "white luminance must be a finite positive"),
         (dict(viewing=Viewing.display()), "give viewing or white_luminance, not both"),
         (dict(fov_x=None), "give exactly one of fov_x"),
@@ -437,3 +438,17 @@ def test_a_prepared_image_serves_several_pairs_like_its_array():
         Comparison(b, ref, fov_x=20.0, white_luminance=1.0, colour_space="xyz")
     with pytest.raises(ValueError, match="ids must have the image's shape"):
         Comparison(ref, ref, ids=ids[:-1], fov_x=20.0)
+
+
+@pytest.mark.parametrize("labels", [
+    lambda ids: ids.astype(np.int64) - 1,                        # -1 for "no hit"
+    lambda ids: np.where(ids == 0, 0xFFFFFFFF, ids).astype(np.uint32),  # the uint32 "none"
+    lambda ids: ids.astype(np.float16),                          # a half-float EXR channel
+    lambda ids: ids.astype(np.int64) * -1000 + 2**40,             # any integers
+])
+def test_shape_ids_are_labels(labels):
+    a, b, ids = segmented_pair(seed=4)
+    kw = dict(fov_x=20.0, white_luminance=1.0)
+    centres = np.arange(a.shape[0] * a.shape[1])
+    want = Comparison(a, b, ids=ids, **kw).dist(centres)
+    np.testing.assert_array_equal(Comparison(a, b, ids=labels(ids), **kw).dist(centres), want)

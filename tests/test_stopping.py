@@ -606,3 +606,19 @@ def test_the_monitor_decides_as_its_stop_rule(world):
         v = rule.decide(d.distance, d.stderr, spp=d.spp, elapsed=d.elapsed, streak=streak)
         assert (v.stop, v.reason, v.streak) == (d.stop, d.reason, d.streak)
         streak = v.streak
+
+
+def test_the_monitor_takes_any_labels_and_checks_them_once():
+    rng = np.random.default_rng(0)
+    h, w = 16, 24
+    truth = rng.uniform(0.1, 0.6, (h, w, 3))
+    ids = np.broadcast_to((np.arange(w) >= w // 2).astype(np.int64) - 1, (h, w))  # -1 and 0
+    with pytest.raises(ValueError, match="ids must be whole numbers"):
+        ConvergenceMonitor(fov_x=40.0, ids=np.full((h, w), 0.5))
+    mon = ConvergenceMonitor(fov_x=40.0, ids=ids, max_spp=64)
+    total, count = np.zeros((h, w, 3)), np.zeros((h, w))
+    for _ in range(3):
+        total += rng.gamma(16.0, truth / 4.0)
+        count += 4
+        d = mon.update(total, count)
+    assert np.isfinite(d.distance)

@@ -188,8 +188,6 @@ def pair(I1: DeviceImage, I2: DeviceImage, *, shape, field: VisualField,
     """
     m = jit()
     h, w = shape
-    if ids is not None and (ids == INVALID_ID).any():
-        raise ValueError(f"shape id {INVALID_ID} is reserved for invalid pixels; renumber the ids below it")
     invalid = 0
     ids_d = m.UInt32(0) if ids is None else launch_input(m.UInt32, np.asarray(ids, dtype=np.uint32))
     V = None

@@ -12,7 +12,7 @@ import numpy as np
 
 from .. import llab
 from ..allocation import Allocator
-from ..distance import Comparison, PreparedImage, prepare_image, stratified_centres
+from ..distance import Comparison, PreparedImage, prepare_image, shape_labels, stratified_centres
 from ..io import decode_array, encode_array
 from ..options import CONFIDENCE, GLOBAL_N, PATIENCE, POLICIES, SAMPLINGS, THRESHOLD
 from ..validation import check_choice, check_number
@@ -214,7 +214,7 @@ class ConvergenceMonitor:
         self.reference = None if reference is None else np.array(reference, copy=True)
         if self.reference is not None and (self.reference.ndim != 3 or self.reference.shape[2] != 3):
             raise ValueError(f"reference must be an (H, W, 3) image, got shape {self.reference.shape}")
-        self.ids = None if ids is None else np.array(ids, copy=True)
+        self.ids = None if ids is None else np.array(shape_labels(ids), copy=True)  # checked once, here
         self._digests = {"reference_sha256": _digest(self.reference), "ids_sha256": _digest(self.ids)}
         self._metric = {
             "fov_x": fov_x, "fov_y": fov_y, "ppd": ppd, "colour_space": colour_space,
@@ -280,7 +280,7 @@ class ConvergenceMonitor:
         # ``previous`` checks growth against its latest snapshot.
         floor = self._history[-1].count if self.policy == "previous" and self._history else None
         s, c = policies.accumulation("accumulation", accum_sum, count, floor=floor)
-        ids = self.ids if ids is None else np.asarray(ids)
+        ids = self.ids if ids is None else shape_labels(ids)
         if self.reference is not None and self.reference.shape != s.shape:
             raise ValueError(f"reference has shape {self.reference.shape} but the accumulation has {s.shape}")
         if elapsed is None:
