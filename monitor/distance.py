@@ -145,7 +145,7 @@ def shape_labels(ids, shape=None) -> np.ndarray | None:
         bad = ~(np.isfinite(a) & (a == np.round(a)))
         if bad.any():
             y, x = np.argwhere(bad)[0]
-            raise ValueError(f"ids must be whole numbers (one label per shape), got {a[y, x]!r} at pixel ({y}, {x})")
+            raise ValueError(f"ids must be whole numbers (one label per shape), got {a[y, x].item()!r} at pixel ({y}, {x})")
         a = a.astype(np.int64)
     elif not (np.issubdtype(a.dtype, np.integer) or a.dtype == np.bool_):
         raise ValueError(f"ids must be integer labels, got dtype {a.dtype}")
