@@ -1,0 +1,111 @@
+"""A user's render to its stop against ``mi.render`` at the same spp, each in its own process.
+
+    python benchmarks/whole_render.py --resolution 512 --repeats 3
+    python benchmarks/whole_render.py --checkpoints 128 512 1024
+
+The first form alternates, ``--repeats`` times: ``monitor render`` of the
+bundled Cornell box to its stop (defaults: policy previous, adaptive sampling,
+display viewing), then a process that loads the same scene file, calls
+``mi.render`` at the spp the render stopped at and writes the EXR. Both wall
+times include Python's start, imports, scene loading and writing the result.
+The second form renders a few passes at each size and times writing the
+render's checkpoint (size on disk, seconds per write).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENE = ROOT / "monitor" / "data" / "cornell-box.xml"
+
+MI_RENDER = """
+import sys, mitsuba as mi
+mi.set_variant("llvm_ad_rgb")
+res, spp, out = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3]
+scene = mi.load_file(sys.argv[4], res=res)
+image = mi.render(scene, spp=spp, seed=0)
+mi.Bitmap(image).write(out)
+"""
+
+
+def timed(cmd) -> float:
+    t0 = time.perf_counter()
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return time.perf_counter() - t0
+
+
+def whole_render(resolution: int, repeats: int, extra: list[str]) -> dict:
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for k in range(repeats):
+            out = Path(tmp) / f"r{k}"
+            ours = timed([sys.executable, "-m", "monitor.cli", "render", "--resolution", str(resolution),
+                          "--out", str(out), "--quiet", *extra])
+            last = json.loads((out / "log.json").read_text())["records"][-1]
+            spp = int(round(last["spp"]))
+            theirs = timed([sys.executable, "-c", MI_RENDER, str(resolution), str(spp), str(Path(tmp) / "mi.exr"),
+                            str(SCENE)])
+            rows.append({"monitor_s": ours, "mi_render_s": theirs, "spp": spp, "reason": last["reason"],
+                         "distance": last["distance"]})
+            print(f"run {k}: monitor render {ours:.2f} s to {last['reason']} at {spp} spp, "
+                  f"mi.render {theirs:.2f} s, ratio {ours / theirs:.2f}", file=sys.stderr)
+    ratios = [r["monitor_s"] / r["mi_render_s"] for r in rows]
+    return {"resolution": resolution, "runs": rows, "ratio_median": statistics.median(ratios),
+            "ratio_range": [min(ratios), max(ratios)],
+            "monitor_s_median": statistics.median(r["monitor_s"] for r in rows),
+            "mi_render_s_median": statistics.median(r["mi_render_s"] for r in rows)}
+
+
+def checkpoints(sizes: list[int], passes: int = 4) -> list[dict]:
+    from monitor.loop import RenderSettings, checkpoint_parts, build
+    from monitor.render import save_checkpoint
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for res in sizes:
+            settings = RenderSettings(resolution=res)
+            renderer, monitor, _ = build(settings)
+            decision = None
+            for _ in range(passes):
+                renderer.render_pass(4 if decision is None or decision.next_budget is None else decision.next_budget)
+                decision = monitor.update(renderer.sum, renderer.count, copy=False,
+                                          half=(renderer.sum_even, renderer.count_even,
+                                                renderer.sum_odd, renderer.count_odd))
+            path = Path(tmp) / f"c{res}.npz"
+            seconds = []
+            for _ in range(3):
+                t0 = time.perf_counter()
+                save_checkpoint(path, renderer, checkpoint_parts(settings, monitor, [], decision))
+                seconds.append(time.perf_counter() - t0)
+            rows.append({"resolution": res, "bytes": path.stat().st_size, "write_s": statistics.median(seconds)})
+            print(f"{res}²: checkpoint {path.stat().st_size / 2**20:.1f} MiB, "
+                  f"{statistics.median(seconds) * 1000:.0f} ms per write", file=sys.stderr)
+    return rows
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--resolution", type=int, default=512)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--checkpoints", type=int, nargs="*", help="time checkpoint writes at these sizes instead")
+    ap.add_argument("render_options", nargs=argparse.REMAINDER, help="more `monitor render` options, after --")
+    args = ap.parse_args(argv)
+    extra = [a for a in args.render_options if a != "--"]
+    if args.checkpoints:
+        result = {"checkpoints": checkpoints(args.checkpoints)}
+    else:
+        result = whole_render(args.resolution, args.repeats, extra)
+    print(json.dumps(result, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
