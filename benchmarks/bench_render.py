@@ -9,7 +9,7 @@
    4-spp pass (target <= 2%): the median over the first ``--repeats`` updates
    of a render (far from the threshold), each setup run twice with the same
    seeds and timed the second time (the first compiles the kernels).
-3. ``--whole-render``: one whole default render (``monitor.loop.render``: policy
+3. ``--whole-render``: one whole default render (``monitor.loop.render_until_converged``: policy
    previous, adaptive allocation, 4-spp passes) at the same resolution, and the
    monitor's cost over every pass of it, from its log: median, 90th percentile and
    largest ratio to that pass's render time, and the total.
@@ -73,7 +73,7 @@ def main() -> int:
                 r.render_pass(budget)
                 total = r.sum, r.count  # the renderer's accumulation (sum of its halves), not the monitor's work
                 t0 = time.perf_counter()
-                d = mon.update(*total, copy=False)  # as monitor.loop.render calls it
+                d = mon.update(*total, copy=False)  # as monitor.loop.render_until_converged calls it
                 if np.isfinite(d.distance):  # not the warm-up update, which compares nothing
                     times.append(time.perf_counter() - t0)
                 budget = 4 if d.next_budget is None else d.next_budget
@@ -100,10 +100,10 @@ def whole_render(resolution: int) -> dict:
     """The monitor's share of every pass of one default render (from its log)."""
     import tempfile
 
-    from monitor.loop import render
+    from monitor.loop import render_until_converged
 
     with tempfile.TemporaryDirectory() as tmp:
-        res = render(out_dir=tmp, resolution=resolution, seed=3)
+        res = render_until_converged(out_dir=tmp, resolution=resolution, seed=3)
     recs = res.records
     mon = np.array([r["monitor_seconds"] for r in recs])
     ren = np.array([r["render_seconds"] for r in recs])

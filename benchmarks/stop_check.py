@@ -4,7 +4,7 @@
                                     [--samplings stratified uniform] [--centres 2000 ...]
 
 The stopping study (`monitor experiment stopping`) runs at 128 px, where many runs
-are cheap; this check runs the default render (``monitor.loop.render``: policy
+are cheap; this check runs the default render (``monitor.loop.render_until_converged``: policy
 previous, adaptive allocation, 4-spp passes) at a full size for a few seeds and
 each way of drawing the monitor's centres, and measures the true distance of the
 image it stops on: a 20 000-centre stratified global distance to a reference of
@@ -46,7 +46,7 @@ def main() -> int:
     from monitor.distance import Comparison
     from monitor.experiments.stopping import Grid, reference_image
     from monitor.io import read_exr
-    from monitor.loop import RenderSettings, render
+    from monitor.loop import RenderSettings, render_until_converged
 
     with tempfile.TemporaryDirectory() as tmp:
         grid = Grid(resolution=args.resolution, reference_spp=args.reference_spp, max_spp=args.reference_spp - 1)
@@ -56,7 +56,7 @@ def main() -> int:
     for sampling, n in runs:
         for seed in range(args.seeds):
             with tempfile.TemporaryDirectory() as tmp:
-                res = render(RenderSettings(resolution=args.resolution, seed=seed, sampling=sampling, n=n),
+                res = render_until_converged(RenderSettings(resolution=args.resolution, seed=seed, sampling=sampling, n=n),
                              out_dir=tmp)
             cmp = Comparison(ref.rgb, res.image, ids=ref.shape_ids, fov_x=ref.fov_x, white_luminance=ref.white_luminance)
             true = cmp.global_distance(n=TRUE_N, seed=seed, sampling="stratified")

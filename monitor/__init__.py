@@ -32,7 +32,7 @@ _LAZY = {
     "Decision": "stopping",
     "Allocator": "allocation",
     "RenderSettings": "loop",
-    "render": "loop",
+    "render_until_converged": "loop",
 }
 
 __all__ = sorted(_LAZY) + ["__version__"]

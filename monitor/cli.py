@@ -23,14 +23,13 @@ import tempfile
 import time
 from pathlib import Path
 
+from monitor import options
+from monitor.argtypes import non_negative_float, non_negative_int, positive_float, positive_int
 from monitor.backend import BackendError
-from monitor.options import COLOUR_SPACES
+from monitor.jsonsafe import jsonable, number
+from monitor.progress import ProgressBar, pass_line
 
 __all__ = ["main", "build_parser", "SUBCOMMANDS", "add_compare", "run_compare"]
-
-# Same as monitor.colour.SPACES (a test checks); repeated so that --help needs no core import.
-#: Percentiles reported, as monitor.distance.PERCENTILES.
-PERCENTILES = (50, 90, 95, 99)
 
 #: Columns of the --csv file, in order; ``params`` holds the resolved parameters as JSON.
 CSV_COLUMNS = (
@@ -62,26 +61,6 @@ def _version() -> str:
         return getattr(monitor, "__version__", "unknown (not installed)")
 
 
-def _number_type(kind, *, zero: bool = False):
-    """An argparse type: a finite ``kind`` above 0 (or at least 0 with ``zero``)."""
-
-    def parse(text):
-        try:
-            value = kind(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected {kind.__name__}, got {text!r}") from None
-        if not math.isfinite(value) or value < 0 or (value == 0 and not zero):
-            raise argparse.ArgumentTypeError(f"must be {'>= 0' if zero else 'positive'}, got {text}")
-        return value
-
-    parse.__name__ = kind.__name__  # argparse names the type in its messages
-    return parse
-
-
-_positive_float, _positive_int = _number_type(float), _number_type(int)
-_non_negative_float, _non_negative_int = _number_type(float, zero=True), _number_type(int, zero=True)
-
-
 # --------------------------------------------------------------------------- compare
 
 
@@ -103,42 +82,42 @@ def add_compare(subparsers) -> None:
                    help="ID buffer (.exr with a shape_id or single channel, or .npy); "
                         "default: the reference's shape_id channel, else the test's, else none")
     view = p.add_mutually_exclusive_group()
-    view.add_argument("--fov-x", type=_positive_float, metavar="DEG",
+    view.add_argument("--fov-x", type=positive_float, metavar="DEG",
                       help="horizontal field of view in degrees (default: monitor.fov_x)")
-    view.add_argument("--ppd", type=_positive_float, metavar="N",
+    view.add_argument("--ppd", type=positive_float, metavar="N",
                       help="pixels per degree of visual angle, for images without a camera")
-    p.add_argument("--colour-space", choices=COLOUR_SPACES,
+    p.add_argument("--colour-space", choices=options.COLOUR_SPACES,
                    help="RGB space of the inputs (default: monitor.colour_space, else srgb-linear)")
-    p.add_argument("--white-luminance", type=_positive_float, metavar="Y",
+    p.add_argument("--white-luminance", type=positive_float, metavar="Y",
                    help="input luminance mapped to Y = 100 (default: monitor.white_luminance)")
-    p.add_argument("--luminance", type=_positive_float, default=6.83e5, metavar="CD_M2",
-                   help="adapting luminance L in cd/m^2 (default: 6.83e5)")
-    p.add_argument("--pool", choices=("mean", "median"), default="mean",
-                   help="pooling of Delta E_L over the target (default: mean)")
-    p.add_argument("--surround", choices=("smooth", "table"), default="smooth",
-                   help="surround factors from Yb (default: smooth)")
-    p.add_argument("--chroma", choices=("luo1996", "fairchild2013"), default="luo1996",
-                   help="LLAB chroma form (default: luo1996)")
-    p.add_argument("--samples", type=_positive_int, default=2000, metavar="N",
-                   help="centre pixels of the Monte Carlo global distance (default: 2000)")
-    p.add_argument("--seed", type=_non_negative_int, default=0, metavar="S",
+    p.add_argument("--luminance", type=positive_float, default=options.LUMINANCE, metavar="CD_M2",
+                   help="adapting luminance L in cd/m^2 (default: %(default)g)")
+    p.add_argument("--pool", choices=options.POOLS, default=options.POOLS[0],
+                   help="pooling of Delta E_L over the target (default: %(default)s)")
+    p.add_argument("--surround", choices=options.SURROUNDS, default=options.SURROUNDS[0],
+                   help="surround factors from Yb (default: %(default)s)")
+    p.add_argument("--chroma", choices=options.CHROMAS, default=options.CHROMAS[0],
+                   help="LLAB chroma form (default: %(default)s)")
+    p.add_argument("--samples", type=positive_int, default=options.GLOBAL_N, metavar="N",
+                   help="centre pixels of the Monte Carlo global distance (default: %(default)s)")
+    p.add_argument("--seed", type=non_negative_int, default=0, metavar="S",
                    help="seed of every random draw (default: 0)")
-    p.add_argument("--sampling", choices=("uniform", "stratified"), default="uniform",
+    p.add_argument("--sampling", choices=options.SAMPLINGS, default=options.COMPARE_SAMPLING,
                    help="global distance draws: uniform with replacement (the paper) or one per cell "
                         "of a jittered grid (default: %(default)s)")
     p.add_argument("--full", action="store_true", help="compute the full distance map")
     p.add_argument("--adaptive", action="store_true", help="compute the adaptive quadtree map")
-    p.add_argument("--alpha", type=_non_negative_float,
+    p.add_argument("--alpha", type=non_negative_float,
                    help="quadtree: percent of samples within +-k for a leaf (core default)")
-    p.add_argument("--k", type=_non_negative_float, help="quadtree: tolerance in Delta E_L (core default)")
-    p.add_argument("--min-size", type=_positive_int, metavar="PX",
+    p.add_argument("--k", type=non_negative_float, help="quadtree: tolerance in Delta E_L (core default)")
+    p.add_argument("--min-size", type=positive_int, metavar="PX",
                    help="quadtree: smallest region side in pixels (core default)")
-    p.add_argument("--region-samples", type=_positive_int, metavar="N",
+    p.add_argument("--region-samples", type=positive_int, metavar="N",
                    help="quadtree: pixels drawn per region (core default)")
     p.add_argument("--dispersion", action="store_true",
                    help="also write the colour-dispersion maps of Section V-C (needs --out)")
-    p.add_argument("--dispersion-window", type=_positive_int, default=10, metavar="PX",
-                   help="dispersion window side in pixels (default 10, the paper's figures)")
+    p.add_argument("--dispersion-window", type=positive_int, default=options.DISPERSION_WINDOW, metavar="PX",
+                   help="dispersion window side in pixels (default %(default)s, the paper's figures)")
     p.add_argument("--out", metavar="DIR",
                    help="write distance.exr/.png/.dist, distance-colour.png (implies --full) "
                         "and, with --adaptive, adaptive.exr/.png and adaptive-leaves.json")
@@ -147,26 +126,6 @@ def add_compare(subparsers) -> None:
     p.add_argument("--progress", action="store_true",
                    help="draw the full-map progress bar even when stderr is not a terminal")
     p.set_defaults(run=run_compare)
-
-
-class _ProgressBar:
-    """``progress(done, total)`` drawn as a one-line text bar on a stream."""
-
-    def __init__(self, stream, label="full map", width=30):
-        self.stream, self.label, self.width = stream, label, width
-        self._last = -1
-
-    def __call__(self, done, total):
-        frac = 1.0 if total <= 0 else min(max(done / total, 0.0), 1.0)
-        percent = int(frac * 100)
-        if percent == self._last and done < total:
-            return  # redraw only when the shown percentage changes
-        self._last = percent
-        filled = int(frac * self.width)
-        bar = "#" * filled + "." * (self.width - filled)
-        end = "\n" if done >= total else ""
-        self.stream.write(f"\rmonitor: {self.label} [{bar}] {percent:3d}% ({done}/{total}){end}")
-        self.stream.flush()
 
 
 def _from_files(name, ref, test, flag):
@@ -225,40 +184,17 @@ def _resolve(args, ref, test):
     return kwargs, source
 
 
-def _number(x):
-    """A JSON-safe Python number: non-finite floats become None."""
-    if x is None:
-        return None
-    if isinstance(x, (bool, int)) or (hasattr(x, "dtype") and x.dtype.kind in "iu"):
-        return int(x)
-    x = float(x)
-    return x if math.isfinite(x) else None
-
-
-def _jsonable(obj):
-    """Parameters as plain JSON types (numpy scalars and arrays included)."""
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if hasattr(obj, "tolist"):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, float) or isinstance(obj, int) and not isinstance(obj, bool):
-        return _number(obj)
-    return obj
-
-
 def _percentiles(full, glob):
     """Pooled-distance percentiles: of the full map when computed, else of the samples."""
     import numpy as np
 
     if full is not None:
-        return {f"p{q}": _number(full.percentiles.get(f"p{q}")) for q in PERCENTILES}, "full"
+        return {f"p{q}": number(full.percentiles.get(f"p{q}")) for q in options.PERCENTILES}, "full"
     values = np.asarray(glob.values, dtype=np.float64)
     values = values[np.isfinite(values)]
     if values.size == 0:
-        return {f"p{q}": None for q in PERCENTILES}, "samples"
-    return {f"p{q}": _number(np.percentile(values, q)) for q in PERCENTILES}, "samples"
+        return {f"p{q}": None for q in options.PERCENTILES}, "samples"
+    return {f"p{q}": number(np.percentile(values, q)) for q in options.PERCENTILES}, "samples"
 
 
 def _write_outputs(out, full, adaptive, attributes, dispersion=None, images=()) -> list[str]:
@@ -284,12 +220,12 @@ def _write_outputs(out, full, adaptive, attributes, dispersion=None, images=()) 
             amap = np.asarray(adaptive.map, dtype=np.float32)
             write_exr(staging / "adaptive.exr", {"distance": amap}, attributes=attributes)
             write_png(staging / "adaptive.png", quadtree_overlay(false_grey(amap), adaptive.leaves))
-            leaves = [[int(v) for v in leaf[:4]] + [_number(leaf[4])] for leaf in adaptive.leaves]
+            leaves = [[int(v) for v in leaf[:4]] + [number(leaf[4])] for leaf in adaptive.leaves]
             (staging / "adaptive-leaves.json").write_text(
                 json.dumps({"columns": ["y0", "x0", "h", "w", "value"], "leaves": leaves}) + "\n"
             )
         if dispersion is not None:
-            from monitor.dispersion import write_dispersion
+            from monitor.display import write_dispersion
 
             write_dispersion(dispersion, staging)
         panels = [(label, tonemap(rgb), "image") for label, rgb in images]
@@ -344,7 +280,7 @@ def _csv_row(summary: dict) -> dict:
     return {
         **{k: summary[k] for k in ("reference", "test", "mean", "stderr", "n", "seed",
                                    "full_mean", "adaptive_mean", "adaptive_leaves", "invalid")},
-        **{f"p{q}": pct.get(f"p{q}") for q in PERCENTILES},
+        **{f"p{q}": pct.get(f"p{q}") for q in options.PERCENTILES},
         **{f"seconds_{k}": sec.get(k) for k in ("global", "full", "adaptive", "total")},
         "params": json.dumps(summary["params"], sort_keys=True),
     }
@@ -408,7 +344,7 @@ def run_compare(args) -> int:
     full = adaptive = None
     if full_wanted:
         show = args.progress or (not args.json and sys.stderr.isatty())
-        full = comparison.full_map(progress=_ProgressBar(sys.stderr) if show else None)
+        full = comparison.full_map(progress=ProgressBar(sys.stderr) if show else None)
         seconds["full"] = full.seconds
     if args.adaptive:
         options = {name: value for name, value in (
@@ -427,7 +363,7 @@ def run_compare(args) -> int:
         )
         seconds["dispersion"] = dispersion.seconds
 
-    params = _jsonable({
+    params = jsonable({
         **comparison.params,
         "reference": str(ref.path), "test": str(test.path), "ids": ids_source,
         "samples": args.samples, "seed": args.seed, "sampling": args.sampling,
@@ -450,20 +386,20 @@ def run_compare(args) -> int:
     summary = {
         "reference": str(ref.path),
         "test": str(test.path),
-        "mean": _number(glob.mean),
-        "stderr": _number(glob.stderr),
+        "mean": number(glob.mean),
+        "stderr": number(glob.stderr),
         "n": int(glob.n),
         "seed": int(glob.seed),
-        "full_mean": _number(full.mean) if full is not None else None,
+        "full_mean": number(full.mean) if full is not None else None,
         "percentiles": percentiles,
         "percentiles_from": percentiles_from,
-        "adaptive_mean": _number(adaptive.mean) if adaptive is not None else None,
+        "adaptive_mean": number(adaptive.mean) if adaptive is not None else None,
         "adaptive_leaves": len(adaptive.leaves) if adaptive is not None else None,
         "adaptive_evaluated": int(adaptive.evaluated) if adaptive is not None else None,
         "invalid": int(comparison.invalid),
         "undefined": int(glob.undefined),
         "full_undefined": int(full.undefined) if full is not None else None,
-        "seconds": {k: _number(v) for k, v in seconds.items()},
+        "seconds": {k: number(v) for k, v in seconds.items()},
         "params": params,
         "outputs": outputs,
     }
@@ -479,35 +415,34 @@ def run_compare(args) -> int:
 # --------------------------------------------------------------------------- render, demo
 
 
-def _render_options(p, *, demo: bool = False) -> None:
+def _render_options(p) -> None:
     from monitor.loop import RenderSettings
-    from monitor.options import SAMPLINGS
 
     d = RenderSettings()
-    p.add_argument("--policy", choices=("previous", "split", "reference"), default=d.policy,
+    p.add_argument("--policy", choices=options.POLICIES, default=d.policy,
                    help="what the distance is measured against (default: %(default)s)")
     p.add_argument("--reference", metavar="FILE", help="high-spp EXR for --policy reference")
-    p.add_argument("--threshold", type=_positive_float, default=d.threshold,
+    p.add_argument("--threshold", type=positive_float, default=d.threshold,
                    help="imperceptibility threshold in Delta E_L (default: %(default)s)")
-    p.add_argument("--patience", type=_positive_int, default=d.patience,
+    p.add_argument("--patience", type=positive_int, default=d.patience,
                    help="consecutive passes below the threshold before stopping (default: %(default)s)")
-    p.add_argument("--pass-spp", type=_positive_int, default=d.pass_spp, help="mean spp per pass (default: %(default)s)")
-    p.add_argument("--min-spp", type=_non_negative_float, default=d.min_spp, help="never stop below this mean spp")
-    p.add_argument("--max-spp", type=_positive_float, default=d.max_spp, help="stop at this mean spp (default: %(default)s)")
-    p.add_argument("--time-budget", type=_positive_float, metavar="SECONDS", help="stop after this wall-clock time")
+    p.add_argument("--pass-spp", type=positive_int, default=d.pass_spp, help="mean spp per pass (default: %(default)s)")
+    p.add_argument("--min-spp", type=non_negative_float, default=d.min_spp, help="never stop below this mean spp")
+    p.add_argument("--max-spp", type=positive_float, default=d.max_spp, help="stop at this mean spp (default: %(default)s)")
+    p.add_argument("--time-budget", type=positive_float, metavar="SECONDS", help="stop after this wall-clock time")
     alloc = p.add_mutually_exclusive_group()
     alloc.add_argument("--adaptive", dest="adaptive", action="store_true", default=d.adaptive,
                        help="distance maps steer the next pass's samples (default)")
     alloc.add_argument("--uniform", dest="adaptive", action="store_false", help="the same spp everywhere")
-    p.add_argument("--samples", type=_positive_int, default=d.n, metavar="N",
+    p.add_argument("--samples", type=positive_int, default=d.n, metavar="N",
                    help="pixels of the Monte Carlo global distance per pass, at most (default: %(default)s)")
-    p.add_argument("--sampling", choices=SAMPLINGS, default=d.sampling,
+    p.add_argument("--sampling", choices=options.SAMPLINGS, default=d.sampling,
                    help="how those pixels are drawn: a jittered grid per stage, or uniformly (the paper) "
                         "(default: %(default)s)")
-    p.add_argument("--seed", type=_non_negative_int, default=d.seed, help="seed of the render and the monitor")
-    p.add_argument("--resolution", type=_positive_int, default=d.resolution, metavar="PX",
+    p.add_argument("--seed", type=non_negative_int, default=d.seed, help="seed of the render and the monitor")
+    p.add_argument("--resolution", type=positive_int, default=d.resolution, metavar="PX",
                    help="film width and height (default: %(default)s)")
-    p.add_argument("--max-depth", type=_positive_int, help="path depth (default: the scene's)")
+    p.add_argument("--max-depth", type=positive_int, help="path depth (default: the scene's)")
     p.add_argument("--face-ids", action="store_true", help="one shape id per box face")
     p.add_argument("--json", action="store_true", help="print the final record as one JSON object")
     p.add_argument("--quiet", action="store_true", help="no per-pass progress line")
@@ -529,36 +464,19 @@ def add_render(subparsers) -> None:
 def add_demo(subparsers) -> None:
     p = subparsers.add_parser("demo", help="perceptual render of the bundled Cornell box",
                               description="monitor render on the bundled Cornell box, written to out/demo.")
-    _render_options(p, demo=True)
+    _render_options(p)
     p.add_argument("--out", metavar="DIR", default="out/demo", help="output folder (default: %(default)s)")
     p.set_defaults(run=run_render, scene=None, resume=None)
-
-
-class _PassLine:
-    """One line per pass on stderr: spp so far, distance, the spp at which it would stop."""
-
-    def __init__(self, stream, threshold):
-        self.stream, self.threshold = stream, threshold
-
-    def __call__(self, r):
-        d = r.get("distance")
-        dist = "   -  " if d is None else f"{d:6.3f} +- {r['stderr']:.3f}"
-        eta = r.get("eta_spp")
-        eta = "" if eta is None or not math.isfinite(eta) else f"  stop near {eta:.0f} spp"
-        bar = "#" * min(30, int(30 * self.threshold / d)) if d else ""
-        self.stream.write(f"pass {r['pass_index']:3d}  spp {r['spp']:7.1f}  distance {dist}  [{bar:<30}]"
-                          f"{eta}  {r['reason']}\n")
-        self.stream.flush()
 
 
 def run_render(args) -> int:
     from dataclasses import asdict
 
-    from monitor.loop import RenderSettings, render
+    from monitor.loop import RenderSettings, render_until_converged
 
-    progress = None if args.quiet else _PassLine(sys.stderr, args.threshold)
+    progress = None if args.quiet else pass_line(args.threshold)
     if args.resume:
-        result = render(out_dir=args.resume, resume=True, progress=progress)
+        result = render_until_converged(out_dir=args.resume, resume=True, progress=progress)
     else:
         settings = RenderSettings(
             scene=args.scene, resolution=args.resolution, policy=args.policy, reference=args.reference,
@@ -568,11 +486,11 @@ def run_render(args) -> int:
             max_depth=args.max_depth,
             face_ids=args.face_ids,
         )
-        result = render(settings, out_dir=args.out, overwrite=args.force, progress=progress)
+        result = render_until_converged(settings, out_dir=args.out, overwrite=args.force, progress=progress)
     final = result.final
     if args.json:
         print(json.dumps({"final": final, "settings": asdict(result.settings), "outputs": result.outputs},
-                         allow_nan=False, default=_number))
+                         allow_nan=False, default=number))
     else:
         d = final.get("distance")
         print(f"stopped: {final.get('reason')} at {final.get('spp', 0):.1f} spp"
@@ -583,13 +501,14 @@ def run_render(args) -> int:
 
 # --------------------------------------------------------------------------- dispatch
 
-#: One registering function per subcommand; add yours here.
 def add_experiment(subparsers) -> None:
-    from monitor.experiments import add_experiment as register
+    """Register ``monitor experiment`` (its sub-subcommands live in :mod:`monitor.experiments.cli`)."""
+    from monitor.experiments.cli import add_experiment as register
 
     register(subparsers)
 
 
+#: One registering function per subcommand; add yours here.
 SUBCOMMANDS = [add_compare, add_render, add_demo, add_experiment]
 
 #: Failures reported as one line and exit status 2 (ImageError and CommandError are ValueErrors).

@@ -94,14 +94,13 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 
+from .colour import to_xyz
+from .options import COLOUR_SPACES, DISPERSION_WINDOW
 from .validation import check_choice
-
-from monitor import colour as _colour
 
 __all__ = [
     "DEFAULT_WINDOW",
@@ -115,20 +114,16 @@ __all__ = [
     "fisher",
     "nmse",
     "dispersion_maps",
-    "to_pictures",
-    "write_dispersion",
 ]
 
 #: The paper's window (Figures 9 and 10): 10 x 10 pixels.
-DEFAULT_WINDOW = 10
+DEFAULT_WINDOW = DISPERSION_WINDOW
 #: The paper's epsilon for the Fisher distance (Fig. 10).
 EPSILON = 1e-4
 #: Working colour spaces.
 SPACES = ("rgb", "xyz", "lab")
 #: Which principal axis a pair measure projects the test image on.
 AXES = ("own", "reference")
-#: Display gamma of the standard-deviation pictures (see :func:`to_pictures`).
-GAMMA = 2.2
 
 _GREY_AXIS = np.full(3, 1.0 / math.sqrt(3.0))
 # Upper-triangle index pairs (k, l) of the six distinct products c_k c_l.
@@ -293,7 +288,7 @@ def _working(x: np.ndarray, space: str, colour_space: str, white_luminance: floa
         if white_luminance is not None:
             x /= white_luminance
     else:
-        x = _colour.to_xyz(x, colour_space=colour_space, white_luminance=white_luminance) / 100.0
+        x = to_xyz(x, colour_space=colour_space, white_luminance=white_luminance) / 100.0
         if space == "lab":
             import colour
 
@@ -306,7 +301,7 @@ def _working(x: np.ndarray, space: str, colour_space: str, white_luminance: floa
 
 def _resolve_space(space, colour_space, white_luminance) -> tuple[str, str, float | None]:
     check_choice(space, SPACES, "space")
-    check_choice(colour_space, _colour.SPACES, "colour_space")  # no colour-science import
+    check_choice(colour_space, COLOUR_SPACES, "colour_space")
     white = _check_white(white_luminance)
     if space != "rgb" and white is None:
         raise ValueError(
@@ -761,77 +756,3 @@ def dispersion_maps(
         params=params,
         seconds=time.perf_counter() - t0,
     )
-
-
-# --------------------------------------------------------------------------- display
-
-
-def _grey(t: np.ndarray) -> np.ndarray:
-    return np.round(np.clip(t, 0.0, 1.0) * 255.0).astype(np.uint8)
-
-
-def _std_picture(std: np.ndarray, gamma: float) -> np.ndarray:
-    var = np.asarray(std, dtype=np.float64) ** 2
-    lo, hi = var.min(), var.max()
-    t = (var - lo) / (hi - lo) if hi > lo else np.zeros_like(var)
-    return _grey(t ** (1.0 / gamma))
-
-
-def _axis_picture(axis: np.ndarray) -> np.ndarray:
-    a = np.abs(np.asarray(axis, dtype=np.float64))
-    return _grey(a / np.maximum(a.max(axis=-1, keepdims=True), 1e-300))
-
-
-def to_pictures(maps: DispersionMaps, *, gamma: float = GAMMA) -> dict[str, np.ndarray]:
-    """8-bit pictures of the maps, as in the paper's Figures 9 and 10.
-
-    - ``std_ref``, ``std_test``: grey from black at the image's smallest local variance
-      to white at its highest; the normalised variance t is shown as
-      ``t ** (1 / gamma)`` (the footnote's gamma correction; ``gamma=2.2`` brightens
-      small variances, ``gamma=1`` is linear in variance, ``gamma=2`` linear in std).
-    - ``axis_ref``, ``axis_test``: (H, W, 3) the principal axis direction as an RGB
-      colour, ``|a| / max_k |a_k|`` (sign-free; a grey axis is white, the red axis red).
-    - ``fisher``, ``nmse``: grey ``clip(value, 0, 1)``, black where the difference is
-      largest (D_Fish = 0, NMSE <= 0), white where it is smallest.
-    """
-    if not (isinstance(gamma, (int, float)) and math.isfinite(gamma) and gamma > 0):
-        raise ValueError(f"gamma must be a finite number > 0, got {gamma!r}")
-    return {
-        "std_ref": _std_picture(maps.std_ref, gamma),
-        "std_test": _std_picture(maps.std_test, gamma),
-        "axis_ref": _axis_picture(maps.axis_ref),
-        "axis_test": _axis_picture(maps.axis_test),
-        "fisher": _grey(maps.fisher),
-        "nmse": _grey(maps.nmse),
-    }
-
-
-def write_dispersion(
-    maps: DispersionMaps, out_dir, *, prefix: str = "dispersion", gamma: float = GAMMA
-) -> dict[str, Path]:
-    """Write the maps as one EXR and the :func:`to_pictures` pictures as PNGs, atomically.
-
-    ``{prefix}.exr`` holds float channels std_ref, std_test, mu_ref, mu_test,
-    sigma_ref, sigma_test, d_fisher, fisher, nmse, card and axis_ref.R/G/B,
-    axis_test.R/G/B, with the resolved parameters as JSON in the header attribute
-    ``monitor.dispersion``; ``{prefix}_{name}.png`` holds each picture. Returns the
-    paths by name ("exr" and the picture names).
-    """
-    import json
-
-    from monitor.display import write_png
-    from monitor.io import write_exr
-
-    out_dir = Path(out_dir)
-    pictures = to_pictures(maps, gamma=gamma)
-    names = ("std_ref", "std_test", "mu_ref", "mu_test", "sigma_ref", "sigma_test")
-    channels = {name: getattr(maps, name) for name in names + ("d_fisher", "fisher", "nmse")}
-    channels["card"] = maps.card.astype(np.float32)
-    for name in ("axis_ref", "axis_test"):
-        for i, c in enumerate("RGB"):
-            channels[f"{name}.{c}"] = getattr(maps, name)[..., i]
-    attributes = {"monitor.dispersion": json.dumps({**maps.params, "invalid": maps.invalid})}
-    paths = {"exr": write_exr(out_dir / f"{prefix}.exr", channels, attributes=attributes)}
-    for name, picture in pictures.items():
-        paths[name] = write_png(out_dir / f"{prefix}_{name}.png", picture)
-    return paths

@@ -12,6 +12,7 @@ Synthetic Images Based on Perceptual Color Differences. IEEE TIP 11(9), Section 
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -31,13 +32,15 @@ __all__ = [
     "plot_convergence",
     "plot_summary",
     "save_figure",
+    "dispersion_pictures",
+    "write_dispersion",
 ]
 
-#: The paper's imperceptibility_threshold (Section V-B, Fig. 8).
-#: The paper's acceptability_threshold (Section V-B, Fig. 8).
 #: Colour of NaN (excluded) pixels in :func:`colour_mapped`: a mid grey, which magma
 #: and the other perceptually uniform maps never produce exactly.
 NAN_COLOUR = (128, 128, 128)
+#: Display gamma of the dispersion maps' standard-deviation pictures (see :func:`dispersion_pictures`).
+DISPERSION_GAMMA = 2.2
 
 
 def _map2d(dist, name: str = "dist") -> np.ndarray:
@@ -331,3 +334,74 @@ def plot_summary(path, panels, *, thresholds=(IMPERCEPTIBLE, ACCEPTABLE), title:
     if title:
         fig.suptitle(title)
     return save_figure(fig, path)
+
+
+# --------------------------------------------------------------------------- dispersion maps (Section V-C)
+
+
+def _grey(t: np.ndarray) -> np.ndarray:
+    return np.round(np.clip(t, 0.0, 1.0) * 255.0).astype(np.uint8)
+
+
+def _std_picture(std: np.ndarray, gamma: float) -> np.ndarray:
+    var = np.asarray(std, dtype=np.float64) ** 2
+    lo, hi = var.min(), var.max()
+    t = (var - lo) / (hi - lo) if hi > lo else np.zeros_like(var)
+    return _grey(t ** (1.0 / gamma))
+
+
+def _axis_picture(axis: np.ndarray) -> np.ndarray:
+    a = np.abs(np.asarray(axis, dtype=np.float64))
+    return _grey(a / np.maximum(a.max(axis=-1, keepdims=True), 1e-300))
+
+
+def dispersion_pictures(maps, *, gamma: float = DISPERSION_GAMMA) -> dict[str, np.ndarray]:
+    """8-bit pictures of :class:`monitor.dispersion.DispersionMaps`, as in the paper's Figures 9 and 10.
+
+    - ``std_ref``, ``std_test``: grey from black at the image's smallest local variance
+      to white at its highest; the normalised variance t is shown as
+      ``t ** (1 / gamma)`` (the footnote's gamma correction; ``gamma=2.2`` brightens
+      small variances, ``gamma=1`` is linear in variance, ``gamma=2`` linear in std).
+    - ``axis_ref``, ``axis_test``: (H, W, 3) the principal axis direction as an RGB
+      colour, ``|a| / max_k |a_k|`` (sign-free; a grey axis is white, the red axis red).
+    - ``fisher``, ``nmse``: grey ``clip(value, 0, 1)``, black where the difference is
+      largest (D_Fish = 0, NMSE <= 0), white where it is smallest.
+    """
+    if not (isinstance(gamma, (int, float)) and math.isfinite(gamma) and gamma > 0):
+        raise ValueError(f"gamma must be a finite number > 0, got {gamma!r}")
+    return {
+        "std_ref": _std_picture(maps.std_ref, gamma),
+        "std_test": _std_picture(maps.std_test, gamma),
+        "axis_ref": _axis_picture(maps.axis_ref),
+        "axis_test": _axis_picture(maps.axis_test),
+        "fisher": _grey(maps.fisher),
+        "nmse": _grey(maps.nmse),
+    }
+
+
+def write_dispersion(maps, out_dir, *, prefix: str = "dispersion", gamma: float = DISPERSION_GAMMA) -> dict[str, Path]:
+    """Write the maps as one EXR and the :func:`dispersion_pictures` as PNGs, atomically.
+
+    ``{prefix}.exr`` holds float channels std_ref, std_test, mu_ref, mu_test,
+    sigma_ref, sigma_test, d_fisher, fisher, nmse, card and axis_ref.R/G/B,
+    axis_test.R/G/B, with the resolved parameters as JSON in the header attribute
+    ``monitor.dispersion``; ``{prefix}_{name}.png`` holds each picture. Returns the
+    paths by name ("exr" and the picture names).
+    """
+    import json
+
+    from monitor.io import write_exr
+
+    out_dir = Path(out_dir)
+    pictures = dispersion_pictures(maps, gamma=gamma)
+    names = ("std_ref", "std_test", "mu_ref", "mu_test", "sigma_ref", "sigma_test")
+    channels = {name: getattr(maps, name) for name in names + ("d_fisher", "fisher", "nmse")}
+    channels["card"] = maps.card.astype(np.float32)
+    for name in ("axis_ref", "axis_test"):
+        for i, c in enumerate("RGB"):
+            channels[f"{name}.{c}"] = getattr(maps, name)[..., i]
+    attributes = {"monitor.dispersion": json.dumps({**maps.params, "invalid": maps.invalid})}
+    paths = {"exr": write_exr(out_dir / f"{prefix}.exr", channels, attributes=attributes)}
+    for name, picture in pictures.items():
+        paths[name] = write_png(out_dir / f"{prefix}_{name}.png", picture)
+    return paths

@@ -1,11 +1,11 @@
 """The perceptual progressive render: render, accumulate, measure, decide, allocate.
 
-:func:`render` joins the Mitsuba :class:`~monitor.render.ProgressiveRenderer`
+:func:`render_until_converged` joins the Mitsuba :class:`~monitor.render.ProgressiveRenderer`
 (render, accumulate) to the renderer-independent
 :class:`~monitor.stopping.ConvergenceMonitor` (measure, decide) and
 :class:`~monitor.allocation.Allocator` (allocate). After every pass it writes an
 atomic checkpoint, so a render killed at any point (SIGKILL, Ctrl-C) resumes
-from its last finished pass with :func:`render` ``(resume=True)`` and ends with
+from its last finished pass with :func:`render_until_converged` ``(resume=True)`` and ends with
 the same image and decisions as an uninterrupted run with the same seed (a
 wall-clock ``time_budget`` is the one input that is not reproducible). A Ctrl-C
 is held until the pass in flight is checkpointed, then raised as
@@ -33,10 +33,10 @@ from typing import Callable
 import numpy as np
 
 from .io import decode_array, encode_array
-from .options import POLICIES, SAMPLINGS
+from . import options
 from .validation import check_choice
 
-#: How the monitor draws its Monte Carlo centres (:class:`~monitor.stopping.ConvergenceMonitor`).
+#: The checkpoint's file name in the output folder.
 CHECKPOINT = "checkpoint.npz"
 MAX_RESOLUTION = 16384
 
@@ -46,19 +46,19 @@ class RenderSettings:
     """Everything that decides a perceptual render; stored in its checkpoint and log."""
 
     scene: str | None = None  #: scene file; None is the bundled Cornell box
-    resolution: int = 128
-    policy: str = "previous"
+    resolution: int = options.RESOLUTION
+    policy: str = options.POLICIES[0]
     reference: str | None = None  #: EXR path, for policy="reference"
-    threshold: float = 2.5
-    patience: int = 2
-    pass_spp: int = 4
+    threshold: float = options.THRESHOLD
+    patience: int = options.PATIENCE
+    pass_spp: int = options.PASS_SPP
     min_spp: float = 0.0
-    max_spp: float | None = 1024.0
+    max_spp: float | None = float(options.MAX_SPP)
     time_budget: float | None = None
     adaptive: bool = True
     seed: int = 0
-    n: int = 2000
-    sampling: str = "stratified"  #: how the monitor draws its centres (stratified or uniform)
+    n: int = options.GLOBAL_N
+    sampling: str = options.MONITOR_SAMPLING  #: how the monitor draws its centres
     lag: int | str = "half"
     scale: float | None = None  #: None: the monitor's default for the policy
     max_depth: int | None = None
@@ -67,9 +67,8 @@ class RenderSettings:
     spread: int = 2
 
     def __post_init__(self):
-        if self.policy not in POLICIES:
-            raise ValueError(f"policy must be one of {', '.join(POLICIES)}, got {self.policy!r}")
-        check_choice(self.sampling, SAMPLINGS, "sampling")
+        check_choice(self.policy, options.POLICIES, "policy")
+        check_choice(self.sampling, options.SAMPLINGS, "sampling")
         if (self.policy == "reference") != (self.reference is not None):
             raise ValueError("give a reference image (--reference FILE) exactly when the policy is 'reference'")
         if int(self.pass_spp) < 1:
@@ -116,7 +115,8 @@ def _load_reference(settings: RenderSettings, shape):
     return ref.rgb
 
 
-def _build(settings: RenderSettings):
+def build(settings: RenderSettings):
+    """``(renderer, monitor, reference)`` for ``settings``: the render's parts before its first pass."""
     from .allocation import Allocator
     from .render import ProgressiveRenderer
     from .stopping import ConvergenceMonitor
@@ -143,11 +143,7 @@ def _build(settings: RenderSettings):
     return renderer, monitor, reference
 
 
-def _settings_from(d: dict) -> RenderSettings:
-    return RenderSettings(**d)
-
-
-def render(
+def render_until_converged(
     settings: RenderSettings | None = None, *, out_dir, resume: bool = False, overwrite: bool = False,
     progress: Callable[[dict], None] | None = None, **kwargs,
 ) -> RenderResult:
@@ -169,8 +165,8 @@ def render(
         if settings is not None or kwargs:
             raise ValueError("--resume takes its settings from the checkpoint; give no other render options")
         state, extra = load_checkpoint(ckpt)
-        settings = _settings_from(extra["settings"])
-        renderer, _, reference = _build(settings)
+        settings = RenderSettings(**extra["settings"])
+        renderer, _, reference = build(settings)
         renderer.load_state(state)
         monitor = ConvergenceMonitor.from_state(extra["monitor"], reference=reference, ids=renderer.ids)
         records = extra["records"]
@@ -184,7 +180,7 @@ def render(
             settings = RenderSettings(**{**asdict(settings), **kwargs})
         if ckpt.exists() and not overwrite:
             raise ValueError(f"{out} already holds a render; pass --resume to continue it, --force to replace it, or choose another --out")
-        renderer, monitor, reference = _build(settings)
+        renderer, monitor, reference = build(settings)
 
     last_map = None
     with _interrupt_between_passes() as interrupted:
@@ -238,7 +234,7 @@ def passes(renderer, monitor, settings: RenderSettings, *, next_budget=None, ela
     """Render pass after pass, forever; yield ``(record, decision)`` after each.
 
     The one place where a pass is rendered, measured and decided. The caller
-    stops when it likes (:func:`render` at the monitor's stop; the stopping
+    stops when it likes (:func:`render_until_converged` at the monitor's stop; the stopping
     study later, to find the oracle spp). The next pass takes the monitor's
     budget, or ``settings.pass_spp`` everywhere when it gives none.
     """
@@ -258,7 +254,7 @@ def passes(renderer, monitor, settings: RenderSettings, *, next_budget=None, ela
 
 
 def _finish(settings, renderer, records, out: Path, monitor_map) -> RenderResult:
-    from .display import ACCEPTABLE, colour_mapped, false_grey, plot_convergence, plot_summary, tonemap, write_png
+    from .display import colour_mapped, false_grey, plot_convergence, plot_summary, tonemap, write_png
     from .io import write_exr, write_text
 
     image = renderer.image().astype(np.float32)
@@ -284,7 +280,7 @@ def _finish(settings, renderer, records, out: Path, monitor_map) -> RenderResult
     dist = [r["distance"] for r in records if r.get("distance") is not None]
     err = [r["stderr"] for r in records if r.get("distance") is not None]
     title = f"policy {settings.policy}, {'adaptive' if settings.adaptive else 'uniform'} sampling"
-    thresholds = (settings.threshold, ACCEPTABLE)
+    thresholds = (settings.threshold, options.ACCEPTABLE)
     if dist:
         outputs.append(plot_convergence(spp, dist, out / "convergence.png", stderr=err, thresholds=thresholds,
                                         title=title))

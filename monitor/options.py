@@ -37,3 +37,21 @@ THRESHOLD = IMPERCEPTIBLE
 DEFAULT_SCALE = 1.05
 #: Pixels of the Monte Carlo global distance (Section V-D).
 GLOBAL_N = 2000
+#: Adapting luminance L of the white in cd/m^2 (Section IV-B; the paper's value).
+LUMINANCE = 6.83e5
+#: Percentiles of the pooled distance that are reported.
+PERCENTILES = (50, 90, 95, 99)
+#: How a single comparison draws its centres (the paper's uniform draws).
+COMPARE_SAMPLING = "uniform"
+#: How the convergence monitor draws its centres in a render.
+MONITOR_SAMPLING = "stratified"
+#: Consecutive passes below the threshold before a render stops.
+PATIENCE = 2
+#: Samples per pixel of one pass.
+PASS_SPP = 4
+#: Mean samples per pixel at which a render stops at the latest.
+MAX_SPP = 1024
+#: Film width and height of a render, in pixels.
+RESOLUTION = 128
+#: Side of the colour-dispersion window in pixels (Section V-C figures).
+DISPERSION_WINDOW = 10

@@ -58,7 +58,7 @@ def _block_means(images, k=2):
 
 
 def test_amb_with_zero_ambient_is_direct_light(jit_backend):
-    from monitor.render.integrators import integrator_dict
+    from monitor.experiments.integrators import integrator_dict
 
     amb, _ = _pass_images(integrator_dict("amb", ambient=0.0), seed=11)
     direct, _ = _pass_images({"type": "path", "max_depth": 2}, seed=12)  # Mitsuba: 2 = direct only
@@ -70,7 +70,7 @@ def test_amb_with_zero_ambient_is_direct_light(jit_backend):
 
 
 def test_diff_lies_between_direct_and_full_path_tracing(jit_backend):
-    from monitor.render.integrators import integrator_dict
+    from monitor.experiments.integrators import integrator_dict
 
     means = {}
     for name, spec in (("direct", {"type": "path", "max_depth": 2}), ("diff", integrator_dict("diff")),
@@ -83,7 +83,7 @@ def test_diff_lies_between_direct_and_full_path_tracing(jit_backend):
 
 
 def test_ambient_adds_ambient_times_albedo(jit_backend):
-    from monitor.render.integrators import integrator_dict
+    from monitor.experiments.integrators import integrator_dict
 
     ambient = np.array([0.2, 0.1, 0.05])
     with_ambient, r = _pass_images(integrator_dict("amb", ambient=ambient), seed=5, passes=1, spp=4)
@@ -100,7 +100,7 @@ def test_ambient_adds_ambient_times_albedo(jit_backend):
 
 def test_radiosity_ambient_by_hand(jit_backend):
     from monitor.render import load_scene
-    from monitor.render.integrators import radiosity_ambient
+    from monitor.experiments.integrators import radiosity_ambient
 
     # areas from the scene file: light 0.46 x 0.38, five 2 x 2 walls, the two boxes
     light = 0.46 * 0.38
@@ -114,7 +114,7 @@ def test_radiosity_ambient_by_hand(jit_backend):
 
 def test_indirect_ambient_is_below_the_closed_room_estimate(jit_backend):
     from monitor.render import load_scene
-    from monitor.render.integrators import indirect_ambient, radiosity_ambient
+    from monitor.experiments.integrators import indirect_ambient, radiosity_ambient
 
     scene = load_scene(None, resolution=16)
     fit = indirect_ambient(scene, samples=1 << 14, seed=3)
@@ -126,7 +126,7 @@ def test_indirect_ambient_is_below_the_closed_room_estimate(jit_backend):
 
 
 def test_integrator_dicts():
-    from monitor.render.integrators import integrator_dict
+    from monitor.experiments.integrators import integrator_dict
 
     assert integrator_dict("diff") == {"type": "path", "max_depth": 3}
     assert integrator_dict("mc") == {"type": "path", "max_depth": 8}
@@ -137,7 +137,7 @@ def test_integrator_dicts():
 
 
 def test_amb_needs_a_valid_ambient(jit_backend):
-    from monitor.render.integrators import integrator_dict
+    from monitor.experiments.integrators import integrator_dict
 
     with pytest.raises(ValueError, match="amb needs the scene"):
         integrator_dict("amb")

@@ -171,7 +171,7 @@ def test_files_without_ids_compare_whole_focus(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["params"]["ids"] is None
 
 
-def test_help_version_and_constants(capsys):
+def test_help_and_version(capsys):
     assert main(["--help"]) == 0
     assert "compare" in capsys.readouterr().out
     assert main(["--version"]) == 0
@@ -179,10 +179,6 @@ def test_help_version_and_constants(capsys):
 
     assert capsys.readouterr().out.strip() == f"monitor {monitor.__version__}"
     assert main([]) == 2
-    from monitor import colour, distance
-
-    assert cli.COLOUR_SPACES == colour.SPACES
-    assert cli.PERCENTILES == distance.PERCENTILES
 
 
 # --------------------------------------------------------------------------- errors

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from monitor import dispersion as D
+from monitor.display import dispersion_pictures, write_dispersion
 
 # --------------------------------------------------------------------------- plain loops
 
@@ -357,23 +358,23 @@ def test_result_object():
 def test_pictures():
     ref, test = noisy_pair(16, 18, seed=11)
     m = D.dispersion_maps(ref, test, window=4)
-    pics = D.to_pictures(m, gamma=1.0)
+    pics = dispersion_pictures(m, gamma=1.0)
     assert set(pics) == {"std_ref", "std_test", "axis_ref", "axis_test", "fisher", "nmse"}
     for name, p in pics.items():
         assert p.dtype == np.uint8 and p.shape[:2] == (16, 18), name
     var = m.std_ref.astype(np.float64) ** 2
     expect = np.round((var - var.min()) / (var.max() - var.min()) * 255)
     np.testing.assert_array_equal(pics["std_ref"], expect)
-    g = D.to_pictures(m)["std_ref"]  # default gamma 2.2 brightens low variances
+    g = dispersion_pictures(m)["std_ref"]  # default gamma 2.2 brightens low variances
     assert g.min() == 0 and g.max() == 255 and g.mean() > pics["std_ref"].mean()
     np.testing.assert_array_equal(pics["fisher"], np.round(np.clip(m.fisher, 0, 1) * 255))
     np.testing.assert_array_equal(pics["nmse"], np.round(np.clip(m.nmse, 0, 1) * 255))
     red = D.dispersion_maps(np.broadcast_to([0.5, 0, 0], (8, 8, 3)), np.full((8, 8, 3), 0.2))
-    rp = D.to_pictures(red)
+    rp = dispersion_pictures(red)
     assert (rp["axis_ref"] == [255, 0, 0]).all() and (rp["axis_test"] == 255).all()
     assert (rp["std_ref"] == 0).all()  # a constant map is black
     with pytest.raises(ValueError, match="gamma must be a finite number > 0, got 0"):
-        D.to_pictures(m, gamma=0)
+        dispersion_pictures(m, gamma=0)
 
 
 def test_write_dispersion(tmp_path):
@@ -383,14 +384,14 @@ def test_write_dispersion(tmp_path):
 
     ref, test = noisy_pair(12, 10, seed=12)
     m = D.dispersion_maps(ref, test, window=3)
-    paths = D.write_dispersion(m, tmp_path / "out")
+    paths = write_dispersion(m, tmp_path / "out")
     exr = read_exr(paths["exr"], layer="axis_ref")
     np.testing.assert_array_equal(exr.rgb, m.axis_ref)
     for name in ("std_ref", "std_test", "fisher", "nmse", "d_fisher", "mu_ref", "sigma_test"):
         np.testing.assert_array_equal(exr.channels[name], getattr(m, name))
     np.testing.assert_array_equal(exr.channels["card"], m.card)
     assert json.loads(exr.attributes["monitor.dispersion"])["window"] == 3
-    for name, picture in D.to_pictures(m).items():
+    for name, picture in dispersion_pictures(m).items():
         np.testing.assert_array_equal(np.asarray(Image.open(paths[name])), picture)
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == sorted(p.name for p in paths.values())
 

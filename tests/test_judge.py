@@ -1,4 +1,4 @@
-"""The FLIP judge and the numpy Spearman correlation (monitor.experiments.judge)."""
+"""The FLIP judge and its Spearman agreement (monitor.experiments.judge)."""
 
 import numpy as np
 import pytest
@@ -16,18 +16,11 @@ from monitor.experiments.judge import (  # noqa: E402
     flip,
     judge,
     plot_agreement,
-    rankdata,
     spearman,
 )
 
 
 # --------------------------------------------------------------------------- ranks and Spearman
-
-
-@pytest.mark.parametrize("seed", range(5))
-def test_rankdata_matches_scipy_with_ties(seed):
-    x = np.random.default_rng(seed).integers(0, 6, size=25).astype(float)  # many ties
-    np.testing.assert_array_equal(rankdata(x), stats.rankdata(x))
 
 
 @pytest.mark.parametrize("seed", range(5))

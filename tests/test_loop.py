@@ -13,7 +13,7 @@ import pytest
 
 from monitor.cli import main
 from monitor.io import read_exr
-from monitor.loop import RenderSettings, render
+from monitor.loop import RenderSettings, render_until_converged
 from monitor.render import load_checkpoint
 
 pytestmark = pytest.mark.usefixtures("jit_backend")
@@ -50,7 +50,7 @@ def _decisions(log):
 
 
 def test_render_writes_outputs(tmp_path):
-    res = render(out_dir=tmp_path, resolution=32, pass_spp=4, max_spp=16, threshold=0.01, seed=1)
+    res = render_until_converged(out_dir=tmp_path, resolution=32, pass_spp=4, max_spp=16, threshold=0.01, seed=1)
     assert res.final["stop"] and res.final["reason"] == "max_spp"
     exr = read_exr(tmp_path / "render.exr")
     assert exr.rgb.shape == (32, 32, 3)
@@ -64,7 +64,7 @@ def test_render_writes_outputs(tmp_path):
 
 
 def test_adaptive_budget_is_spent_where_distance_is_high(tmp_path):
-    res = render(out_dir=tmp_path, resolution=48, pass_spp=4, max_spp=32, threshold=0.01, seed=2)
+    res = render_until_converged(out_dir=tmp_path, resolution=48, pass_spp=4, max_spp=32, threshold=0.01, seed=2)
     count = res.count.astype(float)
     assert count.mean() == pytest.approx(32.0, abs=0.5)
     assert count.min() >= 4  # the first pass is uniform; the floor keeps every pixel sampled
@@ -74,8 +74,8 @@ def test_adaptive_budget_is_spent_where_distance_is_high(tmp_path):
 
 
 def test_same_seed_same_decisions(tmp_path):
-    a = render(out_dir=tmp_path / "a", resolution=32, pass_spp=4, max_spp=16, seed=5)
-    b = render(out_dir=tmp_path / "b", resolution=32, pass_spp=4, max_spp=16, seed=5)
+    a = render_until_converged(out_dir=tmp_path / "a", resolution=32, pass_spp=4, max_spp=16, seed=5)
+    b = render_until_converged(out_dir=tmp_path / "b", resolution=32, pass_spp=4, max_spp=16, seed=5)
     assert [r["distance"] for r in a.records] == [r["distance"] for r in b.records]
     assert np.array_equal(a.image, b.image)
 
@@ -138,7 +138,7 @@ def test_ctrl_c_is_held_until_the_pass_is_checkpointed(tmp_path):
     previous = signal.signal(signal.SIGINT, signal.default_int_handler)  # as Python sets it up in a terminal
     try:
         with pytest.raises(KeyboardInterrupt):
-            render(out_dir=tmp_path, resolution=16, pass_spp=2, max_spp=64, threshold=0.01, seed=1, progress=progress)
+            render_until_converged(out_dir=tmp_path, resolution=16, pass_spp=2, max_spp=64, threshold=0.01, seed=1, progress=progress)
         assert after_signal == [1]
         assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
     finally:

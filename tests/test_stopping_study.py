@@ -161,7 +161,7 @@ def test_report_and_figures_are_written(study):
     report = json.loads((study.out_dir / "report.json").read_text())
     assert report["runs"] == 12 and report["grid"]["resolution"] == RES
     text = (study.out_dir / "report.md").read_text()
-    assert "false-stop rate" in text and "Calibration (issue 3)" in text
+    assert "false-stop rate" in text and "## Calibration" in text
     for name in ("traces.png", "stop_vs_oracle.png", "adaptive_vs_uniform.png", "calibration.png"):
         assert (study.out_dir / name).stat().st_size > 1000
     ref = read_exr(study.out_dir / "reference.exr")
@@ -194,7 +194,7 @@ def test_the_reported_command_runs_the_same_grid(tmp_path):
     import shlex
 
     from monitor.cli import build_parser
-    from monitor.experiments import stopping_grid
+    from monitor.experiments.cli import stopping_grid
 
     grid = Grid(**{**GRID, "lags": ("half", 2), "policies": ("split", "previous"), "seeds": (3, 4, 5), "tail": 1.5})
     words = shlex.split(grid.command(tmp_path / "a b", reference="ref.exr"))

@@ -5,7 +5,7 @@ white luminance are shared), the paper's three test images and a higher-spp refe
 with :class:`monitor.render.ProgressiveRenderer`:
 
 - ``amb``: direct light with shadows plus an ambient term times the albedo, the ambient
-  being progressive radiosity's estimate (:mod:`monitor.render.integrators`);
+  being progressive radiosity's estimate (:mod:`monitor.experiments.integrators`);
 - ``diff``: path tracing limited to one indirect (diffuse) bounce;
 - ``mc``: full path tracing at ``spp_mc`` (256 in the paper), rendered as a ladder
   1, 2, 4, ... spp whose snapshots feed the FLIP judge;
@@ -29,9 +29,7 @@ Albin et al. (2002), Section VI (Figs. 7, 8, 11; d(diff, mc) = 3.37 over all pix
 
 from __future__ import annotations
 
-import csv
 import dataclasses
-import io
 import json
 import math
 import os
@@ -44,6 +42,7 @@ from typing import Callable
 import numpy as np
 
 from ..options import POOLS
+from .tables import csv_text, fmt, markdown_table
 
 __all__ = ["PAPER", "PAPER_RENDER_SECONDS", "PAIRS", "POOLS", "SAMPLE_SIZES", "Report", "run",
            "machine_description", "paper_table"]
@@ -122,9 +121,9 @@ class Report:
 
     def to_dict(self) -> dict:
         """JSON-serialisable summary (no images; non-finite numbers as None)."""
-        from monitor.cli import _jsonable
+        from monitor.jsonsafe import jsonable
 
-        return _jsonable({
+        return jsonable({
             "out_dir": str(self.out_dir), "params": self.params, "machine": self.machine,
             "renders": self.renders, "rows": self.rows, "paper": self.paper,
             "ordering": self.ordering, "judge": None if self.judge is None else self.judge.to_dict(),
@@ -272,7 +271,7 @@ def run(
         The scene (default: the bundled Cornell box, ``scenes/cornell-box.xml``).
     ambient : float or (3,) RGB, optional
         Ambient radiance of amb (default: progressive radiosity's estimate,
-        :func:`monitor.render.integrators.radiosity_ambient`).
+        :func:`monitor.experiments.integrators.radiosity_ambient`).
     judge : bool
         Score the spp ladder and amb / diff against the reference with FLIP too
         (needs ``flip-evaluator``).
@@ -289,7 +288,9 @@ def run(
         Bad parameters (one line each), a scene that does not load, or one without a
         white luminance.
     """
-    from monitor.render import integrators, load_scene
+    from monitor.render import load_scene
+
+    from . import integrators
 
     resolution, spp_mc, spp_reference, spp_other, seed, n_seeds = _check(
         resolution, spp_mc, spp_reference, spp_other, seed, n_seeds)
@@ -421,7 +422,7 @@ def _paper_rows(rows, renders) -> list[dict]:
 
 def _write_images(out: Path, renders, maps, renderer, judgement, ladder) -> list[str]:
     """Figs. 7, 8, 11, the judge's figures, and the renders and maps as EXR."""
-    from monitor.cli import _jsonable
+    from monitor.jsonsafe import jsonable
     from monitor.display import false_grey, plot_convergence, quadtree_overlay, tonemap, write_png
     from monitor.io import write_exr
 
@@ -440,7 +441,7 @@ def _write_images(out: Path, renders, maps, renderer, judgement, ladder) -> list
         stem = f"{test}_{ref}".replace("-", "_")
         files.append(write_exr(out / "maps" / f"{stem}_{pool}.exr",
                                {"distance": full.map, "adaptive": adaptive.map},
-                               attributes={"monitor.params": json.dumps(_jsonable(full.params), sort_keys=True)}))
+                               attributes={"monitor.params": json.dumps(jsonable(full.params), sort_keys=True)}))
         if ref == "mc" and test in ("amb", "diff") and pool == "median":
             files.append(write_png(out / f"fig8_{stem}.png", false_grey(full.map)))
             files.append(write_png(out / f"fig11_{stem}.png",
@@ -461,34 +462,24 @@ def _write_images(out: Path, renders, maps, renderer, judgement, ladder) -> list
 def _write_reports(out: Path, report: Report, markdown: str) -> list[str]:
     from monitor.io import write_text
 
-    buf = io.StringIO()
     columns = ("quantity", "test", "reference", "pool", "ours", "paper", "unit")
-    writer = csv.DictWriter(buf, fieldnames=columns, lineterminator="\n")
-    writer.writeheader()
-    for row in report.paper:
-        writer.writerow({k: "" if row[k] is None else row[k] for k in columns})
+    rows = list(report.paper)
     if report.judge is not None:
         for row in report.judge.rows():
             for mode in report.judge.params["modes"]:
-                writer.writerow({"quantity": f"flip_{mode}", "test": row["label"], "reference": "reference",
-                                 "pool": "", "ours": row[f"flip_{mode}"], "paper": "", "unit": "FLIP"})
-            writer.writerow({"quantity": "llab_judge", "test": row["label"], "reference": "reference",
-                             "pool": "mean", "ours": row["llab"], "paper": "", "unit": "dE_L"})
+                rows.append({"quantity": f"flip_{mode}", "test": row["label"], "reference": "reference",
+                             "pool": "", "ours": row[f"flip_{mode}"], "paper": "", "unit": "FLIP"})
+            rows.append({"quantity": "llab_judge", "test": row["label"], "reference": "reference",
+                         "pool": "mean", "ours": row["llab"], "paper": "", "unit": "dE_L"})
         for mode, rho in report.judge.spearman.items():
-            writer.writerow({"quantity": f"spearman_{mode}", "test": "all", "reference": "reference",
-                             "pool": "mean", "ours": rho, "paper": "", "unit": "rho"})
-    contents = {"report.md": markdown, "report.csv": buf.getvalue(),
+            rows.append({"quantity": f"spearman_{mode}", "test": "all", "reference": "reference",
+                         "pool": "mean", "ours": rho, "paper": "", "unit": "rho"})
+    contents = {"report.md": markdown, "report.csv": csv_text(rows, columns),
                 "report.json": json.dumps(report.to_dict(), indent=1, allow_nan=False) + "\n"}
     return [str(write_text(out / name, text)) for name, text in contents.items()]
 
 
 # --------------------------------------------------------------------------- report.md
-
-
-def _f(x, digits: int = 3) -> str:
-    if x is None or (isinstance(x, float) and not math.isfinite(x)):
-        return "n/a"
-    return f"{x:.{digits}g}" if isinstance(x, float) else str(x)
 
 
 def _seconds(s) -> str:
@@ -501,24 +492,19 @@ def _seconds(s) -> str:
     return f"{s:.2f} s" if s < 10 else f"{s:.1f} s"
 
 
-def _table(header, lines) -> list[str]:
-    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)] + [
-        "| " + " | ".join(str(c) for c in line) + " |" for line in lines]
-
-
 def paper_table(report: Report) -> list[str]:
     """The Markdown table setting the paper's Section VI numbers beside ours."""
     mean, median = (report.row("diff", "mc", p) for p in POOLS)
     amb_mean, amb_median = (report.row("amb", "mc", p) for p in POOLS)
     paper_rel = (PAPER["mc2000"] - PAPER["full_mean"]) / PAPER["full_mean"]
     lines = [
-        ("d(diff, mc), full map (all pixels)", f"{PAPER['full_mean']:.2f}", _f(mean["full_mean"]),
-         _f(median["full_mean"])),
-        ("d(diff, mc), Monte Carlo, n = 2000", f"{PAPER['mc2000']:.2f}", _f(mean["mc2000"]), _f(median["mc2000"])),
-        ("d(diff, mc), adaptive map", f"{PAPER['adaptive_mean']:.2f}", _f(mean["adaptive_mean"]),
-         _f(median["adaptive_mean"])),
-        ("d(amb, mc), full map", "not given (expected > d(diff, mc))", _f(amb_mean["full_mean"]),
-         _f(amb_median["full_mean"])),
+        ("d(diff, mc), full map (all pixels)", f"{PAPER['full_mean']:.2f}", fmt(mean["full_mean"]),
+         fmt(median["full_mean"])),
+        ("d(diff, mc), Monte Carlo, n = 2000", f"{PAPER['mc2000']:.2f}", fmt(mean["mc2000"]), fmt(median["mc2000"])),
+        ("d(diff, mc), adaptive map", f"{PAPER['adaptive_mean']:.2f}", fmt(mean["adaptive_mean"]),
+         fmt(median["adaptive_mean"])),
+        ("d(amb, mc), full map", "not given (expected > d(diff, mc))", fmt(amb_mean["full_mean"]),
+         fmt(amb_median["full_mean"])),
         ("relative error of Monte Carlo n = 2000 vs full", f"{paper_rel:+.2%}",
          f"{mean['rel_err_2000']:+.2%}", f"{median['rel_err_2000']:+.2%}"),
         ("time, full distance map", f"{PAPER['seconds_full'] // 60} min", _seconds(mean["seconds_full"]),
@@ -528,7 +514,7 @@ def paper_table(report: Report) -> list[str]:
         ("time, adaptive map", f"{PAPER['seconds_adaptive'] // 60} min", _seconds(mean["seconds_adaptive"]),
          _seconds(median["seconds_adaptive"])),
     ]
-    return _table(("quantity", "paper (512 px, 200 MHz R10K)", "ours, mean pooling", "ours, median pooling"), lines)
+    return markdown_table(("quantity", "paper (512 px, 200 MHz R10K)", "ours, mean pooling", "ours, median pooling"), lines)
 
 
 def _ordering_text(report: Report) -> list[str]:
@@ -537,9 +523,9 @@ def _ordering_text(report: Report) -> list[str]:
         verdict = "holds" if o["holds"] else "does NOT hold"
         fit = "still holds" if o["holds_with_fit"] else "does not hold"
         out.append(
-            f"- {pool} pooling: d(amb, mc) = {_f(o['amb_mc'])} vs d(diff, mc) = {_f(o['diff_mc'])}: "
+            f"- {pool} pooling: d(amb, mc) = {fmt(o['amb_mc'])} vs d(diff, mc) = {fmt(o['diff_mc'])}: "
             f"the paper's ordering {verdict}. With the ambient set to the measured mean indirect "
-            f"radiance (amb-fit), d(amb-fit, mc) = {_f(o['amb_fit_mc'])}: the ordering {fit}."
+            f"radiance (amb-fit), d(amb-fit, mc) = {fmt(o['amb_fit_mc'])}: the ordering {fit}."
         )
     return out
 
@@ -574,27 +560,27 @@ def _markdown(report: Report) -> str:
     ]
     mc_lines = []
     for r in report.rows:
-        mc_lines.append((f"{r['test']}/{r['reference']}", r["pool"], _f(r["full_mean"], 4),
+        mc_lines.append((f"{r['test']}/{r['reference']}", r["pool"], fmt(r["full_mean"], 4),
                          *(x for n in SAMPLE_SIZES for x in (
-                             f"{_f(r[f'mc{n}'], 4)} +- {_f(r[f'mc{n}_stderr'], 2)}",
+                             f"{fmt(r[f'mc{n}'], 4)} +- {fmt(r[f'mc{n}_stderr'], 2)}",
                              f"{r[f'rel_err_{n}']:+.2%}", f"{r[f'mean_abs_rel_err_{n}']:.2%}"))))
     header = ["pair", "pool", "full mean"]
     for n in SAMPLE_SIZES:
         header += [f"MC n={n}", f"rel. err n={n}", f"mean abs rel. err n={n}"]
-    lines += _table(header, mc_lines)
+    lines += markdown_table(header, mc_lines)
     lines += ["", "## Full and adaptive maps", ""]
-    lines += _table(
+    lines += markdown_table(
         ("pair", "pool", "full mean", "p95", "full map time", "adaptive mean", "leaves", "pixels evaluated",
          "adaptive time"),
-        [(f"{r['test']}/{r['reference']}", r["pool"], _f(r["full_mean"], 4), _f(r["full_p95"], 4),
-          _seconds(r["seconds_full"]), _f(r["adaptive_mean"], 4), r["adaptive_leaves"], r["adaptive_evaluated"],
+        [(f"{r['test']}/{r['reference']}", r["pool"], fmt(r["full_mean"], 4), fmt(r["full_p95"], 4),
+          _seconds(r["seconds_full"]), fmt(r["adaptive_mean"], 4), r["adaptive_leaves"], r["adaptive_evaluated"],
           _seconds(r["seconds_adaptive"])) for r in report.rows])
     lines += ["", "## Renders", ""]
     y_ref = report.renders["reference"]["mean_luminance"]
-    lines += _table(
+    lines += markdown_table(
         ("image", "integrator", "spp", "time (ours)", "time (paper)", "mean luminance", "vs reference"),
         [(name, _integrator_words(info["integrator"]), info["spp"], _seconds(info["seconds"]),
-          _seconds(PAPER_RENDER_SECONDS.get(name)), _f(info["mean_luminance"], 4),
+          _seconds(PAPER_RENDER_SECONDS.get(name)), fmt(info["mean_luminance"], 4),
           f"{info['mean_luminance'] / y_ref - 1:+.1%}")
          for name, info in report.renders.items()])
     lines += ["", "The paper's render times are for its own renderers on its machine.", ""]
@@ -635,16 +621,16 @@ def _judge_markdown(judgement) -> list[str]:
         f"(flip-evaluator, {judgement.params['ppd']:.3g} pixels per degree, the LLAB field's), "
         "each pair against the high-spp reference. Rank 1 is the closest.",
         "",
-        *_table(header, [
-            (r["label"], f"{_f(r['llab'], 4)} +- {_f(r['llab_stderr'], 2)}", _f(r["rank_llab"]),
-             *(x for m in modes for x in (_f(r[f"flip_{m}"], 4), _f(r[f"rank_flip_{m}"]))))
+        *markdown_table(header, [
+            (r["label"], f"{fmt(r['llab'], 4)} +- {fmt(r['llab_stderr'], 2)}", fmt(r["rank_llab"]),
+             *(x for m in modes for x in (fmt(r[f"flip_{m}"], 4), fmt(r[f"rank_flip_{m}"]))))
             for r in rows]),
         "",
     ]
     for m in modes:
         rho = judgement.spearman[m]
         target = "meets" if rho >= 0.9 else "misses"
-        lines.append(f"- Spearman rank agreement, LLAB vs {m}-FLIP: rho = {_f(rho, 3)} over {len(rows)} pairs "
+        lines.append(f"- Spearman rank agreement, LLAB vs {m}-FLIP: rho = {fmt(rho, 3)} over {len(rows)} pairs "
                      f"({target} the 0.9 target). {judgement.disagreement(m)}")
     lines += ["", "Figures: " + ", ".join(f"judge_{m.lower()}.png" for m in modes)
               + ", convergence.png (the spp ladder).", ""]

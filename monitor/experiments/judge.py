@@ -36,7 +36,6 @@ __all__ = [
     "JudgedPair",
     "Judgement",
     "flip",
-    "rankdata",
     "spearman",
     "judge",
     "plot_agreement",
@@ -130,34 +129,8 @@ def flip(reference, test, *, mode: str = "LDR", ppd: float, exposure: float = 0.
     )
 
 
-def rankdata(values) -> np.ndarray:
-    """Ranks 1..n of a 1-D array, ties given the mean of the ranks they span.
-
-    Parameters
-    ----------
-    values : array_like, (n,)
-        Finite numbers.
-
-    Returns
-    -------
-    ndarray, (n,) float64
-    """
-    x = np.asarray(values, dtype=np.float64)
-    if x.ndim != 1:
-        raise ValueError(f"values must be 1-D, got shape {x.shape}")
-    if not np.all(np.isfinite(x)):
-        raise ValueError("values must be finite to be ranked")
-    order = np.argsort(x, kind="stable")
-    ordinal = np.empty(x.size, dtype=np.float64)
-    ordinal[order] = np.arange(1, x.size + 1)
-    # ties: every member of a group of equal values gets the group's mean rank
-    _, group, counts = np.unique(x, return_inverse=True, return_counts=True)
-    sums = np.bincount(group, weights=ordinal)
-    return sums[group] / counts[group]
-
-
 def spearman(x, y) -> float:
-    """Spearman's rank correlation: Pearson's correlation of the (tie-averaged) ranks.
+    """Spearman's rank correlation (:func:`scipy.stats.spearmanr`, ties given their mean rank).
 
     Parameters
     ----------
@@ -169,15 +142,20 @@ def spearman(x, y) -> float:
     float
         In [-1, 1]; NaN when either variable is constant.
     """
+    import warnings
+
+    from scipy import stats
+
     a, b = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
     if a.ndim != 1 or a.shape != b.shape:
         raise ValueError(f"x and y must be 1-D of equal length, got shapes {a.shape} and {b.shape}")
     if a.size < 2:
         raise ValueError(f"Spearman's correlation needs at least 2 pairs, got {a.size}")
-    ra, rb = rankdata(a), rankdata(b)
-    ra, rb = ra - ra.mean(), rb - rb.mean()
-    denominator = np.sqrt((ra * ra).sum() * (rb * rb).sum())
-    return float((ra * rb).sum() / denominator) if denominator > 0 else float("nan")
+    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+        raise ValueError("values must be finite to be ranked")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", stats.ConstantInputWarning)  # constant input: NaN, as documented
+        return float(stats.spearmanr(a, b).statistic)
 
 
 @dataclass(frozen=True)
@@ -201,6 +179,8 @@ class Judgement:
 
     def ranks(self, mode: str = "LDR") -> tuple[np.ndarray, np.ndarray]:
         """``(LLAB ranks, FLIP ranks)``, 1 = closest to its reference, ties averaged."""
+        from scipy.stats import rankdata
+
         self._check_mode(mode)
         return (rankdata([p.llab for p in self.pairs]),
                 rankdata([p.flip[mode] for p in self.pairs]))

@@ -35,12 +35,11 @@ import contextlib
 import hashlib
 import json
 import os
-import sys
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 from typing import Callable
 
-__all__ = ["ROWS", "SweepError", "append_row", "read_rows", "run_id", "stderr_progress", "sweep"]
+__all__ = ["ROWS", "SweepError", "append_row", "read_rows", "import_ray", "run_id", "sweep"]
 
 #: The results file in the sweep's folder.
 ROWS = "runs.jsonl"
@@ -111,9 +110,9 @@ def _repair(path: Path) -> None:
 
 def append_row(path, row: dict) -> None:
     """Append ``row`` as one JSON line with a single ``os.write`` to ``path`` opened ``O_APPEND``."""
-    from monitor.cli import _jsonable
+    from monitor.jsonsafe import jsonable
 
-    line = (json.dumps(_jsonable(row), separators=(",", ":"), allow_nan=False) + "\n").encode()
+    line = (json.dumps(jsonable(row), separators=(",", ":"), allow_nan=False) + "\n").encode()
     fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
     try:
         written = os.write(fd, line)
@@ -152,7 +151,8 @@ def _ray_task(task, spec, shared):
     return task(spec, shared)
 
 
-def _import_ray():
+def import_ray():
+    """The ``ray`` module, or a :class:`SweepError` naming the optional extra."""
     try:
         import ray
     except ImportError:
@@ -201,7 +201,7 @@ def _local(task, todo, shared, workers):
 
 def _on_ray(task, todo, shared, address, gpus):
     """Yield ``(spec, result)`` as Ray tasks finish."""
-    ray = _import_ray()
+    ray = import_ray()
     _ray_start(ray, address)
     remote = ray.remote(num_cpus=1, num_gpus=gpus)(_ray_task)
     shared_ref = ray.put(shared)
@@ -316,18 +316,7 @@ def _sweep(task, specs, unique, path, shared, workers, ray, gpus, progress):
 
 def _as_read(row: dict) -> dict:
     """``row`` as it reads back from the file (JSON round trip: tuples as lists, NaN as None)."""
-    from monitor.cli import _jsonable
+    from monitor.jsonsafe import jsonable
 
-    return json.loads(json.dumps(_jsonable(row), allow_nan=False))
+    return json.loads(json.dumps(jsonable(row), allow_nan=False))
 
-
-def stderr_progress(describe: Callable[[dict], str], stream=None) -> Progress:
-    """A :data:`Progress` printing ``[done/total] <describe(row)>`` lines on stderr."""
-
-    def report(done, total, row):
-        s = stream or sys.stderr
-        text = describe(row) if row else "already in runs.jsonl"
-        s.write(f"[{done}/{total}] {text}\n")
-        s.flush()
-
-    return report

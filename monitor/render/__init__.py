@@ -1,7 +1,7 @@
 """Progressive Mitsuba rendering for the convergence monitor.
 
 - :mod:`.scene`: :func:`load_scene` (bundled Cornell box, files, dicts; no mesh
-  merging), :func:`camera_fov`, :func:`white_luminance`.
+  merging), :func:`camera_fov`, :func:`white_luminance`, :func:`emitter_rgb`.
 - :mod:`.ids`: :func:`shape_ids`, the exact primary-ray shape-ID buffer.
 - :mod:`.progressive`: :class:`ProgressiveRenderer`, passes with per-pixel budgets,
   split half buffers, bit-identical resume.
@@ -15,8 +15,10 @@ from .scene import (
     BUNDLED_SCENE,
     SceneError,
     camera_fov,
+    emitter_rgb,
     ensure_variant,
     load_scene,
+    uv_grid,
     white_luminance,
 )
 
@@ -29,11 +31,13 @@ __all__ = [
     "ProgressiveRenderer",
     "SceneError",
     "camera_fov",
+    "emitter_rgb",
     "ensure_variant",
     "load_checkpoint",
     "load_scene",
     "pass_seed",
     "save_checkpoint",
     "shape_ids",
+    "uv_grid",
     "white_luminance",
 ]

@@ -239,7 +239,13 @@ def camera_fov(scene) -> tuple[float, float]:
     return fov_x, fov_y
 
 
-def _emitter_rgb(emitter, uv: np.ndarray) -> np.ndarray:
+def uv_grid(k: int = 4) -> np.ndarray:
+    """(k*k, 2) surface coordinates at the centres of a k x k grid."""
+    u = (np.arange(k) + 0.5) / k
+    return np.stack(np.meshgrid(u, u), axis=-1).reshape(-1, 2)
+
+
+def emitter_rgb(emitter, uv: np.ndarray) -> np.ndarray:
     """(n, 3) RGB radiance of ``emitter`` seen head-on at surface coordinates ``uv``."""
     import drjit as dr
     import mitsuba as mi
@@ -274,11 +280,10 @@ def white_luminance(scene) -> float:
     """
     from ..colour import luminance
 
-    u = (np.arange(4) + 0.5) / 4
-    uv = np.stack(np.meshgrid(u, u), axis=-1).reshape(-1, 2)
+    uv = uv_grid(4)
     best = 0.0
     for emitter in scene.emitters():
-        y = luminance(_emitter_rgb(emitter, uv))
+        y = luminance(emitter_rgb(emitter, uv))
         y = y[np.isfinite(y)]
         if y.size:
             best = max(best, float(y.max()))

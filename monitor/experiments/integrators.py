@@ -93,7 +93,7 @@ def _ambient_class():
             if "ambient" not in props.keys():
                 raise ValueError(
                     "the amb integrator needs an 'ambient' radiance (float or RGB); "
-                    "monitor.render.integrators.integrator_dict('amb', scene) computes one"
+                    "monitor.experiments.integrators.integrator_dict('amb', scene) computes one"
                 )
             self.ambient_rgb = tuple(float(v) for v in check_ambient(props["ambient"]))
             self.hide_emitters = bool(props.get("hide_emitters", False))
@@ -162,18 +162,13 @@ def register() -> str:
     """
     import mitsuba as mi
 
-    from .scene import ensure_variant
+    from monitor.render import ensure_variant
 
     variant = ensure_variant()
     if variant not in _REGISTERED:
         mi.register_integrator("amb", AmbientIntegrator)
         _REGISTERED.add(variant)
     return variant
-
-
-def _grid_uv(k: int = 4) -> np.ndarray:
-    u = (np.arange(k) + 0.5) / k
-    return np.stack(np.meshgrid(u, u), axis=-1).reshape(-1, 2)
 
 
 def _diffuse_rgb(bsdf, uv: np.ndarray) -> np.ndarray:
@@ -217,9 +212,9 @@ def radiosity_ambient(scene) -> np.ndarray:
     ----------
     Cohen, Chen, Wallace and Greenberg (1988), Section 4.2.
     """
-    from .scene import _emitter_rgb
+    from monitor.render import emitter_rgb, uv_grid
 
-    uv = _grid_uv()
+    uv = uv_grid()
     area_total = 0.0
     reflected = np.zeros(3)
     emitted = np.zeros(3)
@@ -229,7 +224,7 @@ def radiosity_ambient(scene) -> np.ndarray:
         if shape.bsdf() is not None:
             reflected += area * _diffuse_rgb(shape.bsdf(), uv).mean(axis=0)
         if shape.emitter() is not None:
-            emitted += area * _emitter_rgb(shape.emitter(), uv).mean(axis=0)
+            emitted += area * emitter_rgb(shape.emitter(), uv).mean(axis=0)
     if not (area_total > 0 and np.any(emitted > 0)):
         raise ValueError(
             "the scene has no area emitter to estimate the ambient radiance from; "

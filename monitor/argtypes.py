@@ -1,0 +1,41 @@
+"""argparse value types shared by ``monitor`` and ``monitor experiment``: one-line errors on bad input."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+__all__ = ["lag", "non_negative_float", "non_negative_int", "positive_float", "positive_int"]
+
+
+def _number_type(kind, *, zero: bool = False):
+    """An argparse type: a finite ``kind`` above 0 (or at least 0 with ``zero``)."""
+
+    def parse(text):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {kind.__name__}, got {text!r}") from None
+        if not math.isfinite(value) or value < 0 or (value == 0 and not zero):
+            raise argparse.ArgumentTypeError(f"must be {'>= 0' if zero else 'positive'}, got {text}")
+        return value
+
+    parse.__name__ = kind.__name__  # argparse names the type in its messages
+    return parse
+
+
+positive_float, positive_int = _number_type(float), _number_type(int)
+non_negative_float, non_negative_int = _number_type(float, zero=True), _number_type(int, zero=True)
+
+
+def lag(text):
+    """What policy ``previous`` compares against: ``half`` or a positive number of passes back."""
+    if text == "half":
+        return text
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected 'half' or a positive number of passes, got {text!r}")
+    return value

@@ -1,0 +1,210 @@
+"""The stopping study's runs: the reference image, and one run of the grid.
+
+A run renders with :func:`monitor.loop.passes`, the loop ``monitor render``
+uses, and after every pass also measures the *true* distance: the global
+distance (centres drawn with a seed fixed per pass index, the same for every
+run) of the current image to the reference. It goes on past the monitor's
+first stop, until the true distance is below the threshold (the *oracle* spp),
+and then on to ``tail`` times the later of the two, or to ``max_spp``.
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from monitor.jsonsafe import number
+
+from .grid import REFERENCE_SEED, Grid
+
+__all__ = ["describe", "digest", "reference_image", "run_one"]
+
+#: Tag of the per-pass seeds of the true distance's centres.
+_TRUE_TAG = 0x74727565
+#: Samples per reference pass, bounding the wavefront's memory at any resolution.
+PASS_SAMPLES = 1 << 22
+
+Progress = Callable[[int, int, dict], None]
+
+
+def digest(rgb: np.ndarray) -> str:
+    import hashlib
+
+    a = np.ascontiguousarray(rgb, dtype=np.float32)
+    return hashlib.sha256(str(a.shape).encode() + a.tobytes()).hexdigest()
+
+
+def reference_image(out_dir, grid: Grid, *, given=None, progress: Progress | None = None):
+    """``(rgb (H, W, 3) float32, path)``: the given EXR, or ``out_dir/reference.exr`` (rendered if missing).
+
+    The rendered reference has ``grid.reference_spp`` spp and seed
+    :data:`REFERENCE_SEED`; a cached one of another size or spp is an error.
+    """
+    from monitor.io import read_exr
+
+    shape = (grid.resolution, grid.resolution)
+    if given is not None:
+        ref = read_exr(given)
+        if ref.shape != shape:
+            raise ValueError(f"reference {given} is {ref.shape[1]}x{ref.shape[0]} but the study renders "
+                             f"{grid.resolution}x{grid.resolution}; give --resolution {ref.shape[1]}")
+        return ref.rgb, Path(given)
+    path = Path(out_dir) / "reference.exr"
+    if path.exists():
+        ref = read_exr(path)
+        seed = ref.attributes.get("monitor.reference_seed")
+        if ref.shape != shape or ref.spp != grid.reference_spp or seed != str(REFERENCE_SEED):
+            raise ValueError(
+                f"{path} is {ref.shape[1]}x{ref.shape[0]} at {ref.spp} spp (seed {seed}), but this study "
+                f"asks for {grid.resolution}x{grid.resolution} at {grid.reference_spp} spp (seed "
+                f"{REFERENCE_SEED}); choose another --out or give --reference FILE"
+            )
+        return ref.rgb, path
+    return _render_reference(path, grid, progress), path
+
+
+def _render_reference(path: Path, grid: Grid, progress: Progress | None) -> np.ndarray:
+    from monitor.io import write_exr
+    from monitor.render import ProgressiveRenderer
+
+    r = ProgressiveRenderer(None, seed=REFERENCE_SEED, resolution=grid.resolution)
+    cap = max(1, PASS_SAMPLES // (r.width * r.height))
+    done = 0
+    while done < grid.reference_spp:
+        step = min(cap, grid.reference_spp - done)
+        r.render_pass(step)
+        done += step
+        if progress is not None:
+            progress(done, grid.reference_spp, {"reference_spp": done})
+    rgb = r.image()
+    write_exr(path, {"RGB": rgb, "shape_id": r.ids.astype(np.uint32)}, attributes={
+        "monitor.fov_x": float(r.fov_x), "monitor.white_luminance": float(r.white_luminance),
+        "monitor.colour_space": "srgb-linear", "monitor.spp": int(grid.reference_spp),
+        "monitor.shape_names": json.dumps(list(r.shape_names)), "monitor.reference_seed": str(REFERENCE_SEED),
+    })
+    return rgb
+
+
+def _true_seed(pass_index: int) -> int:
+    """Centres of the true distance after pass ``pass_index``: the same for every run."""
+    return int(np.random.SeedSequence([_TRUE_TAG, int(pass_index)]).generate_state(1)[0])
+
+
+def _settings(spec: dict, reference_path):
+    from monitor.loop import RenderSettings
+
+    extra = {} if spec["lag"] is None else {"lag": spec["lag"]}
+    return RenderSettings(
+        resolution=spec["resolution"], policy=spec["policy"],
+        reference=None if reference_path is None else str(reference_path), threshold=spec["threshold"],
+        patience=spec["patience"], pass_spp=spec["pass_spp"], min_spp=0.0, max_spp=float(spec["max_spp"]),
+        adaptive=spec["allocation"] == "adaptive", seed=spec["seed"], n=spec["n"], sampling=spec["sampling"],
+        scale=spec["scale"], **extra,
+    )
+
+
+def _build(spec: dict, reference: np.ndarray):
+    """``(settings, renderer, monitor)``; the reference policy reads the reference from a temporary EXR."""
+    from monitor.io import write_exr
+    from monitor.loop import build
+
+    with tempfile.TemporaryDirectory(prefix="monitor-stopping-") as tmp:
+        path = write_exr(Path(tmp) / "reference.exr", {"RGB": reference}) if spec["policy"] == "reference" else None
+        settings = _settings(spec, path)
+        renderer, monitor, _ = build(settings)
+    return settings, renderer, monitor
+
+
+def _passes(renderer, monitor, settings):
+    """:func:`monitor.loop.passes`, except that an adaptive run keeps its allocation after a stop.
+
+    At a stop the monitor gives no budget (``passes`` would go on uniformly);
+    the budget then comes from the monitor's own allocator and its last map.
+    """
+    from monitor.loop import passes
+
+    budget, elapsed = None, 0.0
+    while True:
+        for record, decision in passes(renderer, monitor, settings, next_budget=budget, elapsed=elapsed):
+            yield record, decision
+            if decision.next_budget is None and decision.map is not None and monitor.allocation is not None:
+                step = int(np.random.SeedSequence([settings.seed, record["pass_index"], 2]).generate_state(1)[0])
+                budget = monitor.allocation.budget(decision.map, float(settings.pass_spp), renderer.shape, step=step)
+                elapsed = record["elapsed"]
+                break
+
+
+def run_one(spec: dict, reference: np.ndarray) -> dict:
+    """Carry out one run of the study (a :func:`~monitor.experiments.sweep.sweep` task); see the module docstring.
+
+    Returns the row (without its ``run_id``): ``spec``'s fields, the results at
+    the stop and the oracle, ``seconds`` (the only fields that vary between
+    identical runs) and ``trace`` (one dict per pass).
+    """
+    from monitor.distance import Comparison
+
+    t_start = time.perf_counter()
+    settings, renderer, monitor = _build(spec, np.asarray(reference, dtype=np.float32))
+    view = {"ids": renderer.ids, "fov_x": renderer.fov_x, "fov_y": renderer.fov_y,
+            "white_luminance": renderer.white_luminance}
+    threshold, max_spp = float(spec["threshold"]), float(spec["max_spp"])
+    trace, stop, oracle = [], None, None
+    seconds = {"render": 0.0, "monitor": 0.0, "truth": 0.0}
+    previous = None
+    for record, decision in _passes(renderer, monitor, settings):
+        seconds["render"] += record["render_seconds"]
+        seconds["monitor"] += record["monitor_seconds"]
+        t0 = time.perf_counter()
+        k = record["pass_index"]
+        image = renderer.image()
+        truth = Comparison(reference, image, **view)
+        g = truth.global_distance(n=spec["true_n"], seed=_true_seed(k))
+        lag1 = None if previous is None else Comparison(previous[1], image, **view).global_distance(
+            n=spec["true_n"], seed=_true_seed(k)).mean
+        trace.append({
+            "pass_index": k, "spp": record["spp"], "spp_before": None if previous is None else previous[0],
+            "samples": record["samples"], "stop": record["stop"], "reason": record["reason"],
+            "raw_distance": record["raw_distance"], "distance": record["distance"], "stderr": record["stderr"],
+            "true_distance": number(g.mean), "true_stderr": number(g.stderr), "lag1_raw": number(lag1),
+        })
+        if stop is None and decision.stop:
+            full = truth.full_map()
+            stop = {"stop_pass": k, "stop_spp": record["spp"], "stop_reason": record["reason"],
+                    "stop_estimate": record["distance"], "stop_stderr": record["stderr"],
+                    "stop_true": number(g.mean), "stop_true_stderr": number(g.stderr),
+                    "stop_full_mean": number(full.mean), "stop_p95": number(full.percentiles["p95"])}
+        if oracle is None and g.mean < threshold:
+            oracle = {"oracle_pass": k, "oracle_spp": record["spp"], "oracle_true": number(g.mean)}
+        seconds["truth"] += time.perf_counter() - t0
+        previous = (record["spp"], image)
+        if record["spp"] >= max_spp or (stop is not None and oracle is not None and record["spp"]
+                                        >= spec["tail"] * max(stop["stop_spp"], oracle["oracle_spp"])):
+            break
+    oracle = oracle or {"oracle_pass": None, "oracle_spp": None, "oracle_true": None}
+    converged = stop["stop_reason"] == "converged"
+    seconds["total"] = time.perf_counter() - t_start
+    return {
+        **spec, **stop, **oracle,
+        "converged": converged,
+        "false_stop": bool(converged and not stop["stop_true"] < threshold),
+        "stop_over_oracle": None if oracle["oracle_spp"] is None else stop["stop_spp"] / oracle["oracle_spp"],
+        "final_spp": trace[-1]["spp"], "passes": len(trace),
+        "total_samples": int(sum(t["samples"] for t in trace)),
+        "confidence": monitor.confidence, "seconds": seconds, "trace": trace,
+    }
+
+
+def describe(row: dict) -> str:
+    """One progress line for a finished run."""
+    if "reference_spp" in row and "policy" not in row:
+        return f"reference: {row['reference_spp']} spp"
+    oracle = "not reached" if row["oracle_spp"] is None else f"{row['oracle_spp']:.0f} spp"
+    lag = "" if row["lag"] is None else f" lag {row['lag']}"
+    true = "n/a" if row["stop_true"] is None else f"{row['stop_true']:.3f}"
+    return (f"{row['policy']}{lag} {row['allocation']} seed {row['seed']}: stop at {row['stop_spp']:.0f} spp "
+            f"({row['stop_reason']}), true distance {true}; oracle {oracle}; {row['seconds']['total']:.1f} s")

@@ -1,0 +1,75 @@
+"""Progress printers shared by the command line and the experiments.
+
+Library code takes a ``progress`` callable and never prints; these are the
+callables the command-line front ends pass in.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from typing import Callable
+
+__all__ = ["ProgressBar", "StageBars", "pass_line", "run_lines"]
+
+
+class ProgressBar:
+    """``progress(done, total)`` drawn as a one-line text bar on a stream."""
+
+    def __init__(self, stream=None, label="full map", width=30):
+        self.stream, self.label, self.width = stream or sys.stderr, label, width
+        self._last = -1
+
+    def __call__(self, done, total):
+        frac = 1.0 if total <= 0 else min(max(done / total, 0.0), 1.0)
+        percent = int(frac * 100)
+        if percent == self._last and done < total:
+            return  # redraw only when the shown percentage changes
+        self._last = percent
+        filled = int(frac * self.width)
+        bar = "#" * filled + "." * (self.width - filled)
+        end = "\n" if done >= total else ""
+        self.stream.write(f"\rmonitor: {self.label} [{bar}] {percent:3d}% ({done}/{total}){end}")
+        self.stream.flush()
+
+
+class StageBars:
+    """``progress(stage, done, total)``: one :class:`ProgressBar` per stage, labelled with it."""
+
+    def __init__(self, stream=None):
+        self.stream = stream or sys.stderr
+        self._bars: dict = {}
+
+    def __call__(self, stage, done, total):
+        if stage not in self._bars:
+            self._bars[stage] = ProgressBar(self.stream, label=stage)
+        self._bars[stage](done, total)
+
+
+def pass_line(threshold: float, stream=None) -> Callable[[dict], None]:
+    """``progress(record)``: one line per pass with the spp so far, the distance and the spp it would stop at."""
+
+    def report(r):
+        s = stream or sys.stderr
+        d = r.get("distance")
+        dist = "   -  " if d is None else f"{d:6.3f} +- {r['stderr']:.3f}"
+        eta = r.get("eta_spp")
+        eta = "" if eta is None or not math.isfinite(eta) else f"  stop near {eta:.0f} spp"
+        bar = "#" * min(30, int(30 * threshold / d)) if d else ""
+        s.write(f"pass {r['pass_index']:3d}  spp {r['spp']:7.1f}  distance {dist}  [{bar:<30}]"
+                f"{eta}  {r['reason']}\n")
+        s.flush()
+
+    return report
+
+
+def run_lines(describe: Callable[[dict], str], stream=None) -> Callable[[int, int, dict], None]:
+    """``progress(done, total, row)`` printing ``[done/total] <describe(row)>`` lines."""
+
+    def report(done, total, row):
+        s = stream or sys.stderr
+        text = describe(row) if row else "already in runs.jsonl"
+        s.write(f"[{done}/{total}] {text}\n")
+        s.flush()
+
+    return report
