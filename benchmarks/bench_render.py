@@ -1,4 +1,4 @@
-"""Renderer coupling costs at 512x512 (issue 3): loop throughput and monitor cost per pass.
+"""Renderer coupling costs at 512x512: loop throughput and monitor cost per pass.
 
     python benchmarks/bench_render.py [--resolution 512] [--spp 16] [--repeats 5] [--whole-render]
 

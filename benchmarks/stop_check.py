@@ -1,4 +1,4 @@
-"""Where the default render stops at full size, against a high-spp render (issue 3).
+"""Where the default render stops at full size, against a high-spp render.
 
     python benchmarks/stop_check.py [--resolution 512] [--seeds 10] [--reference-spp 1024]
                                     [--samplings stratified uniform] [--centres 2000 ...]

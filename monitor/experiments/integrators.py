@@ -31,8 +31,7 @@ of area ``A_e``, in radiance units, per RGB channel (:func:`radiosity_ambient`):
 power has landed on them (Lambertian: power ``pi L_e A_e``, spread over the total area
 ``sum(A)``); the geometric series ``rho + rho**2 + ...`` adds the later bounces. It assumes a
 closed room: light leaving through an opening (the Cornell box's open front) is counted as
-if it stayed, so for the bundled box it is about 2.1 times the true mean indirect
-radiance. (A constant such as 0.1 times the white luminance would be 20 times it.)
+if it stayed, so for the bundled box it overestimates the true mean indirect radiance.
 
 :func:`indirect_ambient` measures that true mean instead (path tracing from points spread
 uniformly over every surface): the best a single constant can do, used by the
