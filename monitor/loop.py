@@ -259,11 +259,7 @@ def _finish(settings, renderer, records, out: Path, monitor_map) -> RenderResult
 
     image = renderer.image().astype(np.float32)
     count = renderer.count
-    attrs = {
-        "monitor.fov_x": float(renderer.fov_x), "monitor.white_luminance": float(renderer.white_luminance),
-        "monitor.colour_space": "srgb-linear", "monitor.spp": int(round(float(count.mean()))),
-        "monitor.shape_names": json.dumps(list(renderer.shape_names)),
-    }
+    attrs = renderer.exr_attributes()
     shown = tonemap(image)
     outputs = [
         write_exr(out / "render.exr", {"RGB": image, "shape_id": renderer.ids.astype(np.uint32),

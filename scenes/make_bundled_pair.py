@@ -15,7 +15,6 @@ Run from the repository root::
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -43,13 +42,7 @@ def write(path: Path, renderer: ProgressiveRenderer, spp: int) -> Path:
     return write_exr(
         path,
         {"RGB": renderer.image(), "shape_id": renderer.ids},
-        attributes={
-            "monitor.fov_x": renderer.fov_x,
-            "monitor.white_luminance": renderer.white_luminance,
-            "monitor.colour_space": "srgb-linear",
-            "monitor.spp": spp,
-            "monitor.shape_names": json.dumps(renderer.shape_names),
-        },
+        attributes=renderer.exr_attributes(spp),
     )
 
 

@@ -427,14 +427,10 @@ def _write_images(out: Path, renders, maps, renderer, judgement, ladder) -> list
     from monitor.io import write_exr
 
     files = []
-    attributes = {
-        "monitor.fov_x": float(renderer.fov_x), "monitor.white_luminance": float(renderer.white_luminance),
-        "monitor.colour_space": "srgb-linear", "monitor.shape_names": json.dumps(list(renderer.shape_names)),
-    }
     for name, r in renders.items():
         stem = name.replace("-", "_")
         files.append(write_exr(out / f"cornell_{stem}.exr", {"RGB": r.image, "shape_id": renderer.ids},
-                               attributes={**attributes, "monitor.spp": int(r.spp)}))
+                               attributes=renderer.exr_attributes(r.spp)))
         png = f"fig7_{stem}.png" if name in ("amb", "diff", "mc") else f"{stem}.png"
         files.append(write_png(out / png, tonemap(r.image)))
     for (test, ref, pool), (full, adaptive) in maps.items():

@@ -218,6 +218,20 @@ class ProgressiveRenderer:
         """(H, W, 3) float32 per-pixel mean radiance; 0 where a pixel has no sample."""
         return self._mean(self.sum, self.count)
 
+    def exr_attributes(self, spp: int | None = None) -> dict:
+        """The ``monitor.*`` EXR header attributes of this render (see :mod:`monitor.io`).
+
+        ``spp``: the samples per pixel to record; default the mean count, rounded.
+        """
+        import json
+
+        return {
+            "monitor.fov_x": float(self.fov_x), "monitor.white_luminance": float(self.white_luminance),
+            "monitor.colour_space": "srgb-linear",
+            "monitor.spp": int(round(float(self.count.mean()))) if spp is None else int(spp),
+            "monitor.shape_names": json.dumps(list(self.shape_names)),
+        }
+
     def half_images(self) -> tuple[np.ndarray, np.ndarray]:
         """``(even, odd)``: the means of the even and of the odd passes, as :meth:`image`."""
         return self._mean(self.sum_even, self.count_even), self._mean(self.sum_odd, self.count_odd)

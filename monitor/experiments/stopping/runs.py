@@ -10,7 +10,6 @@ and then on to ``tail`` times the later of the two, or to ``max_spp``.
 
 from __future__ import annotations
 
-import json
 import tempfile
 import time
 from pathlib import Path
@@ -82,11 +81,8 @@ def _render_reference(path: Path, grid: Grid, progress: Progress | None) -> np.n
         if progress is not None:
             progress(done, grid.reference_spp, {"reference_spp": done})
     rgb = r.image()
-    write_exr(path, {"RGB": rgb, "shape_id": r.ids.astype(np.uint32)}, attributes={
-        "monitor.fov_x": float(r.fov_x), "monitor.white_luminance": float(r.white_luminance),
-        "monitor.colour_space": "srgb-linear", "monitor.spp": int(grid.reference_spp),
-        "monitor.shape_names": json.dumps(list(r.shape_names)), "monitor.reference_seed": str(REFERENCE_SEED),
-    })
+    write_exr(path, {"RGB": rgb, "shape_id": r.ids.astype(np.uint32)},
+              attributes={**r.exr_attributes(grid.reference_spp), "monitor.reference_seed": str(REFERENCE_SEED)})
     return rgb
 
 
