@@ -29,8 +29,10 @@ def _pair(seed=0, noise=0.04):
     return ref, test, ids
 
 
-@pytest.fixture
-def files(tmp_path):
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    """The pair as two EXR files with ids and viewing attributes, written once per module."""
+    tmp_path = tmp_path_factory.mktemp("pair")
     ref, test, ids = _pair()
     r = write_exr(tmp_path / "ref.exr", {"RGB": ref, "shape_id": ids}, attributes=ATTRS)
     t = write_exr(tmp_path / "test.exr", {"RGB": test, "shape_id": ids}, attributes=ATTRS)

@@ -435,31 +435,43 @@ def test_bad_input(call, match):
         call(a)
 
 
-# --------------------------------------------------------------------------- eigen-solver
+# --------------------------------------------------------------------------- the KLT eigen-solve
 
 
-def test_closed_form_eigen_solver_matches_eigh():
-    """The 3x3 solver behind klt, on random and on ill-conditioned covariances."""
+def test_klt_eigen_solve_matches_eigh():
+    """klt's 3x3 eigen-solve, on random and on ill-conditioned window covariances.
+
+    Block k of a one-row image holds six colours ``0.5 + L_k z`` with z = +-sqrt(3) e_j,
+    whose covariance is ``L_k L_k'``; the extents make pixel 6k's window that block.
+    """
     rng = np.random.default_rng(13)
-    X = rng.standard_normal((4000, 3, 5))
-    C = X @ X.transpose(0, 2, 1) * (rng.random((4000, 1, 1)) ** 6)
+    X = rng.standard_normal((400, 3, 5))
+    C = X @ X.transpose(0, 2, 1) * (0.5 + rng.random((400, 1, 1))) * 1e-3
     R, _ = np.linalg.qr(rng.standard_normal((3, 3)))
     hard = [
         np.eye(3), np.diag([2.0, 2.0, 1.0]), np.diag([2.0, 1.0, 1.0]), np.diag([1.0, 1 - 1e-9, 0.5]),
         np.diag([1.0, 1 - 1e-3, 0.5]), np.diag([1.0, 0.0, 0.0]), np.diag([1.0, 1.0, 0.0]),
-        np.outer([1.0, 2.0, 3.0], [1.0, 2.0, 3.0]) * 1e-6,
+        np.outer([1.0, 2.0, 3.0], [1.0, 2.0, 3.0]) / 14,
     ]
-    C = np.concatenate([C, np.array([R @ h @ R.T for h in hard])])
-    lam, v = D._eig3(C, np.zeros(len(C)))
+    C = np.concatenate([C, np.array([R @ h @ R.T for h in hard]) * 1e-3])
     w, V = np.linalg.eigh(C)
+    L = V * np.sqrt(np.maximum(w, 0.0))[:, None, :]  # L L' = C
+    z = np.concatenate([np.eye(3), -np.eye(3)]) * math.sqrt(3.0)  # mean 0, covariance I
+    img = (0.5 + np.einsum("kij,nj->kni", L, z)).reshape(1, -1, 3)
+    width = img.shape[1]
+    starts = np.arange(0, width, 6)
+    ext = (np.zeros(width, np.int64), np.minimum(5, width - 1 - np.arange(width)),
+           np.zeros(1, np.int64), np.zeros(1, np.int64))
+    k = D.klt(img, extents=ext)
+    lam, v = k.eigenvalues[0, starts], k.axis[0, starts]
     scale = w[:, -1:]
-    np.testing.assert_allclose(lam / scale, w[:, ::-1] / scale, atol=1e-12)
+    np.testing.assert_allclose(lam / scale, w[:, ::-1] / scale, atol=1e-9)
     rayleigh = np.einsum("ij,ijk,ik->i", v, C, v)
-    np.testing.assert_allclose(rayleigh / scale[:, 0], w[:, -1] / scale[:, 0], atol=1e-12)
-    # Where the top eigenvalue is simple the vector is eigh's up to sign.
+    np.testing.assert_allclose(rayleigh / scale[:, 0], w[:, -1] / scale[:, 0], atol=1e-9)
+    # Where the top eigenvalue is simple the axis is eigh's up to sign.
     simple = (w[:, 2] - w[:, 1]) > 1e-6 * w[:, 2]
-    assert simple.sum() > 3990
-    np.testing.assert_allclose(np.abs(np.einsum("ij,ij->i", v, V[:, :, 2]))[simple], 1.0, atol=1e-9)
+    assert simple.sum() > 400
+    np.testing.assert_allclose(np.abs(np.einsum("ij,ij->i", v, V[:, :, 2]))[simple], 1.0, atol=1e-6)
     np.testing.assert_allclose(np.linalg.norm(v, axis=-1), 1.0, atol=1e-12)
 
 

@@ -49,8 +49,19 @@ def _decisions(log):
     return [(r["pass_index"], r["stop"], r["reason"], r["spp"], r["distance"], r["next_budget"]) for r in log["records"]]
 
 
-def test_render_writes_outputs(tmp_path):
-    res = render_until_converged(out_dir=tmp_path, resolution=32, pass_spp=4, max_spp=16, threshold=0.01, seed=1)
+#: A short render that never converges: four passes to max_spp.
+SHORT = dict(resolution=32, pass_spp=4, max_spp=16, threshold=0.01, seed=1)
+
+
+@pytest.fixture(scope="module")
+def short_render(tmp_path_factory):
+    """``(result, out_dir)`` of one :data:`SHORT` render, shared by the tests that read it."""
+    out = tmp_path_factory.mktemp("short")
+    return render_until_converged(out_dir=out, **SHORT), out
+
+
+def test_render_writes_outputs(short_render):
+    res, tmp_path = short_render
     assert res.final["stop"] and res.final["reason"] == "max_spp"
     exr = read_exr(tmp_path / "render.exr")
     assert exr.rgb.shape == (32, 32, 3)
@@ -73,9 +84,9 @@ def test_adaptive_budget_is_spent_where_distance_is_high(tmp_path):
     assert count[high].mean() > 1.1 * count[low].mean()
 
 
-def test_same_seed_same_decisions(tmp_path):
-    a = render_until_converged(out_dir=tmp_path / "a", resolution=32, pass_spp=4, max_spp=16, seed=5)
-    b = render_until_converged(out_dir=tmp_path / "b", resolution=32, pass_spp=4, max_spp=16, seed=5)
+def test_same_seed_same_decisions(short_render, tmp_path):
+    a, _ = short_render
+    b = render_until_converged(out_dir=tmp_path, **SHORT)
     assert [r["distance"] for r in a.records] == [r["distance"] for r in b.records]
     assert np.array_equal(a.image, b.image)
 
