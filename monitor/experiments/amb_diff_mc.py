@@ -68,8 +68,6 @@ PAIRS = (
 )
 #: Pixels of the Monte Carlo global distance (the paper: about 2000).
 SAMPLE_SIZES = (1000, 2000)
-#: Samples per pass: bounds the wavefront's memory whatever the resolution.
-PASS_SAMPLES = 1 << 22
 
 Progress = Callable[[str, int, int], None]
 
@@ -194,13 +192,11 @@ def _render(scene, integrator: dict, spp: int, seed: int, stage: str, progress: 
 
     t0 = time.perf_counter()
     renderer = ProgressiveRenderer(scene, seed=seed, integrator=integrator)
-    cap = max(1, PASS_SAMPLES // (renderer.width * renderer.height))
     done, snapshots = 0, {}
     for target in sorted(set(levels) | {spp}):
-        while done < target:
-            renderer.render_pass(min(cap, target - done))
-            done = min(target, done + cap)
-            progress(stage, done, spp)
+        start = done
+        renderer.render_spp(target - start, progress=lambda d, _: progress(stage, start + d, spp))
+        done = target
         snapshots[target] = renderer.image()
     return _Render(renderer.image(), spp, time.perf_counter() - t0, integrator, snapshots), renderer
 
@@ -288,7 +284,7 @@ def run(
         Bad parameters (one line each), a scene that does not load, or one without a
         white luminance.
     """
-    from monitor.render import load_scene
+    from monitor.render import PASS_SAMPLES, load_scene
 
     from . import integrators
 

@@ -82,7 +82,10 @@ def run_amb_diff_mc(args) -> int:
 
 
 def add_stopping(subparsers) -> None:
-    """Register ``monitor experiment stopping``."""
+    """Register ``monitor experiment stopping``; its defaults are :class:`~monitor.experiments.stopping.Grid`'s."""
+    from .stopping.grid import Grid
+
+    d = Grid()
     p = subparsers.add_parser(
         "stopping",
         help="perceptual-stopping study: does the monitor stop when the image is done?",
@@ -96,36 +99,37 @@ def add_stopping(subparsers) -> None:
     )
     p.add_argument("--out", required=True, metavar="DIR", help="folder for the reference, runs.jsonl and reports")
     p.add_argument("--policies", nargs="+", choices=options.POLICIES,
-                   default=list(options.POLICIES), help="policies (default: all three)")
-    p.add_argument("--thresholds", nargs="+", type=positive_float, default=[options.THRESHOLD], metavar="T",
+                   default=list(d.policies), help="policies (default: all three)")
+    p.add_argument("--thresholds", nargs="+", type=positive_float, default=list(d.thresholds), metavar="T",
                    help="imperceptibility thresholds in Delta E_L (default: %(default)s)")
-    p.add_argument("--pass-spp", nargs="+", type=positive_int, default=[options.PASS_SPP], metavar="N",
+    p.add_argument("--pass-spp", nargs="+", type=positive_int, default=list(d.pass_spp), metavar="N",
                    help="samples per pixel per pass (default: %(default)s)")
-    p.add_argument("--allocations", nargs="+", choices=options.ALLOCATIONS, default=list(options.ALLOCATIONS),
+    p.add_argument("--allocations", nargs="+", choices=options.ALLOCATIONS, default=list(d.allocations),
                    help="sample allocations (default: both)")
-    p.add_argument("--seeds", type=positive_int, default=10, metavar="K", help="seeds 0..K-1 (default: 10)")
-    p.add_argument("--first-seed", type=non_negative_int, default=0, metavar="S",
-                   help="first seed (default: 0)")
-    p.add_argument("--lags", nargs="+", type=lag, default=["half"], metavar="LAG",
+    p.add_argument("--seeds", type=positive_int, default=len(d.seeds), metavar="K",
+                   help="seeds 0..K-1 (default: %(default)s)")
+    p.add_argument("--first-seed", type=non_negative_int, default=d.seeds[0], metavar="S",
+                   help="first seed (default: %(default)s)")
+    p.add_argument("--lags", nargs="+", type=lag, default=list(d.lags), metavar="LAG",
                    help="what policy previous compares against: 'half' or passes back (default: half)")
     p.add_argument("--scale", type=positive_float,
                    help=f"calibration multiplier (default: {options.DEFAULT_SCALE} for previous and split, 1 for reference)")
-    p.add_argument("--patience", type=positive_int, default=options.PATIENCE,
+    p.add_argument("--patience", type=positive_int, default=d.patience,
                    help="passes below the threshold to stop (default: %(default)s)")
-    p.add_argument("--samples", type=positive_int, default=options.GLOBAL_N, metavar="N",
+    p.add_argument("--samples", type=positive_int, default=d.n, metavar="N",
                    help="pixels of the monitor's global distance per pass, at most (default: %(default)s)")
-    p.add_argument("--sampling", choices=options.SAMPLINGS, default=options.MONITOR_SAMPLING,
+    p.add_argument("--sampling", choices=options.SAMPLINGS, default=d.sampling,
                    help="how the monitor draws those pixels (default: %(default)s)")
-    p.add_argument("--resolution", type=positive_int, default=options.RESOLUTION, metavar="PX",
+    p.add_argument("--resolution", type=positive_int, default=d.resolution, metavar="PX",
                    help="square image side in pixels (default: %(default)s)")
-    p.add_argument("--max-spp", type=positive_int, default=options.MAX_SPP,
+    p.add_argument("--max-spp", type=positive_int, default=d.max_spp,
                    help="spp at which every run ends (default: %(default)s)")
-    p.add_argument("--reference-spp", type=positive_int, default=4096,
-                   help="spp of the rendered reference (default: 4096)")
+    p.add_argument("--reference-spp", type=positive_int, default=d.reference_spp,
+                   help="spp of the rendered reference (default: %(default)s)")
     p.add_argument("--reference", metavar="FILE", help="reference EXR at --resolution instead of rendering one")
-    p.add_argument("--tail", type=positive_float, default=2.0, metavar="F",
+    p.add_argument("--tail", type=positive_float, default=d.tail, metavar="F",
                    help="runs go on to F times the later of the monitor's stop and the oracle spp, for the "
-                        "replayed calibration (default: 2; 1 ends at the later of the two)")
+                        "replayed calibration (default: %(default)g; 1 ends at the later of the two)")
     p.add_argument("--workers", type=positive_int, metavar="K",
                    help="local worker processes (default: the number of CPUs)")
     p.add_argument("--ray", metavar="ADDRESS",

@@ -10,7 +10,7 @@
 
 from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from .ids import BACKGROUND, shape_ids
-from .progressive import MAX_WAVEFRONT, PassRecord, ProgressiveRenderer, pass_seed
+from .progressive import MAX_WAVEFRONT, PASS_SAMPLES, PassRecord, ProgressiveRenderer, pass_seed
 from .scene import (
     BUNDLED_SCENE,
     SceneError,
@@ -26,6 +26,7 @@ __all__ = [
     "BACKGROUND",
     "BUNDLED_SCENE",
     "MAX_WAVEFRONT",
+    "PASS_SAMPLES",
     "CheckpointError",
     "PassRecord",
     "ProgressiveRenderer",

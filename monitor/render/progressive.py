@@ -30,16 +30,19 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import asdict, dataclass
+from typing import Callable
 
 import numpy as np
 
 from .ids import shape_ids
 from .scene import SceneError, camera_fov, ensure_variant, load_scene, white_luminance
 
-__all__ = ["MAX_WAVEFRONT", "PassRecord", "ProgressiveRenderer", "pass_seed"]
+__all__ = ["MAX_WAVEFRONT", "PASS_SAMPLES", "PassRecord", "ProgressiveRenderer", "pass_seed"]
 
 #: Mitsuba / Dr.Jit index wavefronts with 32-bit integers.
 MAX_WAVEFRONT = 2**32
+#: Most samples of one pass of :meth:`ProgressiveRenderer.render_spp`: bounds its memory at any resolution.
+PASS_SAMPLES = 1 << 22
 
 #: Fixed-point headroom: per-pixel pass sums stay below 2**62 units (int64 holds 2**63).
 _SUM_BITS = 62
@@ -217,6 +220,20 @@ class ProgressiveRenderer:
     def image(self) -> np.ndarray:
         """(H, W, 3) float32 per-pixel mean radiance; 0 where a pixel has no sample."""
         return self._mean(self.sum, self.count)
+
+    def render_spp(self, spp: int, *, progress: Callable[[int, int], None] | None = None) -> None:
+        """Add ``spp`` samples to every pixel in uniform passes of at most :data:`PASS_SAMPLES` samples.
+
+        ``progress(done, spp)`` after each pass.
+        """
+        cap = max(1, PASS_SAMPLES // (self.width * self.height))
+        done = 0
+        while done < spp:
+            step = min(cap, spp - done)
+            self.render_pass(step)
+            done += step
+            if progress is not None:
+                progress(done, spp)
 
     def exr_attributes(self, spp: int | None = None) -> dict:
         """The ``monitor.*`` EXR header attributes of this render (see :mod:`monitor.io`).

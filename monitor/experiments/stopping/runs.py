@@ -25,8 +25,6 @@ __all__ = ["describe", "digest", "reference_image", "run_one"]
 
 #: Tag of the per-pass seeds of the true distance's centres.
 _TRUE_TAG = 0x74727565
-#: Samples per reference pass, bounding the wavefront's memory at any resolution.
-PASS_SAMPLES = 1 << 22
 
 Progress = Callable[[int, int, dict], None]
 
@@ -72,14 +70,8 @@ def _render_reference(path: Path, grid: Grid, progress: Progress | None) -> np.n
     from monitor.render import ProgressiveRenderer
 
     r = ProgressiveRenderer(None, seed=REFERENCE_SEED, resolution=grid.resolution)
-    cap = max(1, PASS_SAMPLES // (r.width * r.height))
-    done = 0
-    while done < grid.reference_spp:
-        step = min(cap, grid.reference_spp - done)
-        r.render_pass(step)
-        done += step
-        if progress is not None:
-            progress(done, grid.reference_spp, {"reference_spp": done})
+    r.render_spp(grid.reference_spp, progress=None if progress is None else
+                 lambda done, total: progress(done, total, {"reference_spp": done}))
     rgb = r.image()
     write_exr(path, {"RGB": rgb, "shape_id": r.ids.astype(np.uint32)},
               attributes={**r.exr_attributes(grid.reference_spp), "monitor.reference_seed": str(REFERENCE_SEED)})
