@@ -69,6 +69,14 @@ PAIRS = (
 #: Pixels of the Monte Carlo global distance (the paper: about 2000).
 SAMPLE_SIZES = (1000, 2000)
 
+#: Defaults of :func:`run` (and of ``monitor experiment amb-diff-mc``): the paper's image side
+#: and Cornell_mc spp, the reference's spp, the most spp of amb and diff, the error statistics' seeds.
+RESOLUTION = 512
+SPP_MC = 256
+SPP_REFERENCE = 4096
+SPP_OTHER_MAX = 1024
+N_SEEDS = 10
+
 Progress = Callable[[str, int, int], None]
 
 
@@ -147,7 +155,7 @@ def _check(resolution, spp_mc, spp_reference, spp_other, seed, n_seeds):
             f"spp_reference must exceed spp_mc so that the reference is the better estimate, "
             f"got spp_reference={spp_reference} <= spp_mc={spp_mc}"
         )
-    spp_other = min(1024, spp_reference) if spp_other is None else _check_int("spp_other", spp_other, 1)
+    spp_other = min(SPP_OTHER_MAX, spp_reference) if spp_other is None else _check_int("spp_other", spp_other, 1)
     seed = _check_int("seed", seed, 0)
     n_seeds = _check_int("n_seeds", n_seeds, 1)
     return resolution, spp_mc, spp_reference, spp_other, seed, n_seeds
@@ -239,8 +247,8 @@ def _analyse(reference, test, pool: str, view: dict, seed: int, n_seeds: int, pr
 
 
 def run(
-    out_dir, *, resolution: int = 512, spp_mc: int = 256, spp_reference: int = 4096,
-    spp_other: int | None = None, seed: int = 0, n_seeds: int = 10, scene=None, ambient=None,
+    out_dir, *, resolution: int = RESOLUTION, spp_mc: int = SPP_MC, spp_reference: int = SPP_REFERENCE,
+    spp_other: int | None = None, seed: int = 0, n_seeds: int = N_SEEDS, scene=None, ambient=None,
     judge: bool = True, progress: Progress | None = None,
 ) -> Report:
     """Reproduce the paper's Section VI comparison and write its figures and report.
@@ -256,7 +264,7 @@ def run(
     spp_reference : int
         Samples per pixel of the reference; must exceed ``spp_mc``.
     spp_other : int, optional
-        Samples per pixel of amb and diff (default ``min(1024, spp_reference)``), so that
+        Samples per pixel of amb and diff (default ``min(SPP_OTHER_MAX, spp_reference)``), so that
         their own noise is small against their bias.
     seed : int
         Seeds every render (independently per image) and every Monte Carlo draw; the

@@ -18,7 +18,9 @@ __all__ = ["EXPERIMENTS", "add_experiment", "add_amb_diff_mc", "run_amb_diff_mc"
 
 
 def add_amb_diff_mc(subparsers) -> None:
-    """Register ``monitor experiment amb-diff-mc``."""
+    """Register ``monitor experiment amb-diff-mc``; its defaults are :func:`~monitor.experiments.amb_diff_mc.run`'s."""
+    from . import amb_diff_mc as d
+
     p = subparsers.add_parser(
         "amb-diff-mc",
         help="reproduce the paper's amb/diff/MC comparison (Section VI)",
@@ -30,18 +32,18 @@ def add_amb_diff_mc(subparsers) -> None:
         ),
     )
     p.add_argument("--out", required=True, metavar="DIR", help="folder for figures, maps and reports")
-    p.add_argument("--resolution", type=positive_int, default=512, metavar="PX",
-                   help="square image side in pixels, at least 8 (default: 512, the paper's)")
-    p.add_argument("--spp-mc", type=positive_int, default=256, metavar="N",
-                   help="samples per pixel of Cornell_mc (default: 256, the paper's)")
-    p.add_argument("--spp-reference", type=positive_int, default=4096, metavar="N",
-                   help="samples per pixel of the reference, above --spp-mc (default: 4096)")
+    p.add_argument("--resolution", type=positive_int, default=d.RESOLUTION, metavar="PX",
+                   help="square image side in pixels, at least 8 (default: %(default)s, the paper's)")
+    p.add_argument("--spp-mc", type=positive_int, default=d.SPP_MC, metavar="N",
+                   help="samples per pixel of Cornell_mc (default: %(default)s, the paper's)")
+    p.add_argument("--spp-reference", type=positive_int, default=d.SPP_REFERENCE, metavar="N",
+                   help="samples per pixel of the reference, above --spp-mc (default: %(default)s)")
     p.add_argument("--spp-other", type=positive_int, metavar="N",
-                   help="samples per pixel of amb and diff (default: min(1024, --spp-reference))")
+                   help=f"samples per pixel of amb and diff (default: min({d.SPP_OTHER_MAX}, --spp-reference))")
     p.add_argument("--seed", type=non_negative_int, default=0, metavar="S",
                    help="seed of every render and random draw (default: 0)")
-    p.add_argument("--n-seeds", type=positive_int, default=10, metavar="K",
-                   help="seeds of the Monte Carlo error statistics (default: 10)")
+    p.add_argument("--n-seeds", type=positive_int, default=d.N_SEEDS, metavar="K",
+                   help="seeds of the Monte Carlo error statistics (default: %(default)s)")
     p.add_argument("--ambient", type=non_negative_float, metavar="L",
                    help="grey ambient radiance of amb (default: progressive radiosity's estimate)")
     p.add_argument("--no-judge", action="store_true", help="skip the FLIP judge")
