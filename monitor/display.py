@@ -31,6 +31,7 @@ __all__ = [
     "write_png",
     "plot_convergence",
     "plot_summary",
+    "new_figure",
     "save_figure",
     "dispersion_pictures",
     "write_dispersion",
@@ -227,9 +228,6 @@ def plot_convergence(
     Path
         ``path``.
     """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
     x = np.asarray(spp, dtype=np.float64)
     y = np.asarray(distance, dtype=np.float64)
     if x.ndim != 1 or x.shape != y.shape or x.size == 0:
@@ -241,8 +239,7 @@ def plot_convergence(
         if values is not None and np.shape(values) != x.shape:
             raise ValueError(f"{name} must have the shape of spp {x.shape}, got {np.shape(values)}")
 
-    fig = Figure(figsize=(6.4, 4.0), dpi=100)
-    FigureCanvasAgg(fig)
+    fig = new_figure(6.4, 4.0)
     ax = fig.add_subplot()
     ax.set_xscale("log")
     ax.plot(x, y, marker="o", color="C0", label="distance")
@@ -262,6 +259,16 @@ def plot_convergence(
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(loc="best", fontsize="small")
     return save_figure(fig, path)
+
+
+def new_figure(width: float = 6.4, height: float = 4.0):
+    """A matplotlib ``Figure`` of ``width`` x ``height`` inches at 100 dpi on an Agg canvas (no pyplot state)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, height), dpi=100)
+    FigureCanvasAgg(fig)
+    return fig
 
 
 def save_figure(fig, path) -> Path:
@@ -287,9 +294,7 @@ def plot_summary(path, panels, *, thresholds=(IMPERCEPTIBLE, ACCEPTABLE), title:
     ``"count"``: an (H, W) map (samples per pixel) in viridis with its colour bar.
     Pixels are drawn as blocks (no interpolation), so small renders stay legible.
     """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.colors import ListedColormap
-    from matplotlib.figure import Figure
 
     panels = list(panels)
     if not panels:
@@ -309,8 +314,7 @@ def plot_summary(path, panels, *, thresholds=(IMPERCEPTIBLE, ACCEPTABLE), title:
         checked.append((str(label), a, kind))
     h, w = checked[0][1].shape[:2]
     aspect = h / w
-    fig = Figure(figsize=(3.6 * len(checked), 3.6 * aspect + 0.6), dpi=100)
-    FigureCanvasAgg(fig)
+    fig = new_figure(3.6 * len(checked), 3.6 * aspect + 0.6)
     grey = ListedColormap(np.linspace(0.0, 1.0, 256)[:, None].repeat(3, axis=1), name="false_grey").with_extremes(
         bad=np.array(NAN_COLOUR) / 255.0)
     for i, (label, a, kind) in enumerate(checked):

@@ -288,16 +288,12 @@ def plot_agreement(judgement: Judgement, path, *, mode: str = "LDR") -> Path:
     Both axes logarithmic (the spp ladder spans decades); the title gives Spearman's rho.
     Written as PNG, atomically; returns ``path``.
     """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    from monitor.display import save_figure
+    from monitor.display import new_figure, save_figure
 
     judgement._check_mode(mode)
     x = np.array([p.llab for p in judgement.pairs])
     y = np.array([p.flip[mode] for p in judgement.pairs])
-    fig = Figure(figsize=(6.4, 4.8), dpi=100)
-    FigureCanvasAgg(fig)
+    fig = new_figure(6.4, 4.8)
     ax = fig.add_subplot()
     positive = bool(np.all(x > 0) and np.all(y > 0))
     if positive:

@@ -24,11 +24,9 @@ SPP_LEVELS = tuple(2**k for k in range(1, 16))
 
 
 def _figure(width=6.4, height=4.0, ncols=1):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
+    from monitor.display import new_figure
 
-    fig = Figure(figsize=(width * ncols, height), dpi=100)
-    FigureCanvasAgg(fig)
+    fig = new_figure(width * ncols, height)
     return fig, [fig.add_subplot(1, ncols, i + 1) for i in range(ncols)]
 
 
