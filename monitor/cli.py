@@ -168,7 +168,7 @@ def _resolve(args, ref, test):
         view = {"fov_x": fov_x}
 
     colour_space = args.colour_space or _from_files(
-        "colour_space", ref, test, "--colour-space") or "srgb-linear"
+        "colour_space", ref, test, "--colour-space") or options.COLOUR_SPACES[0]
     white = args.white_luminance
     if white is None:
         white = _from_files("white_luminance", ref, test, "--white-luminance")
