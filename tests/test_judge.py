@@ -103,7 +103,8 @@ def test_flip_bad_images():
 # --------------------------------------------------------------------------- the judge
 
 
-def _noise_ladder():
+@pytest.fixture(scope="module")
+def noise_ladder():
     """A reference and copies with growing noise: every metric must rank them in order."""
     a, _, ids = _images(noise=0.0)
     rng = np.random.default_rng(3)
@@ -114,8 +115,8 @@ def _noise_ladder():
     return pairs, ids
 
 
-def test_judge_agrees_on_growing_noise(jit_backend):
-    pairs, ids = _noise_ladder()
+def test_judge_agrees_on_growing_noise(jit_backend, noise_ladder):
+    pairs, ids = noise_ladder
     seen = []
     result = judge(pairs, ids=ids, fov_x=30.0, white_luminance=1.0, n=500, seed=1,
                    progress=lambda d, t: seen.append((d, t)))
@@ -132,10 +133,10 @@ def test_judge_agrees_on_growing_noise(jit_backend):
     assert result.to_dict()["spearman"]["LDR"] == pytest.approx(1.0)
 
 
-def test_judge_llab_is_the_global_distance(jit_backend):
+def test_judge_llab_is_the_global_distance(jit_backend, noise_ladder):
     from monitor.distance import Comparison
 
-    pairs, ids = _noise_ladder()
+    pairs, ids = noise_ladder
     result = judge(pairs[:2], ids=ids, fov_x=30.0, white_luminance=1.0, n=300, seed=4, modes=("LDR",))
     for (_, ref, test), judged in zip(pairs, result.pairs):
         g = Comparison(ref, test, ids=ids, fov_x=30.0, white_luminance=1.0).global_distance(n=300, seed=4)
@@ -170,14 +171,14 @@ def test_plot_agreement_writes_a_png(tmp_path):
     (dict(modes=("XDR",)), "modes must be a non-empty subset"),
     (dict(modes=()), "modes must be a non-empty subset"),
 ])
-def test_judge_bad_modes(kwargs, match):
-    pairs, ids = _noise_ladder()
+def test_judge_bad_modes(kwargs, match, noise_ladder):
+    pairs, ids = noise_ladder
     with pytest.raises(ValueError, match=match):
         judge(pairs, ids=ids, fov_x=30.0, white_luminance=1.0, **kwargs)
 
 
-def test_judge_needs_two_distinct_pairs():
-    pairs, ids = _noise_ladder()
+def test_judge_needs_two_distinct_pairs(noise_ladder):
+    pairs, ids = noise_ladder
     with pytest.raises(ValueError, match="at least 2 pairs"):
         judge(pairs[:1], ids=ids, fov_x=30.0, white_luminance=1.0)
     with pytest.raises(ValueError, match="labels must be distinct"):
