@@ -64,6 +64,18 @@ def _version() -> str:
 # --------------------------------------------------------------------------- compare
 
 
+def _metric_options(p) -> None:
+    """The LLAB distance's own options, shared by ``compare`` and ``render``."""
+    p.add_argument("--luminance", type=positive_float, default=options.LUMINANCE, metavar="CD_M2",
+                   help="adapting luminance L in cd/m^2 (default: %(default)g)")
+    p.add_argument("--pool", choices=options.POOLS, default=options.POOLS[0],
+                   help="pooling of Delta E_L over the target (default: %(default)s)")
+    p.add_argument("--surround", choices=options.SURROUNDS, default=options.SURROUNDS[0],
+                   help="surround factors from Yb (default: %(default)s)")
+    p.add_argument("--chroma", choices=options.CHROMAS, default=options.CHROMAS[0],
+                   help="LLAB chroma form (default: %(default)s)")
+
+
 def add_compare(subparsers) -> None:
     """Register ``monitor compare REFERENCE TEST``."""
     p = subparsers.add_parser(
@@ -90,14 +102,7 @@ def add_compare(subparsers) -> None:
                    help="RGB space of the inputs (default: monitor.colour_space, else srgb-linear)")
     p.add_argument("--white-luminance", type=positive_float, metavar="Y",
                    help="input luminance mapped to Y = 100 (default: monitor.white_luminance)")
-    p.add_argument("--luminance", type=positive_float, default=options.LUMINANCE, metavar="CD_M2",
-                   help="adapting luminance L in cd/m^2 (default: %(default)g)")
-    p.add_argument("--pool", choices=options.POOLS, default=options.POOLS[0],
-                   help="pooling of Delta E_L over the target (default: %(default)s)")
-    p.add_argument("--surround", choices=options.SURROUNDS, default=options.SURROUNDS[0],
-                   help="surround factors from Yb (default: %(default)s)")
-    p.add_argument("--chroma", choices=options.CHROMAS, default=options.CHROMAS[0],
-                   help="LLAB chroma form (default: %(default)s)")
+    _metric_options(p)
     p.add_argument("--samples", type=positive_int, default=options.GLOBAL_N, metavar="N",
                    help="centre pixels of the Monte Carlo global distance (default: %(default)s)")
     p.add_argument("--seed", type=non_negative_int, default=0, metavar="S",
@@ -439,6 +444,7 @@ def _render_options(p) -> None:
     p.add_argument("--sampling", choices=options.SAMPLINGS, default=d.sampling,
                    help="how those pixels are drawn: a jittered grid per stage, or uniformly (the paper) "
                         "(default: %(default)s)")
+    _metric_options(p)
     p.add_argument("--seed", type=non_negative_int, default=d.seed, help="seed of the render and the monitor")
     p.add_argument("--resolution", type=positive_int, default=d.resolution, metavar="PX",
                    help="film width and height (default: %(default)s)")
@@ -483,8 +489,8 @@ def run_render(args) -> int:
             threshold=args.threshold, patience=args.patience, pass_spp=args.pass_spp,
             min_spp=args.min_spp, max_spp=args.max_spp, time_budget=args.time_budget,
             adaptive=args.adaptive, seed=args.seed, n=args.samples, sampling=args.sampling,
-            max_depth=args.max_depth,
-            face_ids=args.face_ids,
+            max_depth=args.max_depth, face_ids=args.face_ids, luminance=args.luminance, pool=args.pool,
+            surround=args.surround, chroma=args.chroma,
         )
         result = render_until_converged(settings, out_dir=args.out, overwrite=args.force, progress=progress)
     final = result.final

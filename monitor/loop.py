@@ -65,10 +65,17 @@ class RenderSettings:
     face_ids: bool = False
     floor: float = 0.25
     spread: int = 2
+    luminance: float = options.LUMINANCE  #: adapting luminance of the white, cd/m^2
+    pool: str = options.POOLS[0]
+    surround: str = options.SURROUNDS[0]
+    chroma: str = options.CHROMAS[0]
 
     def __post_init__(self):
         check_choice(self.policy, options.POLICIES, "policy")
         check_choice(self.sampling, options.SAMPLINGS, "sampling")
+        check_choice(self.pool, options.POOLS, "pool")
+        check_choice(self.surround, options.SURROUNDS, "surround")
+        check_choice(self.chroma, options.CHROMAS, "chroma")
         if (self.policy == "reference") != (self.reference is not None):
             raise ValueError("give a reference image (--reference FILE) exactly when the policy is 'reference'")
         if int(self.pass_spp) < 1:
@@ -139,6 +146,7 @@ def build(settings: RenderSettings):
         lag=settings.lag,
         scale=settings.scale, fov_x=renderer.fov_x, fov_y=renderer.fov_y, ids=renderer.ids,
         white_luminance=renderer.white_luminance, allocation=allocator, pass_spp=settings.pass_spp,
+        luminance=settings.luminance, pool=settings.pool, surround=settings.surround, chroma=settings.chroma,
     )
     return renderer, monitor, reference
 

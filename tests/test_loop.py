@@ -74,6 +74,15 @@ def test_render_writes_outputs(short_render):
         assert (tmp_path / name).stat().st_size > 0
 
 
+def test_metric_options_reach_the_monitor(short_render, tmp_path):
+    mean, _ = short_render
+    median = render_until_converged(out_dir=tmp_path, **SHORT, pool="median")
+    assert json.loads((tmp_path / "log.json").read_text())["settings"]["pool"] == "median"
+    assert [r["distance"] for r in median.records] != [r["distance"] for r in mean.records]
+    with pytest.raises(ValueError, match="pool must be one of mean, median"):
+        RenderSettings(pool="max")
+
+
 def test_adaptive_budget_is_spent_where_distance_is_high(tmp_path):
     res = render_until_converged(out_dir=tmp_path, resolution=48, pass_spp=4, max_spp=32, threshold=0.01, seed=2)
     count = res.count.astype(float)
