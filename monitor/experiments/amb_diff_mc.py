@@ -41,6 +41,7 @@ from typing import Callable
 
 import numpy as np
 
+from ..jsonsafe import jsonable
 from ..options import POOLS
 from .tables import csv_text, fmt, markdown_table
 
@@ -127,8 +128,6 @@ class Report:
 
     def to_dict(self) -> dict:
         """JSON-serialisable summary (no images; non-finite numbers as None)."""
-        from monitor.jsonsafe import jsonable
-
         return jsonable({
             "out_dir": str(self.out_dir), "params": self.params, "machine": self.machine,
             "renders": self.renders, "rows": self.rows, "paper": self.paper,
@@ -426,7 +425,6 @@ def _paper_rows(rows, renders) -> list[dict]:
 
 def _write_images(out: Path, renders, maps, renderer, judgement, ladder) -> list[str]:
     """Figs. 7, 8, 11, the judge's figures, and the renders and maps as EXR."""
-    from monitor.jsonsafe import jsonable
     from monitor.display import false_grey, plot_convergence, quadtree_overlay, tonemap, write_png
     from monitor.io import write_exr
 

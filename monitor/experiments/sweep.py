@@ -39,6 +39,8 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 from typing import Callable
 
+from monitor.jsonsafe import jsonable
+
 __all__ = ["ROWS", "SweepError", "append_row", "read_rows", "import_ray", "run_id", "sweep"]
 
 #: The results file in the sweep's folder.
@@ -110,8 +112,6 @@ def _repair(path: Path) -> None:
 
 def append_row(path, row: dict) -> None:
     """Append ``row`` as one JSON line with a single ``os.write`` to ``path`` opened ``O_APPEND``."""
-    from monitor.jsonsafe import jsonable
-
     line = (json.dumps(jsonable(row), separators=(",", ":"), allow_nan=False) + "\n").encode()
     fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
     try:
@@ -316,7 +316,5 @@ def _sweep(task, specs, unique, path, shared, workers, ray, gpus, progress):
 
 def _as_read(row: dict) -> dict:
     """``row`` as it reads back from the file (JSON round trip: tuples as lists, NaN as None)."""
-    from monitor.jsonsafe import jsonable
-
     return json.loads(json.dumps(jsonable(row), allow_nan=False))
 

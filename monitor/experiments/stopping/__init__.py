@@ -60,6 +60,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from monitor.jsonsafe import jsonable
+
 from ..sweep import ROWS, sweep
 from .grid import REFERENCE_SEED, STUDY_VERSION, TRUE_N, Grid
 from .report import markdown, stop_lines, write_figures, write_reports
@@ -84,13 +86,9 @@ class Study:
     seconds: float = 0.0
 
     def to_dict(self) -> dict:
-        from monitor.jsonsafe import jsonable
-
         return jsonable({"out_dir": str(self.out_dir), "grid": dataclasses.asdict(self.grid),
-                          "reference": self.reference, "summary": self.summary, "files": self.files,
-                          "seconds": self.seconds, "runs": len(self.rows)})
-
-
+                         "reference": self.reference, "summary": self.summary, "files": self.files,
+                         "seconds": self.seconds, "runs": len(self.rows)})
 
 
 def run(out_dir, grid: Grid | None = None, *, reference=None, workers: int | None = None, ray: str | None = None,

@@ -30,6 +30,7 @@ Progress = Callable[[int, int, dict], None]
 
 
 def digest(rgb: np.ndarray) -> str:
+    """SHA-256 of an image's shape and float32 pixels: the reference's part of every run's spec."""
     import hashlib
 
     a = np.ascontiguousarray(rgb, dtype=np.float32)
