@@ -21,8 +21,6 @@ from monitor.io import atomic_path
 from monitor.options import ACCEPTABLE, IMPERCEPTIBLE
 
 __all__ = [
-    "IMPERCEPTIBLE",
-    "ACCEPTABLE",
     "NAN_COLOUR",
     "false_grey",
     "colour_mapped",
