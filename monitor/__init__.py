@@ -36,7 +36,7 @@ _LAZY = {
     "default_scale": "stopping",
     "Allocator": "allocation",
     "RenderSettings": "loop",
-    "render": "loop",
+    "render_until_converged": "loop",
 }
 
 __all__ = sorted(_LAZY) + ["__version__"]

@@ -44,3 +44,19 @@ CONFIDENCE = 0.95
 #: How the observer sees the image (monitor.viewing): on a display (the default), in the
 #: scene (the paper's emitter white), or against a given white.
 VIEWINGS = ("display", "emitter", "white")
+#: Adapting luminance L of the white in cd/m^2 (Section IV-B; the paper's value).
+LUMINANCE = 6.83e5
+#: Percentiles of the pooled distance that are reported.
+PERCENTILES = (50, 90, 95, 99)
+#: How a single comparison draws its centres (the paper's uniform draws).
+COMPARE_SAMPLING = "uniform"
+#: How the convergence monitor draws its centres in a render.
+MONITOR_SAMPLING = "stratified"
+#: Samples per pixel of one pass.
+PASS_SPP = 4
+#: Mean samples per pixel at which a render stops at the latest.
+MAX_SPP = 1024
+#: Film width and height of a render, in pixels.
+RESOLUTION = 128
+#: Side of the colour-dispersion window in pixels (Section V-C figures).
+DISPERSION_WINDOW = 10

@@ -29,8 +29,10 @@ def _pair(seed=0, noise=0.04):
     return ref, test, ids
 
 
-@pytest.fixture
-def files(tmp_path):
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    """The pair as two EXR files with ids and viewing attributes, written once per module."""
+    tmp_path = tmp_path_factory.mktemp("pair")
     ref, test, ids = _pair()
     r = write_exr(tmp_path / "ref.exr", {"RGB": ref, "shape_id": ids}, attributes=ATTRS)
     t = write_exr(tmp_path / "test.exr", {"RGB": test, "shape_id": ids}, attributes=ATTRS)
@@ -171,7 +173,7 @@ def test_files_without_ids_compare_whole_focus(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["params"]["ids"] is None
 
 
-def test_help_version_and_constants(capsys):
+def test_help_and_version(capsys):
     assert main(["--help"]) == 0
     assert "compare" in capsys.readouterr().out
     assert main(["--version"]) == 0
@@ -179,10 +181,6 @@ def test_help_version_and_constants(capsys):
 
     assert capsys.readouterr().out.strip() == f"monitor {monitor.__version__}"
     assert main([]) == 2
-    from monitor import colour, distance
-
-    assert cli.COLOUR_SPACES == colour.SPACES
-    assert cli.PERCENTILES == distance.PERCENTILES
 
 
 # --------------------------------------------------------------------------- errors

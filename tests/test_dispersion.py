@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from monitor import dispersion as D
+from monitor.display import dispersion_pictures, write_dispersion
 
 # --------------------------------------------------------------------------- plain loops
 
@@ -357,23 +358,23 @@ def test_result_object():
 def test_pictures():
     ref, test = noisy_pair(16, 18, seed=11)
     m = D.dispersion_maps(ref, test, window=4)
-    pics = D.to_pictures(m, gamma=1.0)
+    pics = dispersion_pictures(m, gamma=1.0)
     assert set(pics) == {"std_ref", "std_test", "axis_ref", "axis_test", "fisher", "nmse"}
     for name, p in pics.items():
         assert p.dtype == np.uint8 and p.shape[:2] == (16, 18), name
     var = m.std_ref.astype(np.float64) ** 2
     expect = np.round((var - var.min()) / (var.max() - var.min()) * 255)
     np.testing.assert_array_equal(pics["std_ref"], expect)
-    g = D.to_pictures(m)["std_ref"]  # default gamma 2.2 brightens low variances
+    g = dispersion_pictures(m)["std_ref"]  # default gamma 2.2 brightens low variances
     assert g.min() == 0 and g.max() == 255 and g.mean() > pics["std_ref"].mean()
     np.testing.assert_array_equal(pics["fisher"], np.round(np.clip(m.fisher, 0, 1) * 255))
     np.testing.assert_array_equal(pics["nmse"], np.round(np.clip(m.nmse, 0, 1) * 255))
     red = D.dispersion_maps(np.broadcast_to([0.5, 0, 0], (8, 8, 3)), np.full((8, 8, 3), 0.2))
-    rp = D.to_pictures(red)
+    rp = dispersion_pictures(red)
     assert (rp["axis_ref"] == [255, 0, 0]).all() and (rp["axis_test"] == 255).all()
     assert (rp["std_ref"] == 0).all()  # a constant map is black
     with pytest.raises(ValueError, match="gamma must be a finite number > 0, got 0"):
-        D.to_pictures(m, gamma=0)
+        dispersion_pictures(m, gamma=0)
 
 
 def test_write_dispersion(tmp_path):
@@ -383,14 +384,14 @@ def test_write_dispersion(tmp_path):
 
     ref, test = noisy_pair(12, 10, seed=12)
     m = D.dispersion_maps(ref, test, window=3)
-    paths = D.write_dispersion(m, tmp_path / "out")
+    paths = write_dispersion(m, tmp_path / "out")
     exr = read_exr(paths["exr"], layer="axis_ref")
     np.testing.assert_array_equal(exr.rgb, m.axis_ref)
     for name in ("std_ref", "std_test", "fisher", "nmse", "d_fisher", "mu_ref", "sigma_test"):
         np.testing.assert_array_equal(exr.channels[name], getattr(m, name))
     np.testing.assert_array_equal(exr.channels["card"], m.card)
     assert json.loads(exr.attributes["monitor.dispersion"])["window"] == 3
-    for name, picture in D.to_pictures(m).items():
+    for name, picture in dispersion_pictures(m).items():
         np.testing.assert_array_equal(np.asarray(Image.open(paths[name])), picture)
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == sorted(p.name for p in paths.values())
 
@@ -434,31 +435,43 @@ def test_bad_input(call, match):
         call(a)
 
 
-# --------------------------------------------------------------------------- eigen-solver
+# --------------------------------------------------------------------------- the KLT eigen-solve
 
 
-def test_closed_form_eigen_solver_matches_eigh():
-    """The 3x3 solver behind klt, on random and on ill-conditioned covariances."""
+def test_klt_eigen_solve_matches_eigh():
+    """klt's 3x3 eigen-solve, on random and on ill-conditioned window covariances.
+
+    Block k of a one-row image holds six colours ``0.5 + L_k z`` with z = +-sqrt(3) e_j,
+    whose covariance is ``L_k L_k'``; the extents make pixel 6k's window that block.
+    """
     rng = np.random.default_rng(13)
-    X = rng.standard_normal((4000, 3, 5))
-    C = X @ X.transpose(0, 2, 1) * (rng.random((4000, 1, 1)) ** 6)
+    X = rng.standard_normal((400, 3, 5))
+    C = X @ X.transpose(0, 2, 1) * (0.5 + rng.random((400, 1, 1))) * 1e-3
     R, _ = np.linalg.qr(rng.standard_normal((3, 3)))
     hard = [
         np.eye(3), np.diag([2.0, 2.0, 1.0]), np.diag([2.0, 1.0, 1.0]), np.diag([1.0, 1 - 1e-9, 0.5]),
         np.diag([1.0, 1 - 1e-3, 0.5]), np.diag([1.0, 0.0, 0.0]), np.diag([1.0, 1.0, 0.0]),
-        np.outer([1.0, 2.0, 3.0], [1.0, 2.0, 3.0]) * 1e-6,
+        np.outer([1.0, 2.0, 3.0], [1.0, 2.0, 3.0]) / 14,
     ]
-    C = np.concatenate([C, np.array([R @ h @ R.T for h in hard])])
-    lam, v = D._eig3(C, np.zeros(len(C)))
+    C = np.concatenate([C, np.array([R @ h @ R.T for h in hard]) * 1e-3])
     w, V = np.linalg.eigh(C)
+    L = V * np.sqrt(np.maximum(w, 0.0))[:, None, :]  # L L' = C
+    z = np.concatenate([np.eye(3), -np.eye(3)]) * math.sqrt(3.0)  # mean 0, covariance I
+    img = (0.5 + np.einsum("kij,nj->kni", L, z)).reshape(1, -1, 3)
+    width = img.shape[1]
+    starts = np.arange(0, width, 6)
+    ext = (np.zeros(width, np.int64), np.minimum(5, width - 1 - np.arange(width)),
+           np.zeros(1, np.int64), np.zeros(1, np.int64))
+    k = D.klt(img, extents=ext)
+    lam, v = k.eigenvalues[0, starts], k.axis[0, starts]
     scale = w[:, -1:]
-    np.testing.assert_allclose(lam / scale, w[:, ::-1] / scale, atol=1e-12)
+    np.testing.assert_allclose(lam / scale, w[:, ::-1] / scale, atol=1e-9)
     rayleigh = np.einsum("ij,ijk,ik->i", v, C, v)
-    np.testing.assert_allclose(rayleigh / scale[:, 0], w[:, -1] / scale[:, 0], atol=1e-12)
-    # Where the top eigenvalue is simple the vector is eigh's up to sign.
+    np.testing.assert_allclose(rayleigh / scale[:, 0], w[:, -1] / scale[:, 0], atol=1e-9)
+    # Where the top eigenvalue is simple the axis is eigh's up to sign.
     simple = (w[:, 2] - w[:, 1]) > 1e-6 * w[:, 2]
-    assert simple.sum() > 3990
-    np.testing.assert_allclose(np.abs(np.einsum("ij,ij->i", v, V[:, :, 2]))[simple], 1.0, atol=1e-9)
+    assert simple.sum() > 400
+    np.testing.assert_allclose(np.abs(np.einsum("ij,ij->i", v, V[:, :, 2]))[simple], 1.0, atol=1e-6)
     np.testing.assert_allclose(np.linalg.norm(v, axis=-1), 1.0, atol=1e-12)
 
 

@@ -370,7 +370,7 @@ def test_package_exports_load_lazily():
     import sys
 
     code = ("import sys, monitor; assert 'drjit' not in sys.modules and 'mitsuba' not in sys.modules; "
-            "monitor.ConvergenceMonitor, monitor.Allocator, monitor.dispersion_maps, monitor.render; "
+            "monitor.ConvergenceMonitor, monitor.Allocator, monitor.dispersion_maps, monitor.render_until_converged; "
             "assert 'mitsuba' not in sys.modules")
     subprocess.run([sys.executable, "-c", code], check=True, cwd=Path(__file__).resolve().parents[1])
 

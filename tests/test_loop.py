@@ -13,7 +13,7 @@ import pytest
 
 from monitor.cli import main
 from monitor.io import read_exr
-from monitor.loop import RenderSettings, render
+from monitor.loop import RenderSettings, render_until_converged
 from monitor.render import load_checkpoint
 
 pytestmark = pytest.mark.usefixtures("jit_backend")
@@ -49,8 +49,19 @@ def _decisions(log):
     return [(r["pass_index"], r["stop"], r["reason"], r["spp"], r["distance"], r["next_budget"]) for r in log["records"]]
 
 
-def test_render_writes_outputs(tmp_path):
-    res = render(out_dir=tmp_path, resolution=32, pass_spp=4, max_spp=16, threshold=0.01, seed=1)
+#: A short render that never converges: four passes to max_spp.
+SHORT = dict(resolution=32, pass_spp=4, max_spp=16, threshold=0.01, seed=1)
+
+
+@pytest.fixture(scope="module")
+def short_render(tmp_path_factory):
+    """``(result, out_dir)`` of one :data:`SHORT` render, shared by the tests that read it."""
+    out = tmp_path_factory.mktemp("short")
+    return render_until_converged(out_dir=out, **SHORT), out
+
+
+def test_render_writes_outputs(short_render):
+    res, tmp_path = short_render
     assert res.final["stop"] and res.final["reason"] == "max_spp"
     exr = read_exr(tmp_path / "render.exr")
     assert exr.rgb.shape == (32, 32, 3)
@@ -63,8 +74,17 @@ def test_render_writes_outputs(tmp_path):
         assert (tmp_path / name).stat().st_size > 0
 
 
+def test_metric_options_reach_the_monitor(short_render, tmp_path):
+    mean, _ = short_render
+    median = render_until_converged(out_dir=tmp_path, **SHORT, pool="median")
+    assert json.loads((tmp_path / "log.json").read_text())["settings"]["pool"] == "median"
+    assert [r["distance"] for r in median.records] != [r["distance"] for r in mean.records]
+    with pytest.raises(ValueError, match="pool must be one of mean, median"):
+        RenderSettings(pool="max")
+
+
 def test_adaptive_budget_is_spent_where_distance_is_high(tmp_path):
-    res = render(out_dir=tmp_path, resolution=48, pass_spp=4, max_spp=32, threshold=0.01, seed=2)
+    res = render_until_converged(out_dir=tmp_path, resolution=48, pass_spp=4, max_spp=32, threshold=0.01, seed=2)
     count = res.count.astype(float)
     assert count.mean() == pytest.approx(32.0, abs=0.5)
     assert count.min() >= 4  # the first pass is uniform; the floor keeps every pixel sampled
@@ -73,9 +93,9 @@ def test_adaptive_budget_is_spent_where_distance_is_high(tmp_path):
     assert count[high].mean() > 1.1 * count[low].mean()
 
 
-def test_same_seed_same_decisions(tmp_path):
-    a = render(out_dir=tmp_path / "a", resolution=32, pass_spp=4, max_spp=16, seed=5)
-    b = render(out_dir=tmp_path / "b", resolution=32, pass_spp=4, max_spp=16, seed=5)
+def test_same_seed_same_decisions(short_render, tmp_path):
+    a, _ = short_render
+    b = render_until_converged(out_dir=tmp_path, **SHORT)
     assert [r["distance"] for r in a.records] == [r["distance"] for r in b.records]
     assert np.array_equal(a.image, b.image)
 
@@ -138,7 +158,7 @@ def test_ctrl_c_is_held_until_the_pass_is_checkpointed(tmp_path):
     previous = signal.signal(signal.SIGINT, signal.default_int_handler)  # as Python sets it up in a terminal
     try:
         with pytest.raises(KeyboardInterrupt):
-            render(out_dir=tmp_path, resolution=16, pass_spp=2, max_spp=64, threshold=0.01, seed=1, progress=progress)
+            render_until_converged(out_dir=tmp_path, resolution=16, pass_spp=2, max_spp=64, threshold=0.01, seed=1, progress=progress)
         assert after_signal == [1]
         assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
     finally:
