@@ -124,9 +124,9 @@ class Grid:
 
     def scale_for(self, policy: str) -> float:
         """The calibration multiplier of ``policy``'s runs: ``scale``, or the monitor's default."""
-        if self.scale is not None:
-            return self.scale
-        return 1.0 if policy == "reference" else options.DEFAULT_SCALE
+        from ...stopping import default_scale
+
+        return default_scale(policy) if self.scale is None else self.scale
 
     def specs(self, reference_sha256: str) -> list[dict]:
         """One JSON-able spec per run; its hash is the run's id."""

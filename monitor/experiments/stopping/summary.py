@@ -7,7 +7,6 @@ be made again from a finished study without rendering.
 from __future__ import annotations
 
 import math
-from statistics import NormalDist
 
 import numpy as np
 
@@ -163,16 +162,15 @@ def replay_stop(trace, *, threshold: float, patience: int, confidence: float, ma
     ``factor * (distance + z stderr) < threshold``, else ``max_spp``.
     ``(None, None)`` when the trace ends first.
     """
-    z = NormalDist().inv_cdf(confidence) if confidence > 0.5 else 0.0
+    from ...stopping import StopRule
+
+    rule = StopRule(threshold=threshold, patience=patience, confidence=confidence, max_spp=max_spp)
     streak = 0
     for i, t in enumerate(trace):
-        d, se = t["distance"], t["stderr"]
-        below = d is not None and se is not None and factor * (d + z * se) < threshold
-        streak = streak + 1 if below else 0
-        if below and streak >= patience:
-            return i, "converged"
-        if t["spp"] >= max_spp:
-            return i, "max_spp"
+        verdict = rule.decide(t["distance"], t["stderr"], spp=t["spp"], streak=streak, factor=factor)
+        streak = verdict.streak
+        if verdict.stop:
+            return i, verdict.reason
     return None, None
 
 
