@@ -76,6 +76,19 @@ def _metric_options(p) -> None:
                    help="LLAB chroma form (default: %(default)s)")
 
 
+def _viewing_options(p, *, default: str | None) -> None:
+    """``--viewing``, ``--exposure``, ``--white-luminance``: how the observer sees the images (monitor.viewing)."""
+    p.add_argument("--viewing", choices=options.VIEWINGS, default=default,
+                   help="display: the picture as a screen shows it (exposure, clipped at 1, white 1); emitter: "
+                        "the scene's brightest emitter is white (the paper); white: --white-luminance is "
+                        + ("(default: %(default)s)" if default else "(default: the reference's monitor.viewing, "
+                                                                   "else display)"))
+    p.add_argument("--exposure", type=float, metavar="EV",
+                   help="display viewing: stops of exposure before the clip (default: 0)")
+    p.add_argument("--white-luminance", type=positive_float, metavar="Y",
+                   help="an explicit white: the input luminance mapped to Y = 100, nothing clipped")
+
+
 def add_compare(subparsers) -> None:
     """Register ``monitor compare REFERENCE TEST``."""
     p = subparsers.add_parser(
@@ -100,8 +113,7 @@ def add_compare(subparsers) -> None:
                       help="pixels per degree of visual angle, for images without a camera")
     p.add_argument("--colour-space", choices=options.COLOUR_SPACES,
                    help="RGB space of the inputs (default: monitor.colour_space, else srgb-linear)")
-    p.add_argument("--white-luminance", type=positive_float, metavar="Y",
-                   help="input luminance mapped to Y = 100 (default: monitor.white_luminance)")
+    _viewing_options(p, default=None)
     _metric_options(p)
     p.add_argument("--samples", type=positive_int, default=options.GLOBAL_N, metavar="N",
                    help="centre pixels of the Monte Carlo global distance (default: %(default)s)")
@@ -174,19 +186,30 @@ def _resolve(args, ref, test):
 
     colour_space = args.colour_space or _from_files(
         "colour_space", ref, test, "--colour-space") or options.COLOUR_SPACES[0]
-    white = args.white_luminance
-    if white is None:
-        white = _from_files("white_luminance", ref, test, "--white-luminance")
-        if white is None:
-            raise CommandError(
-                f"no white luminance: {ref.path} has no monitor.white_luminance attribute; "
-                "pass --white-luminance Y"
-            )
     kwargs = dict(
-        ids=ids, **view, colour_space=colour_space, white_luminance=white,
+        ids=ids, **view, colour_space=colour_space, viewing=_viewing(args, ref, test),
         luminance=args.luminance, pool=args.pool, surround=args.surround, chroma=args.chroma,
     )
     return kwargs, source
+
+
+def _viewing(args, ref, test):
+    """The viewing asked for, else the one the reference's (else the test's) header records, else the display."""
+    from monitor.viewing import Viewing
+
+    recorded = ref.viewing or test.viewing
+    if args.viewing is None and args.exposure is None and args.white_luminance is None:
+        return recorded or Viewing.display()
+
+    def emitter_white():
+        if recorded is None or recorded.model != "emitter":
+            raise CommandError(f"--viewing emitter needs the scene's emitter white, which {ref.path} does not "
+                               "record; pass --white-luminance Y")
+        return recorded.white_luminance
+
+    model = args.viewing or ("white" if args.white_luminance is not None else "display")
+    return Viewing.resolve(model, exposure=args.exposure or 0.0, white_luminance=args.white_luminance,
+                           emitter_white=emitter_white)
 
 
 def _percentiles(full, glob):
@@ -364,7 +387,7 @@ def run_compare(args) -> int:
 
         dispersion = dispersion_maps(
             ref.rgb, test.rgb, window=args.dispersion_window, colour_space=kwargs["colour_space"],
-            white_luminance=kwargs["white_luminance"],
+            white_luminance=kwargs["viewing"].white_luminance,
         )
         seconds["dispersion"] = dispersion.seconds
 
@@ -444,6 +467,7 @@ def _render_options(p) -> None:
     p.add_argument("--sampling", choices=options.SAMPLINGS, default=d.sampling,
                    help="how those pixels are drawn: a jittered grid per stage, or uniformly (the paper) "
                         "(default: %(default)s)")
+    _viewing_options(p, default=d.viewing)
     _metric_options(p)
     p.add_argument("--seed", type=non_negative_int, default=d.seed, help="seed of the render and the monitor")
     p.add_argument("--resolution", type=positive_int, default=d.resolution, metavar="PX",
@@ -490,7 +514,8 @@ def run_render(args) -> int:
             min_spp=args.min_spp, max_spp=args.max_spp, time_budget=args.time_budget,
             adaptive=args.adaptive, seed=args.seed, n=args.samples, sampling=args.sampling,
             max_depth=args.max_depth, face_ids=args.face_ids, luminance=args.luminance, pool=args.pool,
-            surround=args.surround, chroma=args.chroma,
+            surround=args.surround, chroma=args.chroma, viewing=args.viewing,
+            exposure=0.0 if args.exposure is None else args.exposure, white_luminance=args.white_luminance,
         )
         result = render_until_converged(settings, out_dir=args.out, overwrite=args.force, progress=progress)
     final = result.final

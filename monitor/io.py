@@ -9,6 +9,8 @@ Header attributes written by ``monitor`` (all optional):
 ============================  ======  ==============================================
 ``monitor.fov_x``             float   horizontal field of view of the camera, degrees
 ``monitor.white_luminance``   float   input luminance that maps to Y = 100
+``monitor.viewing``           str     how it was judged: display, emitter or white (monitor.viewing)
+``monitor.exposure``          float   the display viewing's exposure, stops
 ``monitor.colour_space``      str     one of ``monitor.colour.SPACES``
 ``monitor.spp``               int     samples per pixel of the render
 ``monitor.shape_names``       str     JSON list of shape names, indexed by ``shape_id``
@@ -72,6 +74,8 @@ _STANDARD_ATTRIBUTES = frozenset(
 _ATTRIBUTE_TYPES = {
     "monitor.fov_x": (int, float),
     "monitor.white_luminance": (int, float),
+    "monitor.viewing": (str,),
+    "monitor.exposure": (int, float),
     "monitor.colour_space": (str,),
     "monitor.spp": (int,),
     "monitor.shape_names": (str,),
@@ -119,6 +123,23 @@ class ExrImage:
     def white_luminance(self) -> float | None:
         """``monitor.white_luminance``, or None."""
         return _optional(self.attributes.get("monitor.white_luminance"), float)
+
+    @property
+    def viewing(self):
+        """The :class:`monitor.viewing.Viewing` the file records, or None.
+
+        Files with a white luminance but no ``monitor.viewing`` predate the
+        viewing models: their white was the scene's emitter's.
+        """
+        from .viewing import Viewing
+
+        white = self.white_luminance
+        model = self.attributes.get("monitor.viewing")
+        if model is None:
+            return None if white is None else Viewing.emitter(white)
+        exposure = _optional(self.attributes.get("monitor.exposure"), float) or 0.0
+        return Viewing.from_params({"viewing": str(model), "exposure": exposure,
+                                    "white_luminance": 2.0 ** -exposure if white is None else white})
 
     @property
     def colour_space(self) -> str | None:

@@ -35,6 +35,7 @@ import numpy as np
 from .io import decode_array, encode_array
 from . import options
 from .validation import check_choice
+from .viewing import Viewing
 
 #: The checkpoint's file name in the output folder.
 CHECKPOINT = "checkpoint.npz"
@@ -69,6 +70,9 @@ class RenderSettings:
     pool: str = options.POOLS[0]
     surround: str = options.SURROUNDS[0]
     chroma: str = options.CHROMAS[0]
+    viewing: str = options.VIEWINGS[0]  #: display, emitter or white (monitor.viewing)
+    exposure: float = 0.0  #: display viewing: stops of exposure
+    white_luminance: float | None = None  #: an explicit white (the ``white`` viewing)
 
     def __post_init__(self):
         check_choice(self.policy, options.POLICIES, "policy")
@@ -90,6 +94,19 @@ class RenderSettings:
             )
         if self.max_spp is None and self.time_budget is None and self.threshold <= 0:
             raise ValueError("nothing would stop this render: give max_spp, time_budget or a positive threshold")
+        self.viewing_of(None)  # a bad viewing fails here, before the scene loads
+
+    def viewing_of(self, renderer) -> Viewing:
+        """The resolved viewing; the emitter model takes ``renderer``'s brightest emitter (None: checks only)."""
+        def emitter_white():
+            if renderer is None:
+                return 1.0
+            if renderer.white_luminance is None:
+                raise ValueError("the scene's emitters have no radiance to take an emitter white from (point, spot "
+                                 "and directional lights have none); use --viewing display or --white-luminance Y")
+            return renderer.white_luminance
+        return Viewing.resolve(self.viewing, exposure=self.exposure, white_luminance=self.white_luminance,
+                               emitter_white=emitter_white)
 
 
 @dataclass
@@ -132,8 +149,6 @@ def build(settings: RenderSettings):
         settings.scene, seed=settings.seed, resolution=settings.resolution,
         face_ids=settings.face_ids, max_depth=settings.max_depth,
     )
-    if renderer.white_luminance is None:
-        raise ValueError("the scene's emitters have no radiance to take the white from")
     reference = _load_reference(settings, renderer.shape)
     allocator = Allocator(
         mode="adaptive" if settings.adaptive else "uniform", floor=settings.floor,
@@ -145,7 +160,7 @@ def build(settings: RenderSettings):
         time_budget=settings.time_budget, n=settings.n, sampling=settings.sampling, seed=settings.seed,
         lag=settings.lag,
         scale=settings.scale, fov_x=renderer.fov_x, fov_y=renderer.fov_y, ids=renderer.ids,
-        white_luminance=renderer.white_luminance, allocation=allocator, pass_spp=settings.pass_spp,
+        viewing=settings.viewing_of(renderer), allocation=allocator, pass_spp=settings.pass_spp,
         luminance=settings.luminance, pool=settings.pool, surround=settings.surround, chroma=settings.chroma,
     )
     return renderer, monitor, reference
@@ -267,8 +282,9 @@ def _finish(settings, renderer, records, out: Path, monitor_map) -> RenderResult
 
     image = renderer.image().astype(np.float32)
     count = renderer.count
-    attrs = renderer.exr_attributes()
-    shown = tonemap(image)
+    viewing = settings.viewing_of(renderer)
+    attrs = renderer.exr_attributes(viewing=viewing)
+    shown = tonemap(image, exposure=viewing.exposure)  # the display viewing's picture, as the metric sees it
     outputs = [
         write_exr(out / "render.exr", {"RGB": image, "shape_id": renderer.ids.astype(np.uint32),
                                        "spp": count.astype(np.float32)}, attributes=attrs),
@@ -283,7 +299,7 @@ def _finish(settings, renderer, records, out: Path, monitor_map) -> RenderResult
     spp = [r["spp"] for r in records if r.get("distance") is not None]
     dist = [r["distance"] for r in records if r.get("distance") is not None]
     err = [r["stderr"] for r in records if r.get("distance") is not None]
-    title = f"policy {settings.policy}, {'adaptive' if settings.adaptive else 'uniform'} sampling"
+    title = f"policy {settings.policy}, {'adaptive' if settings.adaptive else 'uniform'} sampling, {viewing}"
     thresholds = (settings.threshold, options.ACCEPTABLE)
     if dist:
         outputs.append(plot_convergence(spp, dist, out / "convergence.png", stderr=err, thresholds=thresholds,

@@ -205,9 +205,28 @@ def test_missing_viewing_and_white(tmp_path, capsys):
     bare_t = write_exr(tmp_path / "t.exr", {"RGB": test})
     args = ["compare", str(bare_r), str(bare_t)]
     _error(capsys, args, r"no field of view: .*r\.exr has no monitor\.fov_x attribute; pass --fov-x DEG or --ppd N")
-    _error(capsys, args + ["--fov-x", "40"], r"no white luminance: .* pass --white-luminance")
-    assert main(args + ["--fov-x", "40", "--white-luminance", "1", "--json"]) == 0
-    capsys.readouterr()
+    # No viewing recorded: the display's (white 1, clipped at 1), said in the result.
+    assert main(args + ["--fov-x", "40", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["params"]["viewing"] == "display" and out["params"]["white_luminance"] == 1.0
+    _error(capsys, args + ["--fov-x", "40", "--viewing", "emitter"],
+           r"--viewing emitter needs the scene's emitter white, which .*r\.exr does not record; pass --white-luminance")
+    assert main(args + ["--fov-x", "40", "--white-luminance", "2", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["params"]["viewing"] == "white" and out["params"]["white_luminance"] == 2.0
+
+
+def test_compare_reads_the_viewing_back(tmp_path, capsys):
+    ref, test, _ = _pair()
+    seen = {**ATTRS, "monitor.viewing": "display", "monitor.exposure": 1.0, "monitor.white_luminance": 0.5}
+    r = write_exr(tmp_path / "r.exr", {"RGB": ref}, attributes=seen)
+    t = write_exr(tmp_path / "t.exr", {"RGB": test}, attributes=seen)
+    assert main(["compare", str(r), str(t), "--json"]) == 0
+    p = json.loads(capsys.readouterr().out)["params"]
+    assert (p["viewing"], p["exposure"], p["white_luminance"]) == ("display", 1.0, 0.5)
+    assert main(["compare", str(r), str(t), "--json", "--exposure", "0"]) == 0
+    p = json.loads(capsys.readouterr().out)["params"]
+    assert (p["viewing"], p["exposure"], p["white_luminance"]) == ("display", 0.0, 1.0)
 
 
 def test_disagreeing_attributes(tmp_path, capsys):

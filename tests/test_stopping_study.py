@@ -1,7 +1,7 @@
 """The perceptual-stopping study at 32 px: its rows, and a summary consistent with them.
 
 One small study (all policies, both allocations, 2 seeds, 32 spp at most, a 256-spp
-reference, threshold 4 and the calibration scaled by 0.9 so that both good and false
+reference, threshold 6 (display viewing) and the calibration scaled by 0.8 so that both good and false
 stops occur) is run once; the tests recompute from its rows (and from Mitsuba and the
 metric directly) what the study reports.
 """
@@ -24,9 +24,9 @@ from monitor.io import read_exr
 
 pytestmark = pytest.mark.usefixtures("jit_backend")
 ROOT = Path(__file__).resolve().parents[1]
-RES, THRESHOLD, PASS, MAX = 32, 4.0, 4, 32
+RES, THRESHOLD, PASS, MAX = 32, 6.0, 4, 32
 GRID = dict(resolution=RES, seeds=(0, 1), max_spp=MAX, pass_spp=(PASS,), reference_spp=256,
-            thresholds=(THRESHOLD,), scale=0.9, tail=1.25)
+            thresholds=(THRESHOLD,), scale=0.8, tail=1.25)
 SPEC_FIELDS = {"policy", "allocation", "threshold", "pass_spp", "lag", "seed", "resolution", "max_spp",
                "patience", "scale", "n", "reference_spp", "reference_sha256"}
 RESULT_FIELDS = {"run_id", "stop_spp", "stop_reason", "stop_true", "stop_p95", "stop_full_mean", "oracle_spp",
@@ -76,7 +76,7 @@ def test_true_distance_matches_an_independent_render_and_metric(study):
     for _ in range(r["stop_pass"] + 1):
         renderer.render_pass(PASS)
     full = Comparison(ref, renderer.image(), ids=renderer.ids, fov_x=renderer.fov_x, fov_y=renderer.fov_y,
-                      white_luminance=renderer.white_luminance).full_map()
+                      ).full_map()  # the study judges as a display shows it, as Comparison does by default
     finite = full.map[np.isfinite(full.map)]
     assert r["stop_full_mean"] == pytest.approx(float(finite.mean()), rel=1e-6)
     assert r["stop_p95"] == pytest.approx(float(np.percentile(finite, 95)), rel=1e-6)

@@ -324,7 +324,10 @@ def run(
             levels=_ladder(spp_mc) if name == "mc" else ())
     if renderer.white_luminance is None:
         raise ValueError("the scene's emitters give no white luminance; use a scene with an area light")
-    view = {"ids": renderer.ids, "fov_x": renderer.fov_x, "white_luminance": renderer.white_luminance}
+    from monitor.viewing import Viewing
+
+    # The paper's observer in the scene (Section V-A): the emitter viewing reproduces Section VI.
+    view = {"ids": renderer.ids, "fov_x": renderer.fov_x, "viewing": Viewing.emitter(renderer.white_luminance)}
 
     rows, maps = [], {}
     for test, ref in PAIRS:

@@ -124,6 +124,9 @@ def add_stopping(subparsers) -> None:
                    help="how the monitor draws those pixels (default: %(default)s)")
     p.add_argument("--resolution", type=positive_int, default=d.resolution, metavar="PX",
                    help="square image side in pixels (default: %(default)s)")
+    p.add_argument("--viewing", choices=("display", "emitter"), default=d.viewing,
+                   help="how monitor and truth see the image: as a display shows it, or against the "
+                        "scene's emitter white (the paper) (default: %(default)s)")
     p.add_argument("--max-spp", type=positive_int, default=d.max_spp,
                    help="spp at which every run ends (default: %(default)s)")
     p.add_argument("--reference-spp", type=positive_int, default=d.reference_spp,
@@ -151,7 +154,7 @@ def stopping_grid(args):
         allocations=tuple(args.allocations), seeds=tuple(range(args.first_seed, args.first_seed + args.seeds)),
         lags=tuple(args.lags), resolution=args.resolution, max_spp=args.max_spp,
         reference_spp=args.reference_spp, patience=args.patience, scale=args.scale, n=args.samples,
-        sampling=args.sampling, tail=args.tail,
+        sampling=args.sampling, tail=args.tail, viewing=args.viewing,
     )
 
 

@@ -224,7 +224,8 @@ class Judgement:
 
 
 def judge(
-    pairs, *, ids=None, fov_x: float, white_luminance: float, n: int = 2000, seed: int = 0,
+    pairs, *, ids=None, fov_x: float, viewing=None, white_luminance: float | None = None, n: int = 2000,
+    seed: int = 0,
     modes=MODES, exposure: float = 0.0, progress: Callable[[int, int], None] | None = None,
 ) -> Judgement:
     """Score every pair with LLAB and FLIP and measure their rank agreement.
@@ -237,8 +238,9 @@ def judge(
         Shape ids of the LLAB target (Section IV-C), shared by all pairs.
     fov_x : float
         Horizontal field of view in degrees (LLAB's visual field and FLIP's ppd).
-    white_luminance : float
-        Input luminance mapped to Y = 100 by LLAB.
+    viewing, white_luminance
+        How LLAB sees the images (:class:`monitor.viewing.Viewing`, default the
+        display), or an explicit white (the input luminance mapped to Y = 100).
     n, seed
         Pixels and seed of the LLAB Monte Carlo global distance.
     modes : sequence of {'LDR', 'HDR'}
@@ -266,8 +268,8 @@ def judge(
     ppd = width / float(fov_x)
     judged = []
     for i, (label, reference, test) in enumerate(pairs):
-        g = Comparison(reference, test, ids=ids, fov_x=fov_x, white_luminance=white_luminance).global_distance(
-            n=n, seed=seed)
+        g = Comparison(reference, test, ids=ids, fov_x=fov_x, viewing=viewing,
+                       white_luminance=white_luminance).global_distance(n=n, seed=seed)
         scores = {m: flip(reference, test, mode=m, ppd=ppd, exposure=exposure) for m in modes}
         judged.append(JudgedPair(
             label=str(label), llab=g.mean, llab_stderr=g.stderr,
@@ -278,7 +280,8 @@ def judge(
             progress(i + 1, len(pairs))
     rho = {m: spearman([p.llab for p in judged], [p.flip[m] for p in judged]) for m in modes}
     params = {"n": int(n), "seed": seed, "modes": list(modes), "ppd": ppd, "exposure": exposure,
-              "fov_x": float(fov_x), "white_luminance": float(white_luminance), "pool": "mean"}
+              "fov_x": float(fov_x), **{k: v for k, v in g.params.items() if k in ("viewing", "white_luminance")},
+              "pool": "mean"}
     return Judgement(pairs=judged, spearman=rho, params=params)
 
 

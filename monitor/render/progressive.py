@@ -249,15 +249,22 @@ class ProgressiveRenderer:
             if progress is not None:
                 progress(done, spp)
 
-    def exr_attributes(self, spp: int | None = None) -> dict:
+    def exr_attributes(self, spp: int | None = None, *, viewing=None) -> dict:
         """The ``monitor.*`` EXR header attributes of this render (see :mod:`monitor.io`).
 
         ``spp``: the samples per pixel to record; default the mean count, rounded.
+        ``viewing``: the :class:`monitor.viewing.Viewing` it was judged with
+        (default: the emitter viewing, where the scene has an emitter white).
         """
         import json
 
+        from ..viewing import Viewing
+
+        if viewing is None and self.white_luminance is not None:
+            viewing = Viewing.emitter(self.white_luminance)
+        seen = {} if viewing is None else {f"monitor.{k}": v for k, v in viewing.params.items()}
         return {
-            "monitor.fov_x": float(self.fov_x), "monitor.white_luminance": float(self.white_luminance),
+            **({} if self.fov_x is None else {"monitor.fov_x": float(self.fov_x)}), **seen,
             "monitor.colour_space": "srgb-linear",
             "monitor.spp": int(round(float(self.count.mean()))) if spp is None else int(spp),
             "monitor.shape_names": json.dumps(list(self.shape_names)),

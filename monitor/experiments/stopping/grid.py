@@ -21,8 +21,9 @@ __all__ = ["Grid", "REFERENCE_SEED", "STUDY_VERSION", "TRUE_N"]
 REFERENCE_SEED = 2**31 - 1
 #: Pixels of the true global distance (Section V-D: about 2000).
 TRUE_N = options.GLOBAL_N
-#: Part of every spec: raised when a run's results change meaning (2: centres drawn stratified by default).
-STUDY_VERSION = 2
+#: Part of every spec: raised when a run's results change meaning (2: centres drawn stratified by
+#: default; 3: the viewing, display by default, is part of the spec).
+STUDY_VERSION = 3
 
 
 def _positive_ints(name, values):
@@ -56,6 +57,7 @@ class Grid:
     n: int = options.GLOBAL_N
     sampling: str = options.MONITOR_SAMPLING  #: how the monitor draws its centres
     tail: float = 2.0
+    viewing: str = options.VIEWINGS[0]  #: display or emitter (monitor.viewing), for monitor and truth alike
 
     def __post_init__(self):
         def set_(name, value):
@@ -86,6 +88,7 @@ class Grid:
         for name in ("resolution", "max_spp", "reference_spp", "patience", "n"):
             set_(name, _positive_ints(name, (getattr(self, name),))[0])
         check_choice(self.sampling, options.SAMPLINGS, "sampling")
+        check_choice(self.viewing, ("display", "emitter"), "viewing")
         if self.resolution < 8:
             raise ValueError(f"resolution must be at least 8 pixels, got {self.resolution}")
         if self.reference_spp <= self.max_spp:
@@ -117,7 +120,8 @@ class Grid:
                  "--patience", str(self.patience),
                  "--samples", str(self.n), "--sampling", self.sampling,
                  "--resolution", str(self.resolution), "--max-spp", str(self.max_spp),
-                 "--reference-spp", str(self.reference_spp), "--tail", f"{self.tail:g}"]
+                 "--reference-spp", str(self.reference_spp), "--tail", f"{self.tail:g}",
+                 "--viewing", self.viewing]
         if reference is not None:
             words += ["--reference", str(reference)]
         return " ".join(shlex.quote(w) for w in words)
@@ -143,7 +147,7 @@ class Grid:
                                     "lag": lag, "seed": seed, "resolution": self.resolution,
                                     "max_spp": self.max_spp, "tail": self.tail, "patience": self.patience,
                                     "scale": self.scale_for(policy), "n": self.n, "sampling": self.sampling,
-                                    "true_n": TRUE_N,
+                                    "true_n": TRUE_N, "viewing": self.viewing,
                                     "reference_spp": self.reference_spp, "reference_sha256": reference_sha256,
                                 })
         return out

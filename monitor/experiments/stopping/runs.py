@@ -93,7 +93,7 @@ def _settings(spec: dict, reference_path):
         reference=None if reference_path is None else str(reference_path), threshold=spec["threshold"],
         patience=spec["patience"], pass_spp=spec["pass_spp"], min_spp=0.0, max_spp=float(spec["max_spp"]),
         adaptive=spec["allocation"] == "adaptive", seed=spec["seed"], n=spec["n"], sampling=spec["sampling"],
-        scale=spec["scale"], **extra,
+        scale=spec["scale"], viewing=spec["viewing"], **extra,
     )
 
 
@@ -140,7 +140,7 @@ def run_one(spec: dict, reference: np.ndarray) -> dict:
     t_start = time.perf_counter()
     settings, renderer, monitor = _build(spec, np.asarray(reference, dtype=np.float32))
     view = {"ids": renderer.ids, "fov_x": renderer.fov_x, "fov_y": renderer.fov_y,
-            "white_luminance": renderer.white_luminance}
+            "viewing": settings.viewing_of(renderer)}  # the truth is judged as the monitor judges
     threshold, max_spp = float(spec["threshold"]), float(spec["max_spp"])
     trace, stop, oracle = [], None, None
     seconds = {"render": 0.0, "monitor": 0.0, "truth": 0.0}
