@@ -21,6 +21,8 @@ from monitor import cli  # noqa: E402
 from monitor.colour import luminance  # noqa: E402
 from monitor.experiments.amb_diff_mc import PAIRS, POOLS, run  # noqa: E402
 
+pytestmark = pytest.mark.slow  # whole renders and process pools
+
 # The bundled scene's numbers (scenes/cornell-box.xml), for independent checks.
 WHITE = np.array([0.885809, 0.698859, 0.666422])
 GREEN = np.array([0.105421, 0.37798, 0.076425])

@@ -22,7 +22,7 @@ from monitor.experiments.stopping import Grid, replay_stop
 from monitor.experiments.sweep import ROWS
 from monitor.io import read_exr
 
-pytestmark = pytest.mark.usefixtures("jit_backend")
+pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("jit_backend")]  # renders a whole study
 ROOT = Path(__file__).resolve().parents[1]
 RES, THRESHOLD, PASS, MAX = 32, 6.0, 4, 32
 GRID = dict(resolution=RES, seeds=(0, 1), max_spp=MAX, pass_spp=(PASS,), reference_spp=256,

@@ -13,6 +13,8 @@ import pytest
 
 from monitor.experiments.sweep import ROWS, SweepError, append_row, read_rows, run_id, sweep
 
+pytestmark = pytest.mark.slow  # whole renders and process pools
+
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = ["--resolution", "32", "--max-spp", "32", "--pass-spp", "4", "--reference-spp", "256", "--thresholds", "4"]
 
