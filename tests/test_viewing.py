@@ -110,3 +110,46 @@ def test_a_picture_clipped_white_everywhere_is_converged_at_once():
         count += 4
         d = mon.update(total, count)
     assert d.stop and d.reason == "converged" and d.distance == 0.0
+
+
+def _lit_wall(light_size: float) -> dict:
+    """A wall and a floor lit by a square light behind the camera: its size changes nothing in the picture."""
+    import mitsuba as mi
+
+    from monitor.render import ensure_variant
+
+    ensure_variant()
+    T = mi.ScalarTransform4f
+    diffuse = lambda rgb: {"type": "diffuse", "reflectance": {"type": "rgb", "value": rgb}}  # noqa: E731
+    return {
+        "type": "scene", "integrator": {"type": "path", "max_depth": 3},
+        "sensor": {"type": "perspective", "fov": 40, "to_world": T().look_at(origin=[0, 0, 4], target=[0, 0, 0],
+                                                                             up=[0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": 32, "height": 32, "rfilter": {"type": "box"}}},
+        "wall": {"type": "rectangle", "to_world": T().scale(3), "bsdf": diffuse([0.7, 0.5, 0.3])},
+        "floor": {"type": "rectangle", "to_world": T().translate([0, -1.2, 2]).rotate([1, 0, 0], -90).scale(3),
+                  "bsdf": diffuse([0.2, 0.6, 0.3])},
+        # Out of frame, behind the camera; radiance times area is fixed, so the irradiance is too.
+        "light": {"type": "rectangle", "to_world": T().translate([0, 0, 6]).rotate([1, 0, 0], 180).scale(light_size),
+                  "emitter": {"type": "area", "radiance": {"type": "rgb", "value": 12.0 / light_size**2}}},
+    }
+
+
+def test_the_same_picture_lit_by_a_small_bright_light_is_as_far_from_done(jit_backend):
+    from monitor.distance import Comparison
+    from monitor.render import ProgressiveRenderer
+
+    seen = {}
+    for size in (0.2, 0.02):  # the second light: 1/100 the area at 100x the radiance
+        ref = ProgressiveRenderer(_lit_wall(size), seed=1)
+        ref.render_spp(512)
+        test = ProgressiveRenderer(_lit_wall(size), seed=2)
+        test.render_pass(2)
+        view = dict(ids=ref.ids, fov_x=ref.fov_x)
+        seen[size] = {name: Comparison(ref.image(), test.image(), viewing=v, **view).global_distance(
+                          n=2000, sampling="stratified")
+                      for name, v in (("display", Viewing.display()), ("emitter", Viewing.emitter(ref.white_luminance)))}
+    big, small = seen[0.2]["display"], seen[0.02]["display"]
+    assert abs(big.mean - small.mean) < 2 * np.hypot(big.stderr, small.stderr)
+    # The paper's observer in the scene sees the picture about 100x darker under the small light.
+    assert seen[0.2]["emitter"].mean > 30 * seen[0.02]["emitter"].mean
