@@ -8,11 +8,19 @@ Header attributes written by ``monitor`` (all optional):
 
 ============================  ======  ==============================================
 ``monitor.fov_x``             float   horizontal field of view of the camera, degrees
+``monitor.ppd``               float   pixels per degree the render was judged at (given instead of a
+                                      field of view, e.g. for an orthographic camera)
 ``monitor.white_luminance``   float   input luminance that maps to Y = 100
 ``monitor.colour_space``      str     one of ``monitor.colour.SPACES``
 ``monitor.spp``               int     samples per pixel of the render
 ``monitor.shape_names``       str     JSON list of shape names, indexed by ``shape_id``
 ============================  ======  ==============================================
+
+Shape ids are labels (only which pixels share one matters): the channel
+``shape_id`` of any pixel type (UINT, HALF, FLOAT holding whole numbers, -1 for
+"no hit" included), else Mitsuba's own ``shape_index`` AOV, which its ``aov``
+integrator writes as ``<name>.I`` (``aovs="shape_id:shape_index"`` gives
+``shape_id.I``); see :data:`SHAPE_ID_CHANNELS`.
 
 References
 ----------
@@ -38,6 +46,7 @@ import numpy as np
 __all__ = [
     "ImageError",
     "ExrImage",
+    "SHAPE_ID_CHANNELS",
     "atomic_path",
     "read_exr",
     "read_ids",
@@ -71,6 +80,7 @@ _STANDARD_ATTRIBUTES = frozenset(
 #: The types each ``monitor.*`` attribute must have when present.
 _ATTRIBUTE_TYPES = {
     "monitor.fov_x": (int, float),
+    "monitor.ppd": (int, float),
     "monitor.white_luminance": (int, float),
     "monitor.colour_space": (str,),
     "monitor.spp": (int,),
@@ -78,6 +88,11 @@ _ATTRIBUTE_TYPES = {
 }
 
 _INT32 = (-(2**31), 2**31 - 1)
+
+#: Channels read as shape ids, first found first: monitor's own, then Mitsuba's ``shape_index``
+#: AOV under the names ``aovs="shape_id:shape_index"`` or ``"shape_index:shape_index"`` give.
+#: Another ``<name>.I`` channel may be ``prim_index`` (the same suffix), so it is never guessed.
+SHAPE_ID_CHANNELS = ("shape_id", "shape_id.I", "shape_index.I")
 
 
 class ImageError(ValueError):
@@ -116,6 +131,11 @@ class ExrImage:
         return _optional(self.attributes.get("monitor.fov_x"), float)
 
     @property
+    def ppd(self) -> float | None:
+        """``monitor.ppd`` (pixels per degree), or None."""
+        return _optional(self.attributes.get("monitor.ppd"), float)
+
+    @property
     def white_luminance(self) -> float | None:
         """``monitor.white_luminance``, or None."""
         return _optional(self.attributes.get("monitor.white_luminance"), float)
@@ -137,10 +157,18 @@ class ExrImage:
         return None if raw is None else json.loads(raw)
 
     @property
+    def ids_channel(self) -> str | None:
+        """The channel the shape ids are read from (the first of :data:`SHAPE_ID_CHANNELS`), or None."""
+        return next((name for name in SHAPE_ID_CHANNELS if name in self.channels), None)
+
+    @property
     def shape_ids(self) -> np.ndarray | None:
-        """The ``shape_id`` channel as (H, W) uint32, or None when the file has none."""
-        ids = self.channels.get("shape_id")
-        return None if ids is None else ids.astype(np.uint32, copy=False)
+        """The shape ids (:attr:`ids_channel`) as (H, W) labels, or None when the file has none.
+
+        uint32 when every id is in ``[0, 2**32)``, else int64 (negative ids such as -1 kept).
+        """
+        name = self.ids_channel
+        return None if name is None else _as_ids(self.channels[name], f"{self.path}: channel {name}")
 
 
 def _optional(value, kind):
@@ -433,7 +461,11 @@ def _attributes(path: Path, header: dict) -> dict:
 
 
 def _as_ids(values: np.ndarray, where: str) -> np.ndarray:
-    """Integer-valued (H, W) values as uint32, or ImageError naming the first bad pixel."""
+    """Whole-valued (H, W) labels: uint32 when all lie in [0, 2**32), else int64; ImageError otherwise.
+
+    Ids are labels (any integers, -1 for "no hit" too); :func:`monitor.distance.shape_labels`
+    renumbers them for the kernels. The error names the first bad pixel's value as stored.
+    """
     a = np.asarray(values)
     if a.dtype == np.uint32:
         return a
@@ -441,15 +473,22 @@ def _as_ids(values: np.ndarray, where: str) -> np.ndarray:
         np.issubdtype(a.dtype, np.integer) or np.issubdtype(a.dtype, np.floating)
     ):
         raise ImageError(f"{where} has dtype {a.dtype}; shape ids must be integers")
-    with np.errstate(invalid="ignore"):
-        bad = ~np.isfinite(a) | (a < 0) | (a > np.iinfo(np.uint32).max) | (a != np.round(a))
-    if bad.any():
-        y, x = (int(i) for i in np.argwhere(bad)[0])
-        raise ImageError(
-            f"{where} holds non-integer or negative shape ids (e.g. {a[y, x].item()!r} at row {y}, "
-            f"column {x}); store ids as UINT or non-negative integer-valued floats"
-        )
-    return a.astype(np.uint32)
+    if np.issubdtype(a.dtype, np.floating):
+        # float64 holds every HALF and FLOAT value exactly: no overflow in the tests below
+        wide = a.astype(np.float64)
+        with np.errstate(invalid="ignore"):
+            bad = ~np.isfinite(wide) | (wide != np.round(wide)) | (np.abs(wide) >= 2.0**63)
+        if bad.any():
+            y, x = (int(i) for i in np.argwhere(bad)[0])
+            raise ImageError(
+                f"{where} holds shape ids that are not whole numbers (e.g. {a[y, x].item()!r} at row {y}, "
+                f"column {x}); store one whole-numbered label per shape (UINT, or whole HALF/FLOAT "
+                "values; -1 is fine), e.g. a Mitsuba shape_index AOV rendered with a box filter at 1 spp"
+            )
+        a = wide.astype(np.int64)
+    if a.size and a.min() >= 0 and a.max() <= np.iinfo(np.uint32).max:
+        return a.astype(np.uint32)
+    return a.astype(np.int64)
 
 
 def _rgb_names(path: Path, names, layer: str | None) -> tuple[str, str, str]:
@@ -510,19 +549,19 @@ def read_exr(path, *, layer: str | None = None) -> ExrImage:
         if name in names:
             continue
         channels[name] = values if values.dtype == np.uint32 else values.astype(np.float32)
-    if "shape_id" in channels:
-        _as_ids(channels["shape_id"], f"{path}: the shape_id channel")
-    return ExrImage(path=str(path), rgb=rgb, channels=channels, attributes=attributes)
+    image = ExrImage(path=str(path), rgb=rgb, channels=channels, attributes=attributes)
+    image.shape_ids  # noqa: B018 -- a bad ids channel fails the read, naming the file
+    return image
 
 
 def read_ids(path, shape) -> np.ndarray:
-    """Read an ID buffer as (H, W) uint32.
+    """Read an ID buffer as (H, W) labels: uint32, or int64 when some lie outside [0, 2**32).
 
     Parameters
     ----------
     path : str or Path
-        ``.npy`` (a 2-D integer or integer-valued float array) or ``.exr`` (the
-        ``shape_id`` channel, or the file's only channel).
+        ``.npy`` (a 2-D integer or whole-valued float array) or ``.exr`` (the first
+        of :data:`SHAPE_ID_CHANNELS`, or the file's only channel).
     shape : tuple
         The image's ``(H, W)``; a longer shape such as ``(H, W, 3)`` is cut to ``(H, W)``.
     """
@@ -538,14 +577,14 @@ def read_ids(path, shape) -> np.ndarray:
         where = str(path)
     elif suffix == ".exr":
         _, raw = _load(path)
-        if "shape_id" in raw:
-            name = "shape_id"
-        elif len(raw) == 1:
+        name = next((n for n in SHAPE_ID_CHANNELS if n in raw), None)
+        if name is None and len(raw) == 1:
             name = next(iter(raw))
-        else:
+        elif name is None:
             raise ImageError(
-                f"{path} has no shape_id channel and several channels ({', '.join(sorted(raw))}); "
-                "store the ids as a channel named shape_id"
+                f"{path} has none of the id channels {', '.join(SHAPE_ID_CHANNELS)} and several channels "
+                f"({', '.join(sorted(raw))}); store the ids as a channel named shape_id (Mitsuba: "
+                "aovs=\"shape_id:shape_index\")"
             )
         values, where = raw[name], f"{path}: channel {name}"
     else:

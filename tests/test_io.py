@@ -152,11 +152,74 @@ def test_missing_rgb_channels_lists_what_is_there(tmp_path):
         read_exr(path)
 
 
-def test_non_integer_shape_id(tmp_path):
-    ids = np.array([[0, 1], [1.5, 2]], np.float32)
+@pytest.mark.parametrize("dtype", [np.float16, np.float32])
+def test_non_whole_shape_id_names_the_value_as_stored(tmp_path, dtype):
+    ids = np.array([[0, 1], [1.5, 2]], dtype)
     path = _openexr_write(tmp_path / "i.exr", {"R": ids, "G": ids, "B": ids, "shape_id": ids})
-    with pytest.raises(ImageError, match=r"shape_id channel holds non-integer.*1\.5.* row 1, column 0"):
+    with pytest.raises(ImageError, match=r"channel shape_id holds shape ids that are not whole numbers "
+                                         r"\(e\.g\. 1\.5 at row 1, column 0\).*-1 is fine"):
         read_exr(path)
+    ids[1, 0] = np.nan
+    path = _openexr_write(tmp_path / "n.exr", {"R": ids, "G": ids, "B": ids, "shape_id": ids})
+    with pytest.raises(ImageError, match=r"not whole numbers \(e\.g\. nan at row 1, column 0\)"):
+        read_exr(path)
+
+
+@pytest.mark.parametrize("dtype", [np.float16, np.float32, np.uint32])
+def test_shape_ids_of_any_channel_type_are_labels(tmp_path, dtype):
+    """-1 ("no hit"), 0xFFFFFFFF and large HALF values are read as given, without numpy warnings."""
+    import warnings
+
+    if dtype == np.uint32:
+        ids, want = np.array([[0, 7], [0xFFFFFFFF, 7]], np.uint32), np.uint32
+    else:
+        ids, want = np.array([[-1, 7], [65504 if dtype == np.float16 else 2.0**40, 7]], dtype), np.int64
+    rgb = np.ones((2, 2), np.float32)
+    path = _openexr_write(tmp_path / "ids.exr", {"R": rgb, "G": rgb, "B": rgb, "shape_id": ids})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a HALF 65504 once overflowed a comparison with 2**32 - 1
+        im = read_exr(path)
+        labels = im.shape_ids
+        from_ids = read_ids(path, (2, 2))
+    assert labels.dtype == want and from_ids.dtype == want
+    np.testing.assert_array_equal(labels, ids.astype(np.float64))
+    np.testing.assert_array_equal(from_ids, labels)
+    assert im.ids_channel == "shape_id"
+    from monitor.distance import shape_labels
+
+    kernel = shape_labels(labels)  # the metric's view: which pixels share a label, and nothing else
+    assert kernel[0, 1] == kernel[1, 1] and len({kernel[0, 0], kernel[0, 1], kernel[1, 0]}) == 3
+
+
+def _mitsuba_aov_exr(path, aovs):
+    """A 16x8 render of two spheres by Mitsuba's aov integrator, written by Mitsuba itself."""
+    mi = pytest.importorskip("mitsuba")
+    from monitor.render import ensure_variant
+
+    ensure_variant()
+    scene = mi.load_dict({
+        "type": "scene", "integrator": {"type": "aov", "aovs": aovs},
+        "sensor": {"type": "perspective", "film": {"type": "hdrfilm", "width": 16, "height": 8,
+                                                    "rfilter": {"type": "box"}}},
+        "a": {"type": "sphere", "center": [0, 0, 5], "radius": 1},
+        "b": {"type": "sphere", "center": [1.5, 0, 5], "radius": 0.7},
+        "light": {"type": "constant"},
+    })
+    mi.render(scene, spp=1)
+    scene.sensors()[0].film().bitmap().write(str(path))
+    return path
+
+
+def test_mitsubas_shape_index_aov_is_read_as_shape_ids(tmp_path):
+    """aovs="shape_id:shape_index" writes channel shape_id.I: the ids of two spheres and the void."""
+    path = _mitsuba_aov_exr(tmp_path / "aov.exr", "shape_id:shape_index")
+    im = read_exr(path)
+    assert "shape_id.I" in im.channels and im.ids_channel == "shape_id.I"
+    assert len(np.unique(im.shape_ids)) == 3
+    np.testing.assert_array_equal(read_ids(path, (8, 16)), im.shape_ids)
+    # another name is not guessed: prim_index AOVs end in .I too
+    other = read_exr(_mitsuba_aov_exr(tmp_path / "si.exr", "si:shape_index,pi:prim_index"))
+    assert {"si.I", "pi.I"} <= set(other.channels) and other.ids_channel is None and other.shape_ids is None
 
 
 def test_attribute_of_the_wrong_type(tmp_path):
@@ -227,11 +290,10 @@ def test_read_ids_errors(tmp_path):
     np.save(tmp_path / "ids.npy", np.zeros((3, 4), np.int32))
     with pytest.raises(ImageError, match=r"ids must have the image's shape \(4, 4\), got \(3, 4\)"):
         read_ids(tmp_path / "ids.npy", (4, 4))
-    np.save(tmp_path / "neg.npy", -np.ones((3, 4), np.int32))
-    with pytest.raises(ImageError, match=r"non-integer or negative shape ids"):
-        read_ids(tmp_path / "neg.npy", (3, 4))
+    np.save(tmp_path / "neg.npy", -np.ones((3, 4), np.int32))  # -1, "no hit", is a label like any other
+    np.testing.assert_array_equal(read_ids(tmp_path / "neg.npy", (3, 4)), -np.ones((3, 4)))
     np.save(tmp_path / "half.npy", np.full((3, 4), 0.5))
-    with pytest.raises(ImageError, match=r"non-integer or negative shape ids \(e\.g\. 0\.5"):
+    with pytest.raises(ImageError, match=r"half\.npy holds shape ids that are not whole numbers \(e\.g\. 0\.5"):
         read_ids(tmp_path / "half.npy", (3, 4))
     (tmp_path / "junk.npy").write_text("junk")
     with pytest.raises(ImageError, match=r"junk\.npy is not a readable \.npy array"):
@@ -242,7 +304,7 @@ def test_read_ids_errors(tmp_path):
         read_ids(tmp_path / "gone.npy", (3, 4))
     rgb = _rgb(3, 4)
     many = _openexr_write(tmp_path / "rgb.exr", {c: rgb[..., i].copy() for i, c in enumerate("RGB")})
-    with pytest.raises(ImageError, match=r"no shape_id channel and several channels \(B, G, R\)"):
+    with pytest.raises(ImageError, match=r"none of the id channels shape_id, shape_id\.I, shape_index\.I and several channels \(B, G, R\).*shape_id:shape_index"):
         read_ids(many, (3, 4))
 
 
