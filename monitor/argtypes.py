@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 
-__all__ = ["lag", "non_negative_float", "non_negative_int", "positive_float", "positive_int"]
+__all__ = ["lag", "non_negative_float", "non_negative_int", "positive_float", "positive_int", "resolution"]
 
 
 def _number_type(kind, *, zero: bool = False):
@@ -39,3 +39,13 @@ def lag(text):
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected 'half' or a positive number of passes, got {text!r}")
     return value
+
+
+def resolution(text):
+    """A film size ``W`` (square) or ``WxH`` in pixels, as ``(width, height)``."""
+    from monitor.render.scene import SceneError, parse_resolution  # no Mitsuba import: --help stays fast
+
+    try:
+        return parse_resolution(text)
+    except SceneError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None

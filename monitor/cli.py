@@ -6,7 +6,13 @@ and sets ``run`` to the function carrying it out; :data:`SUBCOMMANDS` lists them
 ``monitor --help`` stays fast.
 
 Expected failures (unreadable images, bad parameters, no usable Dr.Jit backend, files
-that cannot be written) print ``monitor: error: <one line>`` on stderr and return 2.
+that cannot be written) print ``monitor: error: <one line>`` on stderr and return 2; a
+bad combination of flags also names the subcommand's ``--help``. A reader that closes
+stdout early (``| head``) ends the command quietly.
+
+The subcommands agree on their names: ``--sampling`` (stratified by default, ``uniform``
+the paper's draws) everywhere, ``--quadtree`` for ``compare``'s adaptive quadtree map,
+``--allocation {adaptive,uniform}`` for how ``render`` spreads its samples.
 """
 
 from __future__ import annotations
@@ -24,7 +30,7 @@ import time
 from pathlib import Path
 
 from monitor import options
-from monitor.argtypes import non_negative_float, non_negative_int, positive_float, positive_int
+from monitor.argtypes import non_negative_float, non_negative_int, positive_float, positive_int, resolution
 from monitor.backend import BackendError
 from monitor.jsonsafe import jsonable, number
 from monitor.progress import ProgressBar, pass_line
@@ -84,15 +90,16 @@ def add_compare(subparsers) -> None:
         description=(
             "LLAB distance of TEST from REFERENCE (Albin et al. 2002): the Monte Carlo "
             "global distance always, the full map with --full (or --out), the adaptive "
-            "quadtree map with --adaptive. Viewing, colour space and white default to the "
+            "quadtree map with --quadtree. Viewing, colour space and white default to the "
             "reference's monitor.* header attributes (else the test's)."
         ),
     )
-    p.add_argument("reference", help="reference EXR (linear RGB, optional shape_id channel)")
+    p.add_argument("reference", help="reference EXR (linear RGB, optional shape_id channel or "
+                                     "Mitsuba shape_index AOV named shape_id.I)")
     p.add_argument("test", help="test EXR of the same size")
     p.add_argument("--ids", metavar="FILE",
-                   help="ID buffer (.exr with a shape_id or single channel, or .npy); "
-                        "default: the reference's shape_id channel, else the test's, else none")
+                   help="ID buffer (.exr with a shape_id, shape_id.I or single channel, or .npy); "
+                        "default: the reference's ids channel, else the test's, else none")
     view = p.add_mutually_exclusive_group()
     view.add_argument("--fov-x", type=positive_float, metavar="DEG",
                       help="horizontal field of view in degrees (default: monitor.fov_x)")
@@ -107,11 +114,12 @@ def add_compare(subparsers) -> None:
                    help="centre pixels of the Monte Carlo global distance (default: %(default)s)")
     p.add_argument("--seed", type=non_negative_int, default=0, metavar="S",
                    help="seed of every random draw (default: 0)")
-    p.add_argument("--sampling", choices=options.SAMPLINGS, default=options.COMPARE_SAMPLING,
-                   help="global distance draws: uniform with replacement (the paper) or one per cell "
-                        "of a jittered grid (default: %(default)s)")
+    p.add_argument("--sampling", choices=options.SAMPLINGS, default=options.MONITOR_SAMPLING,
+                   help="global distance draws: one per cell of a jittered grid, or uniform with "
+                        "replacement (the paper) (default: %(default)s)")
     p.add_argument("--full", action="store_true", help="compute the full distance map")
-    p.add_argument("--adaptive", action="store_true", help="compute the adaptive quadtree map")
+    p.add_argument("--quadtree", action="store_true",
+                   help="compute the adaptive quadtree map (Section V-D; not render's --allocation)")
     p.add_argument("--alpha", type=non_negative_float,
                    help="quadtree: percent of samples within +-k for a leaf (core default)")
     p.add_argument("--k", type=non_negative_float, help="quadtree: tolerance in Delta E_L (core default)")
@@ -125,7 +133,7 @@ def add_compare(subparsers) -> None:
                    help="dispersion window side in pixels (default %(default)s, the paper's figures)")
     p.add_argument("--out", metavar="DIR",
                    help="write distance.exr/.png/.dist, distance-colour.png (implies --full) "
-                        "and, with --adaptive, adaptive.exr/.png and adaptive-leaves.json")
+                        "and, with --quadtree, adaptive.exr/.png and adaptive-leaves.json")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--csv", metavar="FILE", help="append one row of results to FILE")
     p.add_argument("--progress", action="store_true",
@@ -152,17 +160,20 @@ def _resolve(args, ref, test):
 
     if args.ids is not None:
         ids, source = read_ids(args.ids, ref.shape), str(args.ids)
-    elif ref.shape_ids is not None:
-        ids, source = ref.shape_ids, f"{ref.path}:shape_id"
-    elif test.shape_ids is not None:
-        ids, source = test.shape_ids, f"{test.path}:shape_id"
+    elif ref.ids_channel is not None:
+        ids, source = ref.shape_ids, f"{ref.path}:{ref.ids_channel}"
+    elif test.ids_channel is not None:
+        ids, source = test.shape_ids, f"{test.path}:{test.ids_channel}"
     else:
         ids, source = None, None
+        _note_unused_aovs(ref, test)
 
     if args.fov_x is not None:
         view = {"fov_x": args.fov_x}
     elif args.ppd is not None:
         view = {"ppd": args.ppd}
+    elif _from_files("ppd", ref, test, "--ppd") is not None:  # judged in pixels per degree when rendered
+        view = {"ppd": _from_files("ppd", ref, test, "--ppd")}
     else:
         fov_x = _from_files("fov_x", ref, test, "--fov-x")
         if fov_x is None:
@@ -187,6 +198,16 @@ def _resolve(args, ref, test):
         luminance=args.luminance, pool=args.pool, surround=args.surround, chroma=args.chroma,
     )
     return kwargs, source
+
+
+def _note_unused_aovs(*images) -> None:
+    """Say so when a file has Mitsuba index AOVs (``<name>.I``) but none is used as shape ids."""
+    for image in images:
+        unused = sorted(name for name in image.channels if name.endswith(".I"))
+        if unused:
+            print(f"monitor: note: {image.path} has {', '.join(unused)} (a Mitsuba shape_index or prim_index "
+                  "AOV) but no shape_id channel, so no shape ids are used; name a shape_index AOV "
+                  "shape_id (aovs=\"shape_id:shape_index\") or pass --ids FILE", file=sys.stderr)
 
 
 def _percentiles(full, glob):
@@ -321,12 +342,12 @@ def _human(summary: dict) -> str:
 def run_compare(args) -> int:
     """Carry out ``monitor compare``; returns the exit status."""
     t_start = time.perf_counter()
-    if not args.adaptive:
+    if not args.quadtree:
         given = [flag for flag, v in (("--alpha", args.alpha), ("--k", args.k),
                                       ("--min-size", args.min_size),
                                       ("--region-samples", args.region_samples)) if v is not None]
         if given:
-            raise CommandError(f"{', '.join(given)}: only used with --adaptive; add it or drop them")
+            raise CommandError(f"{', '.join(given)}: only used with --quadtree; add it or drop them")
     if args.dispersion and args.out is None:
         raise CommandError("--dispersion writes pictures: give --out DIR")
     if args.csv is not None:
@@ -351,7 +372,7 @@ def run_compare(args) -> int:
         show = args.progress or (not args.json and sys.stderr.isatty())
         full = comparison.full_map(progress=ProgressBar(sys.stderr) if show else None)
         seconds["full"] = full.seconds
-    if args.adaptive:
+    if args.quadtree:
         options = {name: value for name, value in (
             ("alpha", args.alpha), ("k", args.k), ("min_size", args.min_size),
             ("n", args.region_samples)) if value is not None}
@@ -420,7 +441,8 @@ def run_compare(args) -> int:
 # --------------------------------------------------------------------------- render, demo
 
 
-def _render_options(p) -> None:
+def _render_options(p, *, size=None) -> None:
+    """The flags ``render`` and ``demo`` share; ``size``: the default film size (None: the scene's)."""
     from monitor.loop import RenderSettings
 
     d = RenderSettings()
@@ -435,10 +457,9 @@ def _render_options(p) -> None:
     p.add_argument("--min-spp", type=non_negative_float, default=d.min_spp, help="never stop below this mean spp")
     p.add_argument("--max-spp", type=positive_float, default=d.max_spp, help="stop at this mean spp (default: %(default)s)")
     p.add_argument("--time-budget", type=positive_float, metavar="SECONDS", help="stop after this wall-clock time")
-    alloc = p.add_mutually_exclusive_group()
-    alloc.add_argument("--adaptive", dest="adaptive", action="store_true", default=d.adaptive,
-                       help="distance maps steer the next pass's samples (default)")
-    alloc.add_argument("--uniform", dest="adaptive", action="store_false", help="the same spp everywhere")
+    p.add_argument("--allocation", choices=options.ALLOCATIONS, default=d.allocation,
+                   help="adaptive: distance maps steer the next pass's samples; uniform: the same spp "
+                        "everywhere (default: %(default)s)")
     p.add_argument("--samples", type=positive_int, default=d.n, metavar="N",
                    help="pixels of the Monte Carlo global distance per pass, at most (default: %(default)s)")
     p.add_argument("--sampling", choices=options.SAMPLINGS, default=d.sampling,
@@ -446,8 +467,15 @@ def _render_options(p) -> None:
                         "(default: %(default)s)")
     _metric_options(p)
     p.add_argument("--seed", type=non_negative_int, default=d.seed, help="seed of the render and the monitor")
-    p.add_argument("--resolution", type=positive_int, default=d.resolution, metavar="PX",
-                   help="film width and height (default: %(default)s)")
+    p.add_argument("--resolution", type=resolution, default=size, metavar="W[xH]",
+                   help="film size in pixels, W for a square film (default: "
+                        + ("the scene film's own" if size is None else "x".join(map(str, size))) + ")")
+    p.add_argument("--box-filter", action="store_true",
+                   help="render a film whose reconstruction filter is not a box with a box filter, "
+                        "the loop's own, instead of refusing it")
+    p.add_argument("--ppd", type=positive_float, metavar="N",
+                   help="pixels per degree of visual angle the render is judged at, instead of the "
+                        "camera's field of view (needed for an orthographic camera)")
     p.add_argument("--max-depth", type=positive_int, help="path depth (default: the scene's)")
     p.add_argument("--face-ids", action="store_true", help="one shape id per box face")
     p.add_argument("--json", action="store_true", help="print the final record as one JSON object")
@@ -470,9 +498,22 @@ def add_render(subparsers) -> None:
 def add_demo(subparsers) -> None:
     p = subparsers.add_parser("demo", help="perceptual render of the bundled Cornell box",
                               description="monitor render on the bundled Cornell box, written to out/demo.")
-    _render_options(p)
+    _render_options(p, size=(options.RESOLUTION, options.RESOLUTION))
     p.add_argument("--out", metavar="DIR", default="out/demo", help="output folder (default: %(default)s)")
     p.set_defaults(run=run_render, scene=None, resume=None)
+
+
+def _check_out(args) -> None:
+    """Refuse an --out that holds a render, with the fix this subcommand has (demo has no --resume)."""
+    from monitor.loop import CHECKPOINT
+
+    if args.resume or args.force or not (Path(args.out) / CHECKPOINT).exists():
+        return
+    if args.command == "demo":
+        raise CommandError(f"{args.out} already holds a demo render; pass --force to replace it, "
+                           "or choose another --out")
+    raise CommandError(f"{args.out} already holds a render; pass --resume {args.out} to continue it, "
+                       "--force to replace it, or choose another --out")
 
 
 def run_render(args) -> int:
@@ -481,14 +522,16 @@ def run_render(args) -> int:
     from monitor.loop import RenderSettings, render_until_converged
 
     progress = None if args.quiet else pass_line(args.threshold)
+    _check_out(args)
     if args.resume:
         result = render_until_converged(out_dir=args.resume, resume=True, progress=progress)
     else:
         settings = RenderSettings(
-            scene=args.scene, resolution=args.resolution, policy=args.policy, reference=args.reference,
+            scene=args.scene, resolution=args.resolution, box_filter=args.box_filter, ppd=args.ppd,
+            policy=args.policy, reference=args.reference,
             threshold=args.threshold, patience=args.patience, pass_spp=args.pass_spp,
             min_spp=args.min_spp, max_spp=args.max_spp, time_budget=args.time_budget,
-            adaptive=args.adaptive, seed=args.seed, n=args.samples, sampling=args.sampling,
+            allocation=args.allocation, seed=args.seed, n=args.samples, sampling=args.sampling,
             max_depth=args.max_depth, face_ids=args.face_ids, luminance=args.luminance, pool=args.pool,
             surround=args.surround, chroma=args.chroma,
         )
@@ -551,10 +594,15 @@ def main(argv=None) -> int:
         parser.print_help(sys.stderr)
         return 2
     try:
-        return args.run(args)
+        status = args.run(args)
+        sys.stdout.flush()  # a closed pipe fails here, inside the handler, not at exit
+        return status
+    except BrokenPipeError:
+        return _closed_stdout()
     except EXPECTED_ERRORS as e:
         if not _interrupted(e):
-            print(f"monitor: error: {_one_line(e)}", file=sys.stderr)
+            hint = f" (see 'monitor {args.command} --help')" if isinstance(e, CommandError) else ""
+            print(f"monitor: error: {_one_line(e)}{hint}", file=sys.stderr)
             return 2
     except KeyboardInterrupt:
         pass
@@ -565,6 +613,18 @@ def main(argv=None) -> int:
     hint = f"; continue with: monitor render --resume {resume}" if getattr(args, "command", "") in ("render", "demo") else ""
     print(f"monitor: interrupted{hint}", file=sys.stderr)
     return 130
+
+
+def _closed_stdout() -> int:
+    """The reader of stdout went away (``| head``): end quietly with SIGPIPE's status, 128 + 13."""
+    try:
+        # what is still buffered would fail again when Python flushes stdout at exit
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError, io.UnsupportedOperation):  # a stdout without a descriptor (tests)
+        pass
+    return 141
 
 
 def _interrupted(error: BaseException) -> bool:

@@ -46,7 +46,8 @@ class RenderSettings:
     """Everything that decides a perceptual render; stored in its checkpoint and log."""
 
     scene: str | None = None  #: scene file; None is the bundled Cornell box
-    resolution: int = options.RESOLUTION
+    #: film size ``(width, height)``; None keeps the scene film's own (an int is a square film)
+    resolution: tuple[int, int] | None = None
     policy: str = options.POLICIES[0]
     reference: str | None = None  #: EXR path, for policy="reference"
     threshold: float = options.THRESHOLD
@@ -55,7 +56,7 @@ class RenderSettings:
     min_spp: float = 0.0
     max_spp: float | None = float(options.MAX_SPP)
     time_budget: float | None = None
-    adaptive: bool = True
+    allocation: str = options.ALLOCATIONS[0]  #: how the next pass's samples are spread
     seed: int = 0
     n: int = options.GLOBAL_N
     sampling: str = options.MONITOR_SAMPLING  #: how the monitor draws its centres
@@ -63,6 +64,8 @@ class RenderSettings:
     scale: float | None = None  #: None: the monitor's default for the policy
     max_depth: int | None = None
     face_ids: bool = False
+    box_filter: bool = False  #: render a film with another reconstruction filter with a box
+    ppd: float | None = None  #: pixels per degree for the metric instead of the camera's field of view
     floor: float = 0.25
     spread: int = 2
     luminance: float = options.LUMINANCE  #: adapting luminance of the white, cd/m^2
@@ -72,6 +75,7 @@ class RenderSettings:
 
     def __post_init__(self):
         check_choice(self.policy, options.POLICIES, "policy")
+        check_choice(self.allocation, options.ALLOCATIONS, "allocation")
         check_choice(self.sampling, options.SAMPLINGS, "sampling")
         check_choice(self.pool, options.POOLS, "pool")
         check_choice(self.surround, options.SURROUNDS, "surround")
@@ -80,16 +84,30 @@ class RenderSettings:
             raise ValueError("give a reference image (--reference FILE) exactly when the policy is 'reference'")
         if int(self.pass_spp) < 1:
             raise ValueError(f"pass_spp must be a positive number of samples per pixel, got {self.pass_spp}")
-        if not 8 <= int(self.resolution) <= MAX_RESOLUTION:
-            raise ValueError(f"resolution must lie in [8, {MAX_RESOLUTION}] pixels, got {self.resolution}")
-        wavefront = int(self.resolution) ** 2 * int(self.pass_spp)
-        if wavefront >= 2**32:
-            raise ValueError(
-                f"a pass of {self.resolution}x{self.resolution} pixels at {self.pass_spp} spp is {wavefront} "
-                "samples, over Mitsuba's 2**32 wavefront limit; lower --pass-spp or --resolution"
-            )
+        if self.resolution is not None:
+            # an int (older settings, the stopping study) is a square film; a JSON list a pair
+            size = self.resolution
+            pair = (size, size) if isinstance(size, (int, np.integer)) else tuple(size)
+            if len(pair) != 2 or not all(isinstance(v, (int, np.integer)) and not isinstance(v, bool) for v in pair):
+                raise ValueError(f"resolution must be None, an int or a (width, height) pair of ints, got {size!r}")
+            object.__setattr__(self, "resolution", (int(pair[0]), int(pair[1])))
+            check_size(*self.resolution, self.pass_spp)
+        if self.ppd is not None and not (isinstance(self.ppd, (int, float)) and 0 < self.ppd < float("inf")):
+            raise ValueError(f"ppd must be a positive number of pixels per degree, got {self.ppd!r}")
         if self.max_spp is None and self.time_budget is None and self.threshold <= 0:
             raise ValueError("nothing would stop this render: give max_spp, time_budget or a positive threshold")
+
+
+def check_size(width: int, height: int, pass_spp: int) -> None:
+    """Refuse a film outside [8, MAX_RESOLUTION] pixels a side, or a pass over Mitsuba's wavefront limit."""
+    if not (8 <= width <= MAX_RESOLUTION and 8 <= height <= MAX_RESOLUTION):
+        raise ValueError(f"resolution must lie in [8, {MAX_RESOLUTION}] pixels a side, got {width}x{height}")
+    wavefront = width * height * int(pass_spp)
+    if wavefront >= 2**32:
+        raise ValueError(
+            f"a pass of {width}x{height} pixels at {pass_spp} spp is {wavefront} "
+            "samples, over Mitsuba's 2**32 wavefront limit; lower --pass-spp or --resolution"
+        )
 
 
 @dataclass
@@ -117,7 +135,7 @@ def _load_reference(settings: RenderSettings, shape):
     if ref.shape != shape:
         raise ValueError(
             f"reference {settings.reference} is {ref.shape[1]}x{ref.shape[0]} but the render is "
-            f"{shape[1]}x{shape[0]}; render the reference at --resolution {shape[1]}"
+            f"{shape[1]}x{shape[0]}; render the reference at --resolution {shape[1]}x{shape[0]}"
         )
     return ref.rgb
 
@@ -130,13 +148,21 @@ def build(settings: RenderSettings):
 
     renderer = ProgressiveRenderer(
         settings.scene, seed=settings.seed, resolution=settings.resolution,
-        face_ids=settings.face_ids, max_depth=settings.max_depth,
+        face_ids=settings.face_ids, max_depth=settings.max_depth, box_filter=settings.box_filter,
+        ppd=settings.ppd,
     )
+    if settings.resolution is None:  # the film's own size, known only now
+        check_size(renderer.width, renderer.height, settings.pass_spp)
+    if settings.ppd is None and renderer.fov_x is None:
+        raise ValueError(
+            f"the scene's sensor ({type(renderer.sensor).__name__}) has no field of view (an orthographic "
+            "camera?); give the viewing distance as pixels per degree with --ppd N"
+        )
     if renderer.white_luminance is None:
         raise ValueError("the scene's emitters have no radiance to take the white from")
     reference = _load_reference(settings, renderer.shape)
     allocator = Allocator(
-        mode="adaptive" if settings.adaptive else "uniform", floor=settings.floor,
+        mode=settings.allocation, floor=settings.floor,
         spread=settings.spread, seed=settings.seed,
     )
     monitor = ConvergenceMonitor(
@@ -144,7 +170,8 @@ def build(settings: RenderSettings):
         patience=settings.patience, min_spp=settings.min_spp, max_spp=settings.max_spp,
         time_budget=settings.time_budget, n=settings.n, sampling=settings.sampling, seed=settings.seed,
         lag=settings.lag,
-        scale=settings.scale, fov_x=renderer.fov_x, fov_y=renderer.fov_y, ids=renderer.ids,
+        scale=settings.scale, ids=renderer.ids,
+        **({"ppd": settings.ppd} if settings.ppd is not None else {"fov_x": renderer.fov_x, "fov_y": renderer.fov_y}),
         white_luminance=renderer.white_luminance, allocation=allocator, pass_spp=settings.pass_spp,
         luminance=settings.luminance, pool=settings.pool, surround=settings.surround, chroma=settings.chroma,
     )
@@ -190,12 +217,12 @@ def render_until_converged(
             raise ValueError(f"{out} already holds a render; pass --resume to continue it, --force to replace it, or choose another --out")
         renderer, monitor, reference = build(settings)
 
-    last_map = None
+    last_map = map_spp = None
     with _interrupt_between_passes() as interrupted:
         for record, decision in passes(renderer, monitor, settings, next_budget=next_budget,
                                        elapsed=records[-1]["elapsed"] if records else 0.0):
             if decision.map is not None:
-                last_map = decision.map
+                last_map, map_spp = decision.map, decision.map_spp
             records.append(record)
             extra = {
                 "settings": asdict(settings), "monitor": monitor.state(), "records": records,
@@ -208,7 +235,7 @@ def render_until_converged(
                 raise KeyboardInterrupt
             if decision.stop:
                 break
-    return _finish(settings, renderer, records, out, monitor_map=last_map)
+    return _finish(settings, renderer, records, out, monitor_map=last_map, map_spp=map_spp)
 
 
 @contextlib.contextmanager
@@ -261,7 +288,7 @@ def passes(renderer, monitor, settings: RenderSettings, *, next_budget=None, ela
         yield record, decision
 
 
-def _finish(settings, renderer, records, out: Path, monitor_map) -> RenderResult:
+def _finish(settings, renderer, records, out: Path, monitor_map, map_spp=None) -> RenderResult:
     from .display import colour_mapped, false_grey, plot_convergence, plot_summary, tonemap, write_png
     from .io import write_exr, write_text
 
@@ -278,12 +305,14 @@ def _finish(settings, renderer, records, out: Path, monitor_map) -> RenderResult
     panels = [(f"render, {float(count.mean()):.4g} spp", shown, "image")]
     if monitor_map is not None:
         outputs.append(write_png(out / "distance.png", false_grey(np.asarray(monitor_map, dtype=np.float32))))
-        panels.append(("last distance map", monitor_map, "distance"))
+        # the monitor refreshes its map only every few passes: say which render it measured
+        made = "" if map_spp is None else f" (made at {map_spp:.4g} spp)"
+        panels.append((f"last distance map{made}", monitor_map, "distance"))
     panels.append(("samples per pixel", count, "count"))
     spp = [r["spp"] for r in records if r.get("distance") is not None]
     dist = [r["distance"] for r in records if r.get("distance") is not None]
     err = [r["stderr"] for r in records if r.get("distance") is not None]
-    title = f"policy {settings.policy}, {'adaptive' if settings.adaptive else 'uniform'} sampling"
+    title = f"policy {settings.policy}, {settings.allocation} sampling"
     thresholds = (settings.threshold, options.ACCEPTABLE)
     if dist:
         outputs.append(plot_convergence(spp, dist, out / "convergence.png", stderr=err, thresholds=thresholds,

@@ -48,15 +48,15 @@ VIEWINGS = ("display", "emitter", "white")
 LUMINANCE = 6.83e5
 #: Percentiles of the pooled distance that are reported.
 PERCENTILES = (50, 90, 95, 99)
-#: How a single comparison draws its centres (the paper's uniform draws).
-COMPARE_SAMPLING = "uniform"
-#: How the convergence monitor draws its centres in a render.
+#: How the convergence monitor draws its centres in a render, and the command line's
+#: draw everywhere (``--sampling uniform`` is the paper's).
 MONITOR_SAMPLING = "stratified"
 #: Samples per pixel of one pass.
 PASS_SPP = 4
 #: Mean samples per pixel at which a render stops at the latest.
 MAX_SPP = 1024
-#: Film width and height of a render, in pixels.
+#: Film width and height of ``monitor demo`` and the experiments, in pixels (``monitor
+#: render`` keeps the scene film's own size).
 RESOLUTION = 128
 #: Side of the colour-dispersion window in pixels (Section V-C figures).
 DISPERSION_WINDOW = 10

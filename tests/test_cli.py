@@ -61,7 +61,7 @@ def test_json_output_parses_and_matches_the_python_api(files, capsys):
     from monitor.distance import Comparison, distance_map, global_distance
 
     ref_path, test_path = files
-    assert main(["compare", ref_path, test_path, "--full", "--adaptive", "--json"]) == 0
+    assert main(["compare", ref_path, test_path, "--full", "--quadtree", "--json"]) == 0
     out, err = capsys.readouterr()
     assert err == ""  # no progress bar in --json mode without --progress
     assert out.count("\n") == 1
@@ -75,17 +75,18 @@ def test_json_output_parses_and_matches_the_python_api(files, capsys):
 
     ref, test, ids = _pair()
     kw = dict(ids=ids, fov_x=FOV, white_luminance=1.0)
-    g = global_distance(ref, test, n=2000, seed=0, **kw)
+    # the CLI draws stratified by default, as render does; the API's default stays the paper's uniform
+    g = global_distance(ref, test, n=2000, seed=0, sampling="stratified", **kw)
     assert summary["mean"] == pytest.approx(g.mean, rel=1e-12)
     assert summary["stderr"] == pytest.approx(g.stderr, rel=1e-12)
-    assert (summary["n"], summary["seed"], summary["invalid"]) == (2000, 0, 0)
+    assert (summary["n"], summary["seed"], summary["invalid"]) == (g.n, 0, 0)  # stratified: one per pixel at most
     full = distance_map(ref, test, **kw)
     assert summary["full_mean"] == pytest.approx(float(np.nanmean(full.map)), rel=1e-6)
     assert summary["percentiles"]["p90"] == pytest.approx(np.percentile(full.map, 90), rel=1e-6)
     # The CLI's steps on one pair: the Table I table its global distance makes serves the
     # adaptive map too (a fresh pair's table path and LLAB path agree to float32 rounding only).
     cmp = Comparison(ref, test, **kw)
-    cmp.global_distance(n=2000, seed=0)
+    cmp.global_distance(n=2000, seed=0, sampling="stratified")
     cmp.full_map()
     a = cmp.adaptive_map(seed=0)
     assert summary["adaptive_leaves"] == len(a.leaves)
@@ -93,12 +94,12 @@ def test_json_output_parses_and_matches_the_python_api(files, capsys):
     p = summary["params"]
     assert (p["fov_x"], p["white_luminance"], p["colour_space"]) == (FOV, 1.0, "srgb-linear")
     assert (p["pool"], p["surround"], p["chroma"], p["luminance"]) == ("mean", "smooth", "luo1996", 6.83e5)
-    assert p["ids"] == f"{ref_path}:shape_id" and p["samples"] == 2000
+    assert p["ids"] == f"{ref_path}:shape_id" and p["samples"] == 2000 and p["sampling"] == "stratified"
 
 
 def test_out_writes_every_file_consistently(files, tmp_path, capsys):
     out_dir = tmp_path / "result"
-    argv = ["compare", *files, "--adaptive", "--out", str(out_dir), "--json"]
+    argv = ["compare", *files, "--quadtree", "--out", str(out_dir), "--json"]
     assert main(argv) == 0
     summary = json.loads(capsys.readouterr().out)
     names = {"distance.exr", "distance.png", "distance-colour.png", "distance.dist",
@@ -244,7 +245,7 @@ def test_bad_ids_file(files, tmp_path, capsys):
 def test_usage_errors_are_one_line(files, tmp_path, capsys):
     _error(capsys, ["compare", *files, "--samples", "0"], r"argument --samples: must be positive, got 0")
     _error(capsys, ["compare", *files, "--fov-x", "40", "--ppd", "10"], r"not allowed with argument")
-    _error(capsys, ["compare", *files, "--alpha", "80"], r"--alpha: only used with --adaptive")
+    _error(capsys, ["compare", *files, "--alpha", "80"], r"--alpha: only used with --quadtree; add it or drop them \(see 'monitor compare --help'\)")
     _error(capsys, ["compare", *files, "--pool", "max"], r"invalid choice: 'max'")
     table = tmp_path / "other.csv"
     table.write_text("a,b\n1,2\n")
@@ -277,3 +278,163 @@ def test_compare_dispersion_needs_out(capsys):
 
     assert main(["compare", "a.exr", "b.exr", "--dispersion"]) == 2
     assert "--dispersion writes pictures" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- render, demo: scenes
+
+SCENE = """<scene version="3.0.0">
+  <integrator type="path"><integer name="max_depth" value="3"/></integrator>
+  <sensor type="{sensor}">
+    {fov}
+    <transform name="to_world"><lookat origin="0, 0, 4" target="0, 0, 0" up="0, 1, 0"/></transform>
+    <film type="hdrfilm"><integer name="width" value="40"/><integer name="height" value="24"/>{rfilter}</film>
+  </sensor>
+  <shape type="rectangle"><bsdf type="diffuse"/></shape>
+  <shape type="sphere"><point name="center" value="0.5, 0, 0.5"/><float name="radius" value="0.3"/></shape>
+  <shape type="rectangle">
+    <transform name="to_world"><translate value="0, 0, 3"/></transform>
+    <emitter type="area"><rgb name="radiance" value="4"/></emitter>
+  </shape>
+</scene>
+"""
+
+FAST = ["--pass-spp", "4", "--max-spp", "8", "--samples", "64", "--quiet", "--json"]
+
+
+def _scene(folder, *, sensor="perspective", rfilter=""):
+    """A 40x24 film (not square) that ``render`` must keep, lit by an area light."""
+    fov = '<float name="fov" value="40"/>' if sensor == "perspective" else ""
+    path = folder / f"{sensor}{'-filtered' if rfilter else ''}.xml"
+    path.write_text(SCENE.format(sensor=sensor, fov=fov, rfilter=rfilter))
+    return str(path)
+
+
+def _render(capsys, argv):
+    capsys.readouterr()
+    assert main(argv) == 0, capsys.readouterr().err
+    return json.loads(capsys.readouterr().out)
+
+
+def test_render_keeps_the_films_size_or_takes_w_x_h(tmp_path, capsys):
+    from monitor.io import read_exr
+
+    pytest.importorskip("mitsuba")
+    scene = _scene(tmp_path)
+    kept = _render(capsys, ["render", scene, "--out", str(tmp_path / "kept"), *FAST])
+    assert kept["settings"]["resolution"] is None
+    assert read_exr(tmp_path / "kept" / "render.exr").shape == (24, 40)
+    wide = _render(capsys, ["render", scene, "--resolution", "32x16", "--allocation", "uniform",
+                            "--out", str(tmp_path / "wide"), *FAST])
+    assert wide["settings"]["resolution"] == [32, 16] and wide["settings"]["allocation"] == "uniform"
+    exr = read_exr(tmp_path / "wide" / "render.exr")
+    assert exr.shape == (16, 32) and exr.fov_x == pytest.approx(40.0) and exr.ppd is None
+    np.testing.assert_array_equal(exr.channels["spp"], 8)  # uniform allocation: the same spp everywhere
+
+
+def test_render_flag_errors_name_the_fix(tmp_path, capsys):
+    pytest.importorskip("mitsuba")
+    filtered = _scene(tmp_path, rfilter='<rfilter type="gaussian"/>')
+    _error(capsys, ["render", filtered, "--out", str(tmp_path / "f"), *FAST],
+           r"'gaussian' reconstruction filter.*--box-filter")
+    _error(capsys, ["render", "--resolution", "4x4000", "--out", str(tmp_path / "r"), *FAST],
+           r"resolution must lie in \[8, 16384\] pixels a side, got 4x4000")
+    _error(capsys, ["render", "--resolution", "16384x16384", "--pass-spp", "64", "--out", str(tmp_path / "w")],
+           r"16384x16384 pixels at 64 spp .* over Mitsuba's 2\*\*32 wavefront limit")
+    _error(capsys, ["render", "--resolution", "32by32"], r"resolution must be W or WxH.*'32by32'.*monitor render --help")
+    _error(capsys, ["render", "--adaptive"], r"unrecognized arguments: --adaptive")
+    _error(capsys, ["compare", "a.exr", "b.exr", "--adaptive"], r"unrecognized arguments: --adaptive")
+    ortho = _scene(tmp_path, sensor="orthographic")
+    _error(capsys, ["render", ortho, "--out", str(tmp_path / "o"), *FAST],
+           r"sensor \(\w+\) has no field of view .*--ppd N")
+    boxed = _render(capsys, ["render", filtered, "--box-filter", "--out", str(tmp_path / "b"), *FAST])
+    assert boxed["settings"]["box_filter"] is True
+
+
+def test_orthographic_render_with_ppd_records_it_and_compare_reads_it(tmp_path, capsys):
+    from monitor.io import read_exr
+
+    pytest.importorskip("mitsuba")
+    ortho = _scene(tmp_path, sensor="orthographic")
+    out = tmp_path / "o"
+    record = _render(capsys, ["render", ortho, "--ppd", "30", "--out", str(out), *FAST])
+    assert record["settings"]["ppd"] == 30.0 and record["final"]["distance"] is not None
+    exr = read_exr(out / "render.exr")
+    assert exr.ppd == 30.0 and exr.fov_x is None
+    summary = _render(capsys, ["compare", str(out / "render.exr"), str(out / "render.exr"), "--json"])
+    assert summary["params"]["ppd"] == 30.0 and summary["mean"] == 0.0
+    assert summary["params"]["ids"] == f"{out / 'render.exr'}:shape_id"
+
+
+def test_a_used_out_folder_names_the_subcommands_own_fix(tmp_path, capsys):
+    from monitor.loop import CHECKPOINT
+
+    (tmp_path / CHECKPOINT).write_bytes(b"")  # refused before anything is read or rendered
+    _error(capsys, ["demo", "--out", str(tmp_path)],
+           rf"{tmp_path} already holds a demo render; pass --force to replace it, or choose another --out "
+           r"\(see 'monitor demo --help'\)")
+    err = _error(capsys, ["render", "--out", str(tmp_path)],
+                 rf"already holds a render; pass --resume {tmp_path} to continue it, --force to replace it")
+    assert "--resume" not in _error(capsys, ["demo", "--out", str(tmp_path)], "demo render")
+    assert err
+
+
+def test_one_default_draw_and_distinct_names_everywhere():
+    parser = cli.build_parser()
+    for argv in (["compare", "a.exr", "b.exr"], ["render"], ["demo"]):
+        assert parser.parse_args(argv).sampling == "stratified"
+    assert parser.parse_args(["compare", "a.exr", "b.exr"]).quadtree is False
+    assert parser.parse_args(["render"]).allocation == "adaptive"
+    assert parser.parse_args(["render"]).resolution is None  # the film's own size
+    assert parser.parse_args(["demo"]).resolution == (128, 128)  # the bundled box, as before
+    assert parser.parse_args(["demo", "--resolution", "64x32"]).resolution == (64, 32)
+    assert not hasattr(cli.options, "COMPARE_SAMPLING")
+
+
+def test_a_closed_stdout_ends_quietly(files, tmp_path):
+    """``monitor compare ... --json | head -c 10``: no traceback, no [Errno 32]."""
+    import os
+    import subprocess
+    import sys
+
+    read, write = os.pipe()
+    os.close(read)  # the reader is gone before the first byte
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    proc = subprocess.run([sys.executable, "-m", "monitor.cli", "compare", *files, "--json"],
+                          stdout=write, stderr=subprocess.PIPE, env=env, timeout=300)
+    os.close(write)
+    assert proc.stderr.decode() == "" and proc.returncode == 141
+
+
+def test_summary_labels_the_maps_spp(tmp_path, capsys, monkeypatch):
+    """The monitor refreshes its map every few passes: the summary panel says when it was made."""
+    from monitor import display
+
+    pytest.importorskip("mitsuba")
+    panels = {}
+    real = display.plot_summary
+    monkeypatch.setattr(display, "plot_summary", lambda path, p, **kw: panels.setdefault("p", p) and real(path, p, **kw))
+    record = _render(capsys, ["demo", "--resolution", "32", "--pass-spp", "4", "--max-spp", "16", "--threshold",
+                              "0.01", "--quiet", "--json", "--out", str(tmp_path)])
+    log = json.loads((tmp_path / "log.json").read_text())["records"]
+    made = [r["map_spp"] for r in log if r["map_spp"] is not None]
+    assert made and record["final"]["spp"] == 16
+    label = next(label for label, _, kind in panels["p"] if kind == "distance")
+    assert label == f"last distance map (made at {made[-1]:.4g} spp)"
+
+
+def test_compare_says_which_channel_its_ids_came_from(tmp_path, capsys):
+    """Mitsuba's shape_index AOV named shape_id (channel shape_id.I) is used; under another name it is noted."""
+    ref, test, ids = _pair()
+    aov = ids.astype(np.float32) - 1  # -1 for the left object: a label like any other
+    r = write_exr(tmp_path / "r.exr", {"RGB": ref, "shape_id.I": aov}, attributes=ATTRS)
+    t = write_exr(tmp_path / "t.exr", {"RGB": test}, attributes=ATTRS)
+    assert main(["compare", str(r), str(t), "--json"]) == 0
+    out, err = capsys.readouterr()
+    assert err == "" and json.loads(out)["params"]["ids"] == f"{r}:shape_id.I"
+
+    other = write_exr(tmp_path / "o.exr", {"RGB": ref, "si.I": aov}, attributes=ATTRS)
+    assert main(["compare", str(other), str(t), "--json"]) == 0
+    out, err = capsys.readouterr()
+    assert json.loads(out)["params"]["ids"] is None
+    assert err.count("\n") == 1 and re.match(
+        rf"monitor: note: {re.escape(str(other))} has si\.I .* no shape ids are used; .*shape_id:shape_index.*--ids", err)

@@ -163,3 +163,14 @@ def test_an_orthographic_sensor_renders_without_a_field_of_view(tmp_path):
     r = ProgressiveRenderer(path)
     r.render_pass(1)
     assert r.fov_x is None and r.fov_y is None and r.image().mean() > 0
+
+
+def test_the_renderer_takes_box_filter_and_records_ppd(tmp_path):
+    path = write_scene(tmp_path, rfilter='<rfilter type="gaussian"/>', emitter='<emitter type="constant"/>')
+    with pytest.raises(SceneError, match=r"'gaussian' reconstruction filter.*--box-filter"):
+        ProgressiveRenderer(path)
+    r = ProgressiveRenderer(path, box_filter=True, ppd=25)
+    assert (r.width, r.height) == (40, 24)  # the film's own size, not a square
+    attrs = r.exr_attributes(spp=0)
+    assert attrs["monitor.ppd"] == 25.0 and attrs["monitor.fov_x"] == pytest.approx(40.0)
+    assert "monitor.ppd" not in ProgressiveRenderer(path, box_filter=True).exr_attributes(spp=0)

@@ -143,6 +143,12 @@ class ProgressiveRenderer:
         Path depth; builds a ``path`` integrator (or sets it in ``integrator``).
     integrator : dict, optional
         A ``mi.load_dict`` integrator description replacing the scene's.
+    box_filter : bool
+        Render a film whose reconstruction filter is not a box with a box (the loop's
+        own) instead of refusing it (:func:`monitor.render.load_scene`).
+    ppd : float, optional
+        Pixels per degree the metric sees the render at instead of the camera's field of
+        view (needed for an orthographic sensor); recorded in :meth:`exr_attributes`.
 
     Attributes
     ----------
@@ -159,6 +165,8 @@ class ProgressiveRenderer:
         per degree.
     white_luminance : float or None
         :func:`monitor.render.white_luminance`, None when no emitter has a radiance.
+    ppd : float or None
+        The ``ppd`` given.
     seed, pass_index : int
         The next pass has index ``pass_index``.
     sum_even, sum_odd : ndarray, (H, W, 3) float64
@@ -176,12 +184,15 @@ class ProgressiveRenderer:
         face_ids: bool = False,
         max_depth: int | None = None,
         integrator: dict | None = None,
+        box_filter: bool = False,
+        ppd: float | None = None,
     ):
         import mitsuba as mi
 
         ensure_variant()
         self.seed = _check_seed(seed)
-        self.scene = load_scene(scene, resolution=resolution)
+        self.scene = load_scene(scene, resolution=resolution, box_filter=box_filter)
+        self.ppd = None if ppd is None else float(ppd)
         self.sensor = self.scene.sensors()[0]
         film = self.sensor.film()
         if tuple(film.crop_size()) != tuple(film.size()) or any(film.crop_offset()):
@@ -257,10 +268,13 @@ class ProgressiveRenderer:
         import json
 
         return {
-            "monitor.fov_x": float(self.fov_x), "monitor.white_luminance": float(self.white_luminance),
+            **({} if self.fov_x is None else {"monitor.fov_x": float(self.fov_x)}),
+            "monitor.white_luminance": float(self.white_luminance),
             "monitor.colour_space": "srgb-linear",
             "monitor.spp": int(round(float(self.count.mean()))) if spp is None else int(spp),
             "monitor.shape_names": json.dumps(list(self.shape_names)),
+            # the metric's viewing when it was given in pixels per degree: compare reads it back
+            **({} if self.ppd is None else {"monitor.ppd": self.ppd}),
         }
 
     def half_images(self) -> tuple[np.ndarray, np.ndarray]:

@@ -40,7 +40,8 @@ class Decision:
     evaluated, at most ``n`` (sequential sampling stops early when the decision
     is clear). ``next_budget`` is the (H, W) int32
     budget of the next pass (``None`` without an allocator or when stopping);
-    ``map`` the calibrated distance map it came from (``None`` when none was made).
+    ``map`` the calibrated distance map it came from (``None`` when none was made), ``map_spp``
+    the mean spp it was made at.
     """
 
     stop: bool
@@ -57,6 +58,8 @@ class Decision:
     params: dict = field(repr=False, default_factory=dict)
     next_budget: np.ndarray | None = field(repr=False, default=None)
     map: np.ndarray | None = field(repr=False, default=None)
+    #: mean spp of the render ``map`` was measured at (maps are refreshed only every few passes)
+    map_spp: float | None = None
 
     def to_dict(self) -> dict:
         """Strict-JSON record: no per-pixel arrays (the budget's total and range), None for NaN."""
@@ -363,6 +366,7 @@ class ConvergenceMonitor:
             raw_distance=measured.raw, spp=spp, pass_index=self.pass_index, streak=verdict.streak,
             eta_spp=float(eta), elapsed=elapsed, centres=measured.centres, params=self.params,
             next_budget=None if verdict.stop else budget, map=None if measured.map is None else measured.map.map,
+            map_spp=None if measured.map is None else float(measured.map.spp),
         )
         self.pass_index += 1
         self.last_spp = spp

@@ -92,7 +92,7 @@ def _settings(spec: dict, reference_path):
         resolution=spec["resolution"], policy=spec["policy"],
         reference=None if reference_path is None else str(reference_path), threshold=spec["threshold"],
         patience=spec["patience"], pass_spp=spec["pass_spp"], min_spp=0.0, max_spp=float(spec["max_spp"]),
-        adaptive=spec["allocation"] == "adaptive", seed=spec["seed"], n=spec["n"], sampling=spec["sampling"],
+        allocation=spec["allocation"], seed=spec["seed"], n=spec["n"], sampling=spec["sampling"],
         scale=spec["scale"], **extra,
     )
 
