@@ -560,6 +560,13 @@ def add_experiment(subparsers) -> None:
 #: One registering function per subcommand; add yours here.
 SUBCOMMANDS = [add_compare, add_render, add_demo, add_experiment]
 
+#: Flags that were renamed so that every subcommand means one thing by a name: old -> new.
+RENAMED = {
+    "compare": {"--adaptive": "--quadtree"},
+    "render": {"--adaptive": "--allocation adaptive", "--uniform": "--allocation uniform"},
+    "demo": {"--adaptive": "--allocation adaptive", "--uniform": "--allocation uniform"},
+}
+
 #: Failures reported as one line and exit status 2 (ImageError and CommandError are ValueErrors).
 EXPECTED_ERRORS = (ValueError, OSError, BackendError, MemoryError)
 
@@ -571,6 +578,7 @@ def build_parser() -> argparse.ArgumentParser:
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     for register in SUBCOMMANDS:
         register(subparsers)
+    parser.subcommands = subparsers.choices  # main() reports unknown flags on the subcommand's parser
     return parser
 
 
@@ -587,7 +595,9 @@ def main(argv=None) -> int:
     """Run ``monitor`` with ``argv`` (default: ``sys.argv[1:]``); returns the exit status."""
     parser = build_parser()
     try:
-        args = parser.parse_args(argv)
+        args, unknown = parser.parse_known_args(argv)
+        if unknown:
+            _unknown_flags(parser.subcommands.get(args.command, parser), args.command, unknown)
     except SystemExit as e:  # --help, --version and usage errors
         return e.code if isinstance(e.code, int) else 0 if e.code is None else 2
     if getattr(args, "run", None) is None:
@@ -613,6 +623,13 @@ def main(argv=None) -> int:
     hint = f"; continue with: monitor render --resume {resume}" if getattr(args, "command", "") in ("render", "demo") else ""
     print(f"monitor: interrupted{hint}", file=sys.stderr)
     return 130
+
+
+def _unknown_flags(parser, command, unknown) -> None:
+    """argparse's error for ``unknown`` arguments, from the subcommand's parser, naming renamed flags' new names."""
+    renamed = RENAMED.get(command, {})
+    new = [f"{old} is now {renamed[old]}" for old in unknown if old in renamed]
+    parser.error(f"unrecognized arguments: {' '.join(unknown)}" + (f" ({'; '.join(new)})" if new else ""))
 
 
 def _closed_stdout() -> int:

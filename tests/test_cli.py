@@ -341,8 +341,13 @@ def test_render_flag_errors_name_the_fix(tmp_path, capsys):
     _error(capsys, ["render", "--resolution", "16384x16384", "--pass-spp", "64", "--out", str(tmp_path / "w")],
            r"16384x16384 pixels at 64 spp .* over Mitsuba's 2\*\*32 wavefront limit")
     _error(capsys, ["render", "--resolution", "32by32"], r"resolution must be W or WxH.*'32by32'.*monitor render --help")
-    _error(capsys, ["render", "--adaptive"], r"unrecognized arguments: --adaptive")
-    _error(capsys, ["compare", "a.exr", "b.exr", "--adaptive"], r"unrecognized arguments: --adaptive")
+    # the old names of renamed flags say the new ones, on the subcommand's help
+    _error(capsys, ["render", "--adaptive"],
+           r"unrecognized arguments: --adaptive \(--adaptive is now --allocation adaptive\) \(see 'monitor render --help'\)")
+    _error(capsys, ["demo", "--uniform"], r"--uniform is now --allocation uniform\) \(see 'monitor demo --help'\)")
+    _error(capsys, ["compare", "a.exr", "b.exr", "--adaptive"],
+           r"--adaptive is now --quadtree\) \(see 'monitor compare --help'\)")
+    _error(capsys, ["compare", "a.exr", "b.exr", "--bogus"], r"unrecognized arguments: --bogus \(see 'monitor compare --help'\)$")
     ortho = _scene(tmp_path, sensor="orthographic")
     _error(capsys, ["render", ortho, "--out", str(tmp_path / "o"), *FAST],
            r"sensor \(\w+\) has no field of view .*--ppd N")
