@@ -375,3 +375,22 @@ def test_ensure_variant_keeps_a_usable_variant_and_replaces_others():
         assert ensure_variant() == "llvm_ad_rgb"  # already usable: kept
     finally:
         mi.set_variant(before)
+
+
+def test_render_settings_sizes_allocation_and_ppd():
+    from monitor.loop import RenderSettings
+
+    assert RenderSettings().resolution is None  # the film's own size
+    assert RenderSettings(resolution=64).resolution == (64, 64)  # the stopping study's square int
+    assert RenderSettings(resolution=[32, 16]).resolution == (32, 16)  # as a JSON log stores it
+    with pytest.raises(ValueError, match=r"resolution must lie in \[8, 16384\] pixels a side, got 4x64"):
+        RenderSettings(resolution=(4, 64))
+    with pytest.raises(ValueError, match=r"a pass of 16384x8192 pixels at 32 spp is 4294967296 samples.*--pass-spp"):
+        RenderSettings(resolution=(16384, 8192), pass_spp=32)
+    RenderSettings(resolution=(16384, 8192), pass_spp=31)  # non-square sizes count width times height
+    with pytest.raises(ValueError, match=r"resolution must be None, an int or a \(width, height\) pair of ints, got \(32, 16, 1\)"):
+        RenderSettings(resolution=(32, 16, 1))
+    with pytest.raises(ValueError, match=r"allocation must be one of adaptive, uniform, got 'greedy'"):
+        RenderSettings(allocation="greedy")
+    with pytest.raises(ValueError, match=r"ppd must be a positive number of pixels per degree, got -1"):
+        RenderSettings(ppd=-1)
