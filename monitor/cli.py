@@ -119,7 +119,7 @@ def add_compare(subparsers) -> None:
                         "replacement (the paper) (default: %(default)s)")
     p.add_argument("--full", action="store_true", help="compute the full distance map")
     p.add_argument("--quadtree", action="store_true",
-                   help="compute the adaptive quadtree map (Section V-D; not render's --allocation)")
+                   help="compute the adaptive quadtree map (Section V-E; not render's --allocation)")
     p.add_argument("--alpha", type=non_negative_float,
                    help="quadtree: percent of samples within +-k for a leaf (core default)")
     p.add_argument("--k", type=non_negative_float, help="quadtree: tolerance in Delta E_L (core default)")
