@@ -537,8 +537,9 @@ def read_exr(path, *, layer: str | None = None) -> ExrImage:
     Raises
     ------
     ImageError
-        Missing file, not an EXR, truncated or corrupt, no R/G/B channels, a ``shape_id``
-        channel that is not integer-valued, or a ``monitor.*`` attribute of the wrong type.
+        Missing file, not an EXR, truncated or corrupt, no R/G/B channels, an ids channel
+        (:data:`SHAPE_ID_CHANNELS`) that is not whole-valued, or a ``monitor.*`` attribute of
+        the wrong type.
     """
     path = Path(path)
     attributes, raw = _load(path)
