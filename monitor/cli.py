@@ -453,6 +453,9 @@ def _render_options(p) -> None:
     p.add_argument("--json", action="store_true", help="print the final record as one JSON object")
     p.add_argument("--quiet", action="store_true", help="no per-pass progress line")
     p.add_argument("--force", action="store_true", help="replace a render already in --out")
+    p.add_argument("--checkpoint-every", type=non_negative_float, default=d.checkpoint_every, metavar="SECONDS",
+                   help="write the checkpoint at most this often (0: every pass); always at the stop and at "
+                        "Ctrl-C (default: %(default)s)")
 
 
 def add_render(subparsers) -> None:
@@ -482,7 +485,12 @@ def run_render(args) -> int:
 
     progress = None if args.quiet else pass_line(args.threshold)
     if args.resume:
-        result = render_until_converged(out_dir=args.resume, resume=True, progress=progress)
+        changes = _resume_changes(args)
+        if changes:
+            print(f"monitor: resuming {args.resume} with "
+                  + ", ".join(f"{_flag(k)} {getattr(args, k)}" for k in changes), file=sys.stderr)
+        result = render_until_converged(out_dir=args.resume, resume=True, progress=progress,
+                                        **{k: getattr(args, k) for k in changes})
     else:
         settings = RenderSettings(
             scene=args.scene, resolution=args.resolution, policy=args.policy, reference=args.reference,
@@ -490,7 +498,7 @@ def run_render(args) -> int:
             min_spp=args.min_spp, max_spp=args.max_spp, time_budget=args.time_budget,
             adaptive=args.adaptive, seed=args.seed, n=args.samples, sampling=args.sampling,
             max_depth=args.max_depth, face_ids=args.face_ids, luminance=args.luminance, pool=args.pool,
-            surround=args.surround, chroma=args.chroma,
+            surround=args.surround, chroma=args.chroma, checkpoint_every=args.checkpoint_every,
         )
         result = render_until_converged(settings, out_dir=args.out, overwrite=args.force, progress=progress)
     final = result.final
@@ -503,6 +511,35 @@ def run_render(args) -> int:
               + ("" if d is None else f", distance {d:.3f} +- {final['stderr']:.3f}")
               + f"; outputs in {Path(result.outputs[0]).parent}")
     return 0
+
+
+#: Options that only shape what ``render --resume`` prints, not the render.
+_RESUME_OUTPUT = ("command", "resume", "quiet", "json")
+
+
+def _flag(dest: str) -> str:
+    return "--" + dest.replace("_", "-")
+
+
+def _resume_changes(args) -> list[str]:
+    """The :data:`~monitor.loop.RESUMABLE` settings given with ``--resume``; any other option given is an error.
+
+    Given means on the command line (``args.argv``), default values included: the
+    options are parsed again with no defaults.
+    """
+    from monitor.loop import RESUMABLE
+
+    parser = build_parser()
+    for p in (parser, *parser._subparsers._group_actions[0].choices.values()):
+        p._defaults.clear()
+        for action in p._actions:
+            action.default = argparse.SUPPRESS
+    given = [k for k in vars(parser.parse_args(args.argv)) if k not in _RESUME_OUTPUT]
+    refused = [("SCENE" if k == "scene" else _flag(k)) for k in given if k not in RESUMABLE]
+    if refused:
+        raise ValueError(f"--resume continues the render in {args.resume} with its own settings: {', '.join(refused)} "
+                         f"cannot change mid-render (only {', '.join(map(_flag, RESUMABLE))} can)")
+    return given
 
 
 # --------------------------------------------------------------------------- dispatch
@@ -545,24 +582,27 @@ def main(argv=None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
+        args.argv = sys.argv[1:] if argv is None else list(argv)
     except SystemExit as e:  # --help, --version and usage errors
         return e.code if isinstance(e.code, int) else 0 if e.code is None else 2
     if getattr(args, "run", None) is None:
         parser.print_help(sys.stderr)
         return 2
+    checkpoint = None
     try:
         return args.run(args)
     except EXPECTED_ERRORS as e:
         if not _interrupted(e):
             print(f"monitor: error: {_one_line(e)}", file=sys.stderr)
             return 2
-    except KeyboardInterrupt:
-        pass
+    except KeyboardInterrupt as e:
+        checkpoint = getattr(e, "checkpoint", None)  # monitor.loop.Interrupted: the one the render wrote
     except RuntimeError as e:  # Dr.Jit wraps a Ctrl-C that lands inside a traced loop
         if not _interrupted(e):
             raise
-    resume = getattr(args, "resume", None) or getattr(args, "out", None)
-    hint = f"; continue with: monitor render --resume {resume}" if getattr(args, "command", "") in ("render", "demo") else ""
+    # a resume's checkpoint is kept as it was; a new render's exists only once it has written one
+    resume = getattr(args, "resume", None) or (None if checkpoint is None else checkpoint.parent)
+    hint = f"; continue with: monitor render --resume {resume}" if resume and getattr(args, "command", "") in ("render", "demo") else ""
     print(f"monitor: interrupted{hint}", file=sys.stderr)
     return 130
 

@@ -176,21 +176,6 @@ def write_text(path, text: str) -> Path:
     return path
 
 
-def encode_array(a) -> dict:
-    """An array as a JSON-able dict, exactly (dtype, shape, base64 bytes); see :func:`decode_array`."""
-    import base64
-
-    a = np.ascontiguousarray(a)
-    return {"dtype": a.dtype.str, "shape": list(a.shape), "data": base64.b64encode(a.tobytes()).decode("ascii")}
-
-
-def decode_array(d: dict) -> np.ndarray:
-    """The array :func:`encode_array` encoded."""
-    import base64
-
-    return np.frombuffer(base64.b64decode(d["data"]), dtype=np.dtype(d["dtype"])).reshape(d["shape"]).copy()
-
-
 def _channel_array(name: str, values) -> np.ndarray:
     """``values`` as an array EXR can store: float32 (FLOAT), float16 (HALF) or uint32 (UINT)."""
     a = np.asarray(values)

@@ -3,13 +3,16 @@
 :func:`render_until_converged` joins the Mitsuba :class:`~monitor.render.ProgressiveRenderer`
 (render, accumulate) to the renderer-independent
 :class:`~monitor.stopping.ConvergenceMonitor` (measure, decide) and
-:class:`~monitor.allocation.Allocator` (allocate). After every pass it writes an
-atomic checkpoint, so a render killed at any point (SIGKILL, Ctrl-C) resumes
-from its last finished pass with :func:`render_until_converged` ``(resume=True)`` and ends with
-the same image and decisions as an uninterrupted run with the same seed (a
-wall-clock ``time_budget`` is the one input that is not reproducible). A Ctrl-C
-is held until the pass in flight is checkpointed, then raised as
-``KeyboardInterrupt``; a second Ctrl-C raises at once.
+:class:`~monitor.allocation.Allocator` (allocate). It writes an atomic checkpoint
+after a pass when ``checkpoint_every`` seconds have passed since the last one, at
+the stop and at a Ctrl-C, so a render killed at any point (SIGKILL) resumes from its
+last checkpoint with :func:`render_until_converged` ``(resume=True)``, renders the
+passes since again, and ends with the same image and decisions as an uninterrupted
+run with the same seed (a wall-clock ``time_budget`` is the one input that is not
+reproducible). A Ctrl-C is held until the pass in flight ends, then the checkpoint
+and the outputs of the image so far are written and :class:`Interrupted` is raised;
+a second Ctrl-C raises at once. The output folder is locked (``.lock``) for the
+whole render.
 
 Outputs in ``out_dir``: ``render.exr`` (RGB, ``shape_id``, ``spp``), ``render.png``
 (tone-mapped), ``distance.png`` (false grey of the last distance map),
@@ -23,21 +26,26 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import signal
 import threading
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
-from .io import decode_array, encode_array
 from . import options
+from .render.checkpoint import CheckpointError
 from .validation import check_choice
 
 #: The checkpoint's file name in the output folder.
 CHECKPOINT = "checkpoint.npz"
+#: The lock file a render holds in its output folder.
+LOCK = ".lock"
+#: The settings a resume may change: they move only where the render stops.
+RESUMABLE = ("max_spp", "threshold", "time_budget", "checkpoint_every")
 MAX_RESOLUTION = 16384
 
 
@@ -69,6 +77,7 @@ class RenderSettings:
     pool: str = options.POOLS[0]
     surround: str = options.SURROUNDS[0]
     chroma: str = options.CHROMAS[0]
+    checkpoint_every: float = 30.0  #: seconds between checkpoints at most (0: every pass); also at stop and Ctrl-C
 
     def __post_init__(self):
         check_choice(self.policy, options.POLICIES, "policy")
@@ -88,8 +97,22 @@ class RenderSettings:
                 f"a pass of {self.resolution}x{self.resolution} pixels at {self.pass_spp} spp is {wavefront} "
                 "samples, over Mitsuba's 2**32 wavefront limit; lower --pass-spp or --resolution"
             )
+        if not self.checkpoint_every >= 0:
+            raise ValueError(f"checkpoint_every must be >= 0 seconds, got {self.checkpoint_every}")
         if self.max_spp is None and self.time_budget is None and self.threshold <= 0:
             raise ValueError("nothing would stop this render: give max_spp, time_budget or a positive threshold")
+
+
+class Interrupted(KeyboardInterrupt):
+    """A Ctrl-C ended the render; ``checkpoint`` is the file it resumes from (None when it wrote none)."""
+
+    def __init__(self, checkpoint: Path | None = None):
+        super().__init__()
+        self.checkpoint = checkpoint
+
+
+class OutputBusy(ValueError):
+    """Another render holds the output folder's lock."""
 
 
 @dataclass
@@ -108,18 +131,43 @@ class RenderResult:
         return self.records[-1] if self.records else {}
 
 
-def _load_reference(settings: RenderSettings, shape):
+def _load_reference(settings: RenderSettings, renderer):
+    """The reference image of ``settings``, refused when its EXR header says it is of another render."""
     if settings.reference is None:
         return None
     from .io import read_exr
 
     ref = read_exr(settings.reference)
-    if ref.shape != shape:
-        raise ValueError(
-            f"reference {settings.reference} is {ref.shape[1]}x{ref.shape[0]} but the render is "
-            f"{shape[1]}x{shape[0]}; render the reference at --resolution {shape[1]}"
-        )
+    differences = _reference_differences(ref, renderer)
+    if differences:
+        raise ValueError(f"reference {settings.reference} is not of this render: {'; '.join(differences)}")
     return ref.rgb
+
+
+def _reference_differences(ref, renderer) -> list[str]:
+    """What the reference's header says differs from ``renderer``'s scene (a header without an attribute says nothing)."""
+    h, w = renderer.shape
+    out = []
+    if ref.shape != renderer.shape:
+        out.append(f"it is {ref.shape[1]}x{ref.shape[0]} but the render is {w}x{h}; render the reference "
+                   f"at --resolution {w}")
+    names = ref.attributes.get("monitor.shape_names")
+    if names is not None:
+        # face ids split a shape into "<shape>/<face>": the same scene either way
+        theirs, ours = (list(dict.fromkeys(n.split("/")[0] for n in ns)) for ns in (json.loads(names), renderer.shape_names))
+        if set(theirs) != set(ours):
+            out.append(f"its shapes are not the scene's (only in the reference: "
+                       f"{', '.join(n for n in theirs if n not in ours) or '-'}; only in the scene: "
+                       f"{', '.join(n for n in ours if n not in theirs) or '-'})")
+        elif theirs != ours:
+            out.append("its shapes are the scene's in another order")
+    if ref.fov_x is not None and renderer.fov_x is not None and not np.isclose(ref.fov_x, renderer.fov_x, rtol=1e-4):
+        out.append(f"its field of view is {ref.fov_x:.4g} degrees but the camera's is {renderer.fov_x:.4g}")
+    # The viewing: the white only for now; compare the rest of the viewing model here once the header records it.
+    if (ref.white_luminance is not None and renderer.white_luminance is not None
+            and not np.isclose(ref.white_luminance, renderer.white_luminance, rtol=1e-4)):
+        out.append(f"its white luminance is {ref.white_luminance:.5g} but the scene's is {renderer.white_luminance:.5g}")
+    return out
 
 
 def build(settings: RenderSettings):
@@ -134,7 +182,7 @@ def build(settings: RenderSettings):
     )
     if renderer.white_luminance is None:
         raise ValueError("the scene's emitters have no radiance to take the white from")
-    reference = _load_reference(settings, renderer.shape)
+    reference = _load_reference(settings, renderer)
     allocator = Allocator(
         mode="adaptive" if settings.adaptive else "uniform", floor=settings.floor,
         spread=settings.spread, seed=settings.seed,
@@ -158,62 +206,145 @@ def render_until_converged(
     """Render until perceptually converged (or a budget runs out); see the module docstring.
 
     ``settings`` or keyword arguments of :class:`RenderSettings`. With ``resume``
-    the settings come from ``out_dir``'s checkpoint and giving others is an
-    error. A render already in ``out_dir`` is an error unless ``overwrite`` (its files
-    are then replaced, each atomically). ``progress(record)`` is called after every pass.
+    the settings come from ``out_dir``'s checkpoint; keyword arguments may change
+    only those of :data:`RESUMABLE` (where the render stops), others are an error,
+    and so is a scene or reference file whose content changed since the render began.
+    A render already in ``out_dir`` is an error unless ``overwrite`` (its files
+    are then replaced, each atomically), and so is one still running there
+    (:class:`OutputBusy`). ``progress(record)`` is called after every pass. A Ctrl-C
+    writes the checkpoint and the outputs of the image so far, then raises
+    :class:`Interrupted`.
     """
-    from .render import load_checkpoint, save_checkpoint
-    from .stopping import ConvergenceMonitor
-
     out = Path(out_dir)
     ckpt = out / CHECKPOINT
-    records: list = []
-    next_budget = None
     if resume:
-        if settings is not None or kwargs:
-            raise ValueError("--resume takes its settings from the checkpoint; give no other render options")
-        state, extra = load_checkpoint(ckpt)
-        settings = RenderSettings(**extra["settings"])
-        renderer, _, reference = build(settings)
-        renderer.load_state(state)
-        monitor = ConvergenceMonitor.from_state(extra["monitor"], reference=reference, ids=renderer.ids)
-        records = extra["records"]
-        if extra.get("next_budget") is not None:
-            next_budget = decode_array(extra["next_budget"])
-        if records and records[-1]["stop"]:
-            return _finish(settings, renderer, records, out, monitor_map=None)
+        refused = sorted(set(kwargs) - set(RESUMABLE)) + (["settings"] if settings is not None else [])
+        if refused:
+            raise ValueError(f"a resumed render keeps its settings: {', '.join(refused)} cannot change mid-render "
+                             f"(only {', '.join(RESUMABLE)} can)")
+        if not ckpt.is_file():  # before the lock makes the folder
+            raise CheckpointError(f"checkpoint {ckpt} does not exist; check the render folder")
     else:
         settings = settings if settings is not None else RenderSettings(**kwargs)
-        if settings is not None and kwargs:
-            settings = RenderSettings(**{**asdict(settings), **kwargs})
-        if ckpt.exists() and not overwrite:
-            raise ValueError(f"{out} already holds a render; pass --resume to continue it, --force to replace it, or choose another --out")
-        renderer, monitor, reference = build(settings)
+        if kwargs:
+            settings = replace(settings, **kwargs)
+        # absolute: a resume from another working folder finds the same files
+        settings = replace(settings, **{k: str(Path(v).absolute()) for k in ("scene", "reference")
+                                        if (v := getattr(settings, k)) is not None})
+    with _locked(out):
+        if resume:
+            start = _resumed(ckpt, kwargs)
+        else:
+            if ckpt.exists() and not overwrite:
+                raise ValueError(f"{out} already holds a render; pass --resume to continue it, --force to replace "
+                                 "it, or choose another --out")
+            start = _Start(settings, *build(settings)[:2], sources=_sources(settings))
+        return _run(start, out, progress, resumed=resume)
 
-    last_map = None
-    with _interrupt_between_passes() as interrupted:
-        for record, decision in passes(renderer, monitor, settings, next_budget=next_budget,
-                                       elapsed=records[-1]["elapsed"] if records else 0.0):
-            if decision.map is not None:
-                last_map = decision.map
-            records.append(record)
-            extra = {
-                "settings": asdict(settings), "monitor": monitor.state(), "records": records,
-                "next_budget": None if decision.next_budget is None else encode_array(decision.next_budget),
-            }
-            save_checkpoint(ckpt, renderer, extra)
-            if progress is not None:
-                progress(record)
-            if interrupted.is_set():
-                raise KeyboardInterrupt
-            if decision.stop:
-                break
+
+@dataclass
+class _Start:
+    """Where a render (new or resumed) begins its passes."""
+
+    settings: RenderSettings
+    renderer: object
+    monitor: object
+    sources: dict  #: content digests of the scene and reference files
+    records: list = field(default_factory=list)
+    next_budget: np.ndarray | None = None
+    changes: dict = field(default_factory=dict)  #: the settings a resume changed
+
+
+def _sources(settings: RenderSettings) -> dict:
+    from .render.scene import scene_digest
+
+    return {"scene": scene_digest(settings.scene),
+            "reference": None if settings.reference is None else scene_digest(settings.reference)}
+
+
+def _resumed(ckpt: Path, changes: dict) -> _Start:
+    """The render checkpointed in ``ckpt``, with ``changes`` (of :data:`RESUMABLE`) applied."""
+    from .render import load_checkpoint
+    from .stopping import ConvergenceMonitor
+
+    state, extra = load_checkpoint(ckpt)
+    settings = RenderSettings(**{**extra["settings"], **changes})
+    for kind, path in (("scene", settings.scene), ("reference", settings.reference)):
+        if extra["sources"][kind] is None:
+            continue
+        shown = "the bundled scene" if path is None else f"the {kind} {path}"
+        if path is not None and not Path(path).is_file():
+            raise ValueError(f"{shown} of the render in {ckpt.parent} no longer exists; restore it")
+        if _sources(settings)[kind] != extra["sources"][kind]:
+            raise ValueError(f"{shown} changed since the render in {ckpt.parent} began; restore it, "
+                             "or render it again (--force)")
+    renderer, _, reference = build(settings)
+    renderer.load_state(state)
+    monitor_state = extra["monitor"]
+    monitor_state["params"].update({k: v for k, v in changes.items() if k in monitor_state["params"]})
+    monitor = ConvergenceMonitor.from_state(monitor_state, reference=reference, ids=renderer.ids)
+    return _Start(settings, renderer, monitor, extra["sources"], extra["records"], extra["next_budget"], changes)
+
+
+def _run(start: _Start, out: Path, progress, resumed: bool) -> RenderResult:
+    """Passes from ``start`` to the monitor's stop, checkpointed every ``checkpoint_every`` seconds, at the stop
+    and at a Ctrl-C; the outputs at the end."""
+    from .render import save_checkpoint
+
+    settings, renderer, monitor, records = start.settings, start.renderer, start.monitor, start.records
+    ckpt = out / CHECKPOINT
+    if records and records[-1]["stop"] and not start.changes:  # finished: its outputs again
+        return _finish(settings, renderer, records, out, monitor_map=None)
+    written = resumed  # whether ckpt is this render's, for an interrupt's resume hint
+    last_map, last_write = None, time.monotonic()
+    try:
+        with _interrupt_between_passes() as interrupted:
+            for record, decision in passes(renderer, monitor, settings, next_budget=start.next_budget,
+                                           elapsed=records[-1]["elapsed"] if records else 0.0):
+                if decision.map is not None:
+                    last_map = decision.map
+                records.append(record)
+                if progress is not None:
+                    progress(record)
+                if (decision.stop or interrupted.is_set()
+                        or time.monotonic() - last_write >= settings.checkpoint_every):
+                    extra = {"settings": asdict(settings), "sources": start.sources, "monitor": monitor.state(),
+                             "records": records, "next_budget": decision.next_budget}
+                    save_checkpoint(ckpt, renderer, extra)
+                    written, last_write = True, time.monotonic()
+                if interrupted.is_set():
+                    _finish(settings, renderer, records, out, monitor_map=last_map)
+                    raise Interrupted(ckpt)
+                if decision.stop:
+                    break
+    except Interrupted:
+        raise
+    except KeyboardInterrupt:  # a second Ctrl-C, or one the caller's handler let through mid-pass
+        raise Interrupted(ckpt if written else None) from None
     return _finish(settings, renderer, records, out, monitor_map=last_map)
 
 
 @contextlib.contextmanager
+def _locked(out: Path):
+    """Hold an exclusive lock on ``out`` (``out/.lock``): a second render into it is refused at once."""
+    import fcntl
+
+    out.mkdir(parents=True, exist_ok=True)
+    fd = os.open(out / LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise OutputBusy(f"another render is writing into {out} (it holds {out / LOCK}); wait for it to end, "
+                             "or choose another --out") from None
+        yield
+    finally:
+        os.close(fd)  # the lock goes with it; the file stays (removing it would race a second render)
+
+
+@contextlib.contextmanager
 def _interrupt_between_passes():
-    """Hold a first SIGINT until the pass in flight is checkpointed; a second one raises at once.
+    """Hold a first SIGINT until the pass in flight ends (the caller checkpoints); a second one raises at once.
 
     A KeyboardInterrupt raised inside Dr.Jit (a traced loop, a kernel launch) can
     leave its state half-built; deferring it to a pass boundary keeps every

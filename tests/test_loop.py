@@ -13,7 +13,7 @@ import pytest
 
 from monitor.cli import main
 from monitor.io import read_exr
-from monitor.loop import RenderSettings, render_until_converged
+from monitor.loop import Interrupted, RenderSettings, render_until_converged
 from monitor.render import load_checkpoint
 
 pytestmark = pytest.mark.usefixtures("jit_backend")
@@ -102,7 +102,7 @@ def test_same_seed_same_decisions(short_render, tmp_path):
 
 def test_resume_after_sigkill_reproduces_uninterrupted_run(tmp_path):
     # 32 passes: a kill after the third checkpoint lands well before the end.
-    longer = [*LONG[:4], "--max-spp", "64", *LONG[6:]]
+    longer = [*LONG[:4], "--max-spp", "64", *LONG[6:], "--checkpoint-every", "0"]
     whole = _cli("render", *longer, "--out", str(tmp_path / "whole"), "--quiet")
     rc, err = _wait(whole, 300)
     assert rc == 0, err
@@ -130,9 +130,9 @@ def test_resume_after_sigkill_reproduces_uninterrupted_run(tmp_path):
     assert np.array_equal(read_exr(tmp_path / "whole" / "render.exr").rgb, read_exr(tmp_path / "cut" / "render.exr").rgb)
 
 
-def test_ctrl_c_leaves_a_valid_checkpoint(tmp_path):
+def test_ctrl_c_leaves_a_valid_checkpoint_and_the_image_so_far(tmp_path):
     # A render that cannot finish before the signal arrives (max-spp far away).
-    endless = [*LONG[:4], "--max-spp", "100000", *LONG[6:]]
+    endless = [*LONG[:4], "--max-spp", "100000", *LONG[6:], "--checkpoint-every", "0"]
     p = _cli("render", *endless, "--out", str(tmp_path / "r"), "--quiet")
     ckpt = tmp_path / "r" / "checkpoint.npz"
     deadline = time.time() + 240
@@ -141,30 +141,146 @@ def test_ctrl_c_leaves_a_valid_checkpoint(tmp_path):
     p.send_signal(signal.SIGINT)
     rc, err = _wait(p, 120)
     assert rc == 130, err
-    assert "monitor render --resume" in err
+    assert f"monitor render --resume {tmp_path / 'r'}" in err
     state, extra = load_checkpoint(ckpt)
     assert extra["records"] and state["pass_index"] == len(extra["records"])
+    exr = read_exr(tmp_path / "r" / "render.exr")
+    assert exr.channels["spp"].mean() == pytest.approx(extra["records"][-1]["spp"])
+    for name in ("render.png", "summary.png", "spp.png", "log.json"):
+        assert (tmp_path / "r" / name).stat().st_size > 0
+
+
+def _interrupt_at_pass(index, after_signal):
+    def progress(record):
+        if record["pass_index"] == index:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)  # an undeferred interrupt would be raised here
+            after_signal.append(record["pass_index"])
+    return progress
 
 
 def test_ctrl_c_is_held_until_the_pass_is_checkpointed(tmp_path):
     after_signal = []
-
-    def progress(record):
-        if record["pass_index"] == 1:
-            os.kill(os.getpid(), signal.SIGINT)
-            time.sleep(0.05)  # an undeferred interrupt would be raised here
-            after_signal.append(record["pass_index"])
-
     previous = signal.signal(signal.SIGINT, signal.default_int_handler)  # as Python sets it up in a terminal
     try:
-        with pytest.raises(KeyboardInterrupt):
-            render_until_converged(out_dir=tmp_path, resolution=16, pass_spp=2, max_spp=64, threshold=0.01, seed=1, progress=progress)
-        assert after_signal == [1]
+        # the cadence would write no checkpoint for a long while: the Ctrl-C writes one
+        with pytest.raises(Interrupted) as caught:
+            render_until_converged(out_dir=tmp_path, resolution=16, pass_spp=2, max_spp=64, threshold=0.01, seed=1,
+                                   checkpoint_every=1000, progress=_interrupt_at_pass(1, after_signal))
+        assert after_signal == [1] and caught.value.checkpoint == tmp_path / "checkpoint.npz"
         assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
     finally:
         signal.signal(signal.SIGINT, previous)
     state, extra = load_checkpoint(tmp_path / "checkpoint.npz")
     assert state["pass_index"] == len(extra["records"]) == 2
+    assert read_exr(tmp_path / "render.exr").channels["spp"].mean() == pytest.approx(4.0)
+    assert (tmp_path / "render.png").exists() and (tmp_path / "summary.png").exists()
+
+
+def test_ctrl_c_before_the_first_pass_gives_no_resume_hint(tmp_path, capsys, monkeypatch):
+    import monitor.loop
+
+    def interrupted(settings):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(monitor.loop, "build", interrupted)
+    assert main(["render", "--resolution", "16", "--out", str(tmp_path / "o")]) == 130
+    err = capsys.readouterr().err
+    assert "interrupted" in err and "--resume" not in err
+    assert not (tmp_path / "o" / "checkpoint.npz").exists()
+
+
+def test_checkpoints_follow_the_cadence(tmp_path, monkeypatch):
+    import monitor.render
+
+    writes = []
+    real = monitor.render.save_checkpoint
+    monkeypatch.setattr(monitor.render, "save_checkpoint", lambda *a, **kw: writes.append(1) or real(*a, **kw))
+    res = render_until_converged(out_dir=tmp_path, **SHORT, checkpoint_every=1000)
+    assert len(res.records) == 4 and len(writes) == 1  # at the stop only
+    state, extra = load_checkpoint(tmp_path / "checkpoint.npz")
+    assert state["pass_index"] == 4 and extra["records"][-1]["stop"]
+
+
+def test_checkpoint_holds_arrays_as_members(short_render):
+    _, out = short_render
+    with np.load(out / "checkpoint.npz") as data:
+        assert all(data[name].dtype.kind != "U" or data[name].size * 4 < 200 for name in data.files)
+        assert any(name.startswith("extra.") for name in data.files)
+    _, extra = load_checkpoint(out / "checkpoint.npz")
+    assert isinstance(extra["monitor"]["history"][0]["sum"], np.ndarray)
+
+
+def test_an_old_checkpoint_is_refused_naming_the_way_out(tmp_path, capsys):
+    np.savez(tmp_path / "checkpoint.npz", format=np.array("monitor.render.checkpoint/1"), extra=np.array("{}"))
+    assert main(["render", "--resume", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "another version of monitor" in err and "render again" in err
+
+
+def test_resume_applies_where_to_stop_and_refuses_the_rest(tmp_path, capsys):
+    out = tmp_path / "r"
+    render_until_converged(out_dir=out, **SHORT)
+    before = (out / "checkpoint.npz").read_bytes()
+    assert main(["render", "--resume", str(out), "--seed", "4", "--pool", "median", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--seed, --pool cannot change mid-render" in err
+    assert (out / "checkpoint.npz").read_bytes() == before
+    # The finished render goes on to the new cap: the passes after 16 spp are added.
+    assert main(["render", "--resume", str(out), "--max-spp", "24", "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert "resuming" in err and "--max-spp 24" in err
+    log = json.loads((out / "log.json").read_text())
+    assert log["settings"]["max_spp"] == 24 and log["records"][-1]["spp"] == pytest.approx(24.0)
+    assert len(log["records"]) == 6 and log["records"][-1]["reason"] == "max_spp"
+
+
+def test_resume_from_another_folder_and_of_an_edited_scene(tmp_path, monkeypatch):
+    scene = tmp_path / "box.xml"
+    scene.write_text((ROOT / "monitor" / "data" / "cornell-box.xml").read_text())
+    monkeypatch.chdir(tmp_path)
+    render_until_converged(out_dir="r", scene="box.xml", **{**SHORT, "max_spp": 8})
+    assert json.loads(Path("r/log.json").read_text())["settings"]["scene"] == str(scene)
+    monkeypatch.chdir(ROOT)
+    res = render_until_converged(out_dir=tmp_path / "r", resume=True, max_spp=12)
+    assert res.final["spp"] == pytest.approx(12.0)
+    scene.write_text(scene.read_text() + "<!-- edited -->\n")
+    with pytest.raises(ValueError, match=f"the scene {scene} changed since the render in"):
+        render_until_converged(out_dir=tmp_path / "r", resume=True)
+
+
+def test_a_second_render_into_a_busy_folder_fails_at_once(short_render, tmp_path, capsys):
+    import fcntl
+    import shutil
+
+    out = tmp_path / "busy"
+    shutil.copytree(short_render[1], out)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    with open(out / ".lock", "a") as held:  # as the first render holds it
+        fcntl.flock(held, fcntl.LOCK_EX)
+        t0 = time.monotonic()
+        for args in (["render", "--out", str(out), "--force", "--resolution", "16"], ["render", "--resume", str(out)]):
+            assert main(args) == 2
+            err = capsys.readouterr().err.strip()
+            assert len(err.splitlines()) == 1 and f"another render is writing into {out}" in err
+        assert time.monotonic() - t0 < 60  # refused, not waited for
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+
+
+@pytest.mark.parametrize("attribute,value,match", [
+    ("monitor.shape_names", '["light", "floor", "teapot", "background"]',
+     r"its shapes are not the scene's \(only in the reference: teapot; only in the scene: ceiling, back"),
+    ("monitor.fov_x", 55.0, "its field of view is 55 degrees but the camera's is 39.31"),
+    ("monitor.white_luminance", 3.0, "its white luminance is 3 but the scene's is 14.4"),
+])
+def test_a_reference_of_another_scene_is_refused(tmp_path, attribute, value, match):
+    from monitor.io import write_exr
+
+    ref = read_exr(ROOT / "monitor" / "data" / "cornell-16spp.exr")
+    path = write_exr(tmp_path / "other.exr", {"RGB": ref.rgb}, attributes={**ref.attributes, attribute: value})
+    with pytest.raises(ValueError, match=f"reference {path} is not of this render: {match}"):
+        render_until_converged(out_dir=tmp_path / "o", resolution=128, policy="reference", reference=str(path))
+    assert not (tmp_path / "o" / "checkpoint.npz").exists()
 
 
 @pytest.mark.parametrize(

@@ -12,6 +12,7 @@ import pytest
 
 from monitor.allocation import Allocator
 from monitor.distance import Comparison, prepare_image, stratified_centres
+from monitor.render.checkpoint import flatten, unflatten
 from monitor.viewing import Viewing
 from monitor.stopping import (REFRESH, SAMPLINGS, SEQUENTIAL_BATCH, SEQUENTIAL_Z, SEQUENTIAL_Z_ABOVE,
                               ConvergenceMonitor, Decision, focus_sum, policies)
@@ -266,7 +267,7 @@ def test_an_update_starts_from_what_the_last_one_needed_and_resumes_with_it(worl
         assert d is None or not d.stop
         proc.render_pass(8)
         d = m.update(proc.sum, proc.count)
-    saved = json.loads(json.dumps(m.state()))
+    saved = stored(m.state())
     # The next first batch: what this update needed, with room to spare (1.5x), within n.
     assert SEQUENTIAL_BATCH < saved["batch"] <= 2000
     resumed = ConvergenceMonitor.from_state(saved, ids=ids)
@@ -275,6 +276,32 @@ def test_an_update_starts_from_what_the_last_one_needed_and_resumes_with_it(worl
     # The first stage: the largest stratified grid of at most that many centres.
     first = stratified_centres(truth.shape[:2], min(saved["batch"], 2000), np.random.default_rng(0), at_most=True)
     assert record(a) == record(b) and a.centres >= first.size
+
+
+def stored(state, flat=False):
+    """``state`` as a checkpoint stores it (JSON text and array members) and reads it back.
+
+    ``flat``: the JSON part and copies of the arrays instead, to compare two states.
+    """
+    arrays = {}
+    text = json.dumps(flatten(state, arrays), allow_nan=True)
+    copies = {k: np.array(v, copy=True) for k, v in arrays.items()}
+    return (json.loads(text), copies) if flat else unflatten(json.loads(text), copies)
+
+
+def test_state_holds_arrays_not_text(world):
+    truth, ids = world
+    m = make("previous", truth, ids, allocation=Allocator(seed=3))
+    proc = NoiseRenderer(truth, seed=1)
+    budget = 8
+    for _ in range(4):
+        proc.render_pass(budget)
+        budget = m.update(proc.sum, proc.count).next_budget
+    st = m.state()
+    assert st["history"] and all(isinstance(h["sum"], np.ndarray) and isinstance(h["count"], np.ndarray)
+                                 for h in st["history"])
+    assert isinstance(st["map"]["map"], np.ndarray)
+    json.dumps(flatten(st, {}))  # everything else is JSON
 
 
 @pytest.mark.parametrize("policy,lag", [("previous", "half"), ("previous", 2), ("split", "half"), ("reference", "half")])
@@ -287,7 +314,7 @@ def test_state_round_trip_resumes_with_identical_decisions(world, policy, lag):
     for _ in range(5):
         proc.render_pass(budget)
         budget = m.update(proc.sum, proc.count, half=proc.half()).next_budget
-    saved = json.loads(json.dumps(m.state()))
+    saved = stored(m.state())
     resumed = ConvergenceMonitor.from_state(saved, reference=truth if policy == "reference" else None, ids=ids)
     assert resumed.params == m.params
     for _ in range(6):
@@ -308,7 +335,7 @@ def test_from_state_refuses_another_reference_or_a_foreign_state(world):
         ConvergenceMonitor.from_state(st, reference=truth * 0.5, ids=ids)
     with pytest.raises(ValueError, match="ids differs"):
         ConvergenceMonitor.from_state(st, reference=truth, ids=None)
-    with pytest.raises(ValueError, match="not a monitor state of version 4"):
+    with pytest.raises(ValueError, match="not a monitor state of version 5"):
         ConvergenceMonitor.from_state({"version": 99})
 
 
@@ -507,13 +534,13 @@ def test_a_failed_update_leaves_the_monitor_unchanged(world):
     m = make("previous", truth, ids)
     proc.render_pass(4)
     m.update(proc.sum, proc.count)
-    before = json.dumps(m.state(), sort_keys=True)
+    before, arrays_before = stored(m.state(), flat=True)
     with pytest.raises(ValueError):
         m.update(proc.sum + 1, proc.count + 4, ids=np.zeros((3, 3), np.uint32))
-    after = json.loads(json.dumps(m.state(), sort_keys=True))
-    b = json.loads(before)
-    b.pop("elapsed"), after.pop("elapsed")
-    assert b == after
+    after, arrays_after = stored(m.state(), flat=True)
+    before.pop("elapsed"), after.pop("elapsed")
+    assert before == after and arrays_before.keys() == arrays_after.keys()
+    assert all(np.array_equal(arrays_before[k], arrays_after[k]) for k in arrays_before)
 
 
 def test_the_hook_does_not_import_mitsuba():

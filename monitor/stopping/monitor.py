@@ -13,7 +13,6 @@ import numpy as np
 from .. import llab
 from ..allocation import Allocator
 from ..distance import Comparison, PreparedImage, prepare_image, shape_labels, stratified_centres
-from ..io import decode_array, encode_array
 from ..options import CONFIDENCE, GLOBAL_N, PATIENCE, POLICIES, SAMPLINGS, THRESHOLD
 from ..validation import check_choice, check_number
 from ..viewing import Viewing
@@ -22,7 +21,7 @@ from .policies import Snapshot
 from .rule import StopRule, default_scale
 from .sequential import SEQUENTIAL_BATCH, Spread
 
-STATE_VERSION = 4
+STATE_VERSION = 5
 #: The allocation map is made anew when the mean spp has grown by this factor since the
 #: last one: where error is visible changes slowly, and the budgets follow the map every pass.
 REFRESH = 4.0
@@ -458,19 +457,20 @@ class ConvergenceMonitor:
 
     # ------------------------------------------------------------------ state
     def state(self) -> dict:
-        """Everything needed to resume with identical decisions, JSON-serialisable.
+        """Everything needed to resume with identical decisions: JSON-able values and numpy arrays.
 
-        Arrays the monitor holds (the estimates ``previous`` compares against)
-        are stored exactly, base64-encoded; the reference and constructor ids
-        are not stored (give them again to :meth:`from_state`), only their digests.
+        The arrays are the monitor's own (the estimates ``previous`` compares
+        against, the allocation map), not copies: store them (e.g.
+        :func:`~monitor.render.save_checkpoint`) before the next update. The
+        reference and constructor ids are not stored (give them again to
+        :meth:`from_state`), only their digests.
         """
         return {
             "version": STATE_VERSION, "params": self.params, "pass_index": self.pass_index,
             "streak": self.streak, "last_spp": self.last_spp, "batch": self._batch,
             "elapsed": self._elapsed0 + time.monotonic() - self._t0,
-            "history": [{"spp": h.spp, "sum": encode_array(h.sum), "count": encode_array(h.count)}
-                        for h in self._history],
-            "map": None if self._map is None else {"spp": self._map.spp, "map": encode_array(self._map.map)},
+            "history": [{"spp": h.spp, "sum": h.sum, "count": h.count} for h in self._history],
+            "map": None if self._map is None else {"spp": self._map.spp, "map": self._map.map},
         }
 
     @classmethod
@@ -491,10 +491,10 @@ class ConvergenceMonitor:
         m.pass_index, m.streak, m.last_spp = int(state["pass_index"]), int(state["streak"]), float(state["last_spp"])
         m._elapsed0 = float(state["elapsed"])
         m._batch = int(state.get("batch", SEQUENTIAL_BATCH))
-        m._history = [Snapshot(float(h["spp"]), decode_array(h["sum"]), decode_array(h["count"]))
+        m._history = [Snapshot(float(h["spp"]), np.array(h["sum"]), np.array(h["count"]))
                       for h in state["history"]]
         if state.get("map") is not None and m.allocation is not None:
-            saved = decode_array(state["map"]["map"])
+            saved = np.array(state["map"]["map"])
             w = m.allocation.weights(saved)
             m._map = AllocationMap(float(state["map"]["spp"]), saved, w, np.cumsum(w.ravel()))
         return m
