@@ -8,8 +8,9 @@ bundled Cornell box to its stop (defaults: policy previous, adaptive sampling,
 display viewing), then a process that loads the same scene file, calls
 ``mi.render`` at the spp the render stopped at and writes the EXR. Both wall
 times include Python's start, imports, scene loading and writing the result.
-The second form renders a few passes at each size and times writing the
-render's checkpoint (size on disk, seconds per write).
+The second form renders four passes at each size (the monitor then holds
+its first snapshots and allocation map) and times writing the render's
+checkpoint (size on disk, seconds per write, fsync included).
 """
 
 from __future__ import annotations
@@ -65,29 +66,30 @@ def whole_render(resolution: int, repeats: int, extra: list[str]) -> dict:
 
 
 def checkpoints(sizes: list[int], passes: int = 4) -> list[dict]:
-    from monitor.loop import RenderSettings, checkpoint_parts, build
-    from monitor.render import save_checkpoint
+    """Render ``passes`` passes of the bundled box at each size and time writing its checkpoint (3 writes)."""
+    from monitor.loop import RenderSettings, RenderStart, build, passes as render_passes, source_digests, write_checkpoint
 
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for res in sizes:
             settings = RenderSettings(resolution=res)
             renderer, monitor, _ = build(settings)
-            decision = None
-            for _ in range(passes):
-                renderer.render_pass(4 if decision is None or decision.next_budget is None else decision.next_budget)
-                decision = monitor.update(renderer.sum, renderer.count, copy=False,
-                                          half=(renderer.sum_even, renderer.count_even,
-                                                renderer.sum_odd, renderer.count_odd))
+            start = RenderStart(settings, renderer, monitor, source_digests(settings))
+            for record, decision in render_passes(renderer, monitor, settings):
+                start.records.append(record)
+                if len(start.records) == passes:
+                    break
             path = Path(tmp) / f"c{res}.npz"
             seconds = []
             for _ in range(3):
                 t0 = time.perf_counter()
-                save_checkpoint(path, renderer, checkpoint_parts(settings, monitor, [], decision))
+                write_checkpoint(path, start, decision.next_budget)
                 seconds.append(time.perf_counter() - t0)
-            rows.append({"resolution": res, "bytes": path.stat().st_size, "write_s": statistics.median(seconds)})
+            rows.append({"resolution": res, "bytes": path.stat().st_size, "write_s": statistics.median(seconds),
+                         "write_s_range": [min(seconds), max(seconds)]})
             print(f"{res}²: checkpoint {path.stat().st_size / 2**20:.1f} MiB, "
-                  f"{statistics.median(seconds) * 1000:.0f} ms per write", file=sys.stderr)
+                  f"{statistics.median(seconds) * 1000:.0f} ms per write "
+                  f"({min(seconds) * 1000:.0f}-{max(seconds) * 1000:.0f})", file=sys.stderr)
     return rows
 
 

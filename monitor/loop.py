@@ -238,13 +238,13 @@ def render_until_converged(
             if ckpt.exists() and not overwrite:
                 raise ValueError(f"{out} already holds a render; pass --resume to continue it, --force to replace "
                                  "it, or choose another --out")
-            start = _Start(settings, *build(settings)[:2], sources=_sources(settings))
+            start = RenderStart(settings, *build(settings)[:2], sources=source_digests(settings))
         return _run(start, out, progress, resumed=resume)
 
 
 @dataclass
-class _Start:
-    """Where a render (new or resumed) begins its passes."""
+class RenderStart:
+    """A render's parts where its passes begin (new or resumed); its records grow as it runs."""
 
     settings: RenderSettings
     renderer: object
@@ -255,14 +255,15 @@ class _Start:
     changes: dict = field(default_factory=dict)  #: the settings a resume changed
 
 
-def _sources(settings: RenderSettings) -> dict:
+def source_digests(settings: RenderSettings) -> dict:
+    """Content digests of ``settings``' scene and reference files (a resume checks them)."""
     from .render.scene import scene_digest
 
     return {"scene": scene_digest(settings.scene),
             "reference": None if settings.reference is None else scene_digest(settings.reference)}
 
 
-def _resumed(ckpt: Path, changes: dict) -> _Start:
+def _resumed(ckpt: Path, changes: dict) -> RenderStart:
     """The render checkpointed in ``ckpt``, with ``changes`` (of :data:`RESUMABLE`) applied."""
     from .render import load_checkpoint
     from .stopping import ConvergenceMonitor
@@ -275,7 +276,7 @@ def _resumed(ckpt: Path, changes: dict) -> _Start:
         shown = "the bundled scene" if path is None else f"the {kind} {path}"
         if path is not None and not Path(path).is_file():
             raise ValueError(f"{shown} of the render in {ckpt.parent} no longer exists; restore it")
-        if _sources(settings)[kind] != extra["sources"][kind]:
+        if source_digests(settings)[kind] != extra["sources"][kind]:
             raise ValueError(f"{shown} changed since the render in {ckpt.parent} began; restore it, "
                              "or render it again (--force)")
     renderer, _, reference = build(settings)
@@ -283,14 +284,12 @@ def _resumed(ckpt: Path, changes: dict) -> _Start:
     monitor_state = extra["monitor"]
     monitor_state["params"].update({k: v for k, v in changes.items() if k in monitor_state["params"]})
     monitor = ConvergenceMonitor.from_state(monitor_state, reference=reference, ids=renderer.ids)
-    return _Start(settings, renderer, monitor, extra["sources"], extra["records"], extra["next_budget"], changes)
+    return RenderStart(settings, renderer, monitor, extra["sources"], extra["records"], extra["next_budget"], changes)
 
 
-def _run(start: _Start, out: Path, progress, resumed: bool) -> RenderResult:
+def _run(start: RenderStart, out: Path, progress, resumed: bool) -> RenderResult:
     """Passes from ``start`` to the monitor's stop, checkpointed every ``checkpoint_every`` seconds, at the stop
     and at a Ctrl-C; the outputs at the end."""
-    from .render import save_checkpoint
-
     settings, renderer, monitor, records = start.settings, start.renderer, start.monitor, start.records
     ckpt = out / CHECKPOINT
     if records and records[-1]["stop"] and not start.changes:  # finished: its outputs again
@@ -308,9 +307,7 @@ def _run(start: _Start, out: Path, progress, resumed: bool) -> RenderResult:
                     progress(record)
                 if (decision.stop or interrupted.is_set()
                         or time.monotonic() - last_write >= settings.checkpoint_every):
-                    extra = {"settings": asdict(settings), "sources": start.sources, "monitor": monitor.state(),
-                             "records": records, "next_budget": decision.next_budget}
-                    save_checkpoint(ckpt, renderer, extra)
+                    write_checkpoint(ckpt, start, decision.next_budget)
                     written, last_write = True, time.monotonic()
                 if interrupted.is_set():
                     _finish(settings, renderer, records, out, monitor_map=last_map)
@@ -322,6 +319,15 @@ def _run(start: _Start, out: Path, progress, resumed: bool) -> RenderResult:
     except KeyboardInterrupt:  # a second Ctrl-C, or one the caller's handler let through mid-pass
         raise Interrupted(ckpt if written else None) from None
     return _finish(settings, renderer, records, out, monitor_map=last_map)
+
+
+def write_checkpoint(path, start: RenderStart, next_budget) -> Path:
+    """Write what a resume needs of the render ``start`` (its records and monitor as they are now) to ``path``."""
+    from .render import save_checkpoint
+
+    extra = {"settings": asdict(start.settings), "sources": start.sources, "monitor": start.monitor.state(),
+             "records": start.records, "next_budget": next_budget}
+    return save_checkpoint(path, start.renderer, extra)
 
 
 @contextlib.contextmanager
