@@ -38,6 +38,9 @@ __all__ = [
 #: Colour of NaN (excluded) pixels in :func:`colour_mapped`: a mid grey, which magma
 #: and the other perceptually uniform maps never produce exactly.
 NAN_COLOUR = (128, 128, 128)
+#: zlib level of every PNG written here: level 1 encodes a 512² render about 2.5x faster
+#: than PIL's default 6 for files about 7% larger (docs/benchmarks.md, 2026-12-18).
+PNG_COMPRESSION = 1
 #: Display gamma of the dispersion maps' standard-deviation pictures (see :func:`dispersion_pictures`).
 DISPERSION_GAMMA = 2.2
 
@@ -189,7 +192,7 @@ def write_png(path, array) -> Path:
         raise ValueError(f"a PNG needs (H, W) or (H, W, 3) uint8, got {a.shape} {a.dtype}")
     path = Path(path)
     with atomic_path(path) as tmp:
-        Image.fromarray(np.ascontiguousarray(a)).save(tmp, format="PNG")
+        Image.fromarray(np.ascontiguousarray(a)).save(tmp, format="PNG", compress_level=PNG_COMPRESSION)
     return path
 
 
@@ -274,7 +277,7 @@ def save_figure(fig, path) -> Path:
     fig.tight_layout()
     path = Path(path)
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png")
+        fig.savefig(tmp, format="png", pil_kwargs={"compress_level": PNG_COMPRESSION})
     return path
 
 

@@ -30,6 +30,7 @@ import os
 import signal
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Callable
@@ -305,20 +306,27 @@ def _run(start: RenderStart, out: Path, progress, resumed: bool) -> RenderResult
                 records.append(record)
                 if progress is not None:
                     progress(record)
-                if (decision.stop or interrupted.is_set()
-                        or time.monotonic() - last_write >= settings.checkpoint_every):
+                if decision.stop:
+                    break
+                if interrupted.is_set() or time.monotonic() - last_write >= settings.checkpoint_every:
                     write_checkpoint(ckpt, start, decision.next_budget)
                     written, last_write = True, time.monotonic()
                 if interrupted.is_set():
                     _finish(settings, renderer, records, out, monitor_map=last_map)
                     raise Interrupted(ckpt)
-                if decision.stop:
-                    break
+        # The stop's checkpoint is written while the outputs are: its zip writes and fsync leave the GIL.
+        with ThreadPoolExecutor(1) as pool:
+            saved = pool.submit(write_checkpoint, ckpt, start, None)
+            try:
+                result = _finish(settings, renderer, records, out, monitor_map=last_map)
+            finally:
+                saved.result()  # waited for even on a Ctrl-C: the file is whole either way
+                written = True
+        return result
     except Interrupted:
         raise
     except KeyboardInterrupt:  # a second Ctrl-C, or one the caller's handler let through mid-pass
         raise Interrupted(ckpt if written else None) from None
-    return _finish(settings, renderer, records, out, monitor_map=last_map)
 
 
 def write_checkpoint(path, start: RenderStart, next_budget) -> Path:

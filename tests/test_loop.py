@@ -130,6 +130,22 @@ def test_resume_after_sigkill_reproduces_uninterrupted_run(tmp_path):
     assert np.array_equal(read_exr(tmp_path / "whole" / "render.exr").rgb, read_exr(tmp_path / "cut" / "render.exr").rgb)
 
 
+def test_resume_from_an_older_checkpoint_renders_the_passes_since_and_ends_identical(tmp_path):
+    # What a SIGKILL leaves between two checkpoints of the cadence: the folder as it was some passes ago.
+    import shutil
+
+    def keep_an_old_one(record):
+        if record["pass_index"] == 2:  # before this pass's checkpoint: the one of pass 1
+            shutil.copytree(tmp_path / "whole", tmp_path / "cut")
+
+    kw = dict(SHORT, max_spp=24, pass_spp=4)
+    whole = render_until_converged(out_dir=tmp_path / "whole", checkpoint_every=0, progress=keep_an_old_one, **kw)
+    assert len(load_checkpoint(tmp_path / "cut" / "checkpoint.npz")[1]["records"]) == 2
+    resumed = render_until_converged(out_dir=tmp_path / "cut", resume=True)
+    assert _decisions(resumed.__dict__) == _decisions(whole.__dict__) and len(whole.records) == 6
+    assert np.array_equal(resumed.image, whole.image)
+
+
 def test_ctrl_c_leaves_a_valid_checkpoint_and_the_image_so_far(tmp_path):
     # A render that cannot finish before the signal arrives (max-spp far away).
     endless = [*LONG[:4], "--max-spp", "100000", *LONG[6:], "--checkpoint-every", "0"]
