@@ -5,9 +5,10 @@
 
 The first form alternates, ``--repeats`` times: ``monitor render`` of the
 bundled Cornell box to its stop (defaults: policy previous, adaptive sampling,
-display viewing), then a process that loads the same scene file, calls
+the tree's default viewing), then a process that loads the same scene file, calls
 ``mi.render`` at the spp the render stopped at and writes the EXR. Both wall
-times include Python's start, imports, scene loading and writing the result.
+times, and their CPU times (user + system, steadier on a shared machine), include
+Python's start, imports, scene loading and writing the result.
 The second form renders four passes at each size (the monitor then holds
 its first snapshots and allocation map) and times writing the render's
 checkpoint (size on disk, seconds per write, fsync included).
@@ -17,6 +18,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -37,10 +40,14 @@ mi.Bitmap(image).write(out)
 """
 
 
-def timed(cmd) -> float:
+def timed(cmd) -> tuple[float, float]:
+    """Wall and CPU seconds (user + system) of ``cmd``; the CPU time varies less on a shared machine."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    return time.perf_counter() - t0
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
 def whole_render(resolution: int, repeats: int, extra: list[str]) -> dict:
@@ -48,21 +55,25 @@ def whole_render(resolution: int, repeats: int, extra: list[str]) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         for k in range(repeats):
             out = Path(tmp) / f"r{k}"
-            ours = timed([sys.executable, "-m", "monitor.cli", "render", "--resolution", str(resolution),
-                          "--out", str(out), "--quiet", *extra])
+            ours, ours_cpu = timed([sys.executable, "-m", "monitor.cli", "render", "--resolution", str(resolution),
+                                    "--out", str(out), "--quiet", *extra])
             last = json.loads((out / "log.json").read_text())["records"][-1]
             spp = int(round(last["spp"]))
-            theirs = timed([sys.executable, "-c", MI_RENDER, str(resolution), str(spp), str(Path(tmp) / "mi.exr"),
-                            str(SCENE)])
-            rows.append({"monitor_s": ours, "mi_render_s": theirs, "spp": spp, "reason": last["reason"],
-                         "distance": last["distance"]})
-            print(f"run {k}: monitor render {ours:.2f} s to {last['reason']} at {spp} spp, "
-                  f"mi.render {theirs:.2f} s, ratio {ours / theirs:.2f}", file=sys.stderr)
-    ratios = [r["monitor_s"] / r["mi_render_s"] for r in rows]
-    return {"resolution": resolution, "runs": rows, "ratio_median": statistics.median(ratios),
-            "ratio_range": [min(ratios), max(ratios)],
-            "monitor_s_median": statistics.median(r["monitor_s"] for r in rows),
-            "mi_render_s_median": statistics.median(r["mi_render_s"] for r in rows)}
+            theirs, theirs_cpu = timed([sys.executable, "-c", MI_RENDER, str(resolution), str(spp),
+                                        str(Path(tmp) / "mi.exr"), str(SCENE)])
+            rows.append({"monitor_s": ours, "mi_render_s": theirs, "monitor_cpu_s": ours_cpu,
+                         "mi_render_cpu_s": theirs_cpu, "spp": spp, "reason": last["reason"],
+                         "distance": last["distance"], "load": os.getloadavg()[0]})
+            print(f"run {k}: monitor render {ours:.2f} s ({ours_cpu:.2f} s CPU) to {last['reason']} at {spp} spp, "
+                  f"mi.render {theirs:.2f} s ({theirs_cpu:.2f} s CPU), ratio {ours / theirs:.2f} "
+                  f"(CPU {ours_cpu / theirs_cpu:.2f}), load {os.getloadavg()[0]:.1f}", file=sys.stderr)
+    out = {"resolution": resolution, "runs": rows}
+    for key, a, b in (("ratio", "monitor_s", "mi_render_s"), ("cpu_ratio", "monitor_cpu_s", "mi_render_cpu_s")):
+        ratios = [r[a] / r[b] for r in rows]
+        out[f"{key}_median"], out[f"{key}_range"] = statistics.median(ratios), [min(ratios), max(ratios)]
+    out.update(monitor_s_median=statistics.median(r["monitor_s"] for r in rows),
+               mi_render_s_median=statistics.median(r["mi_render_s"] for r in rows))
+    return out
 
 
 def checkpoints(sizes: list[int], passes: int = 4) -> list[dict]:

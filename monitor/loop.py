@@ -146,7 +146,7 @@ def _load_reference(settings: RenderSettings, renderer):
 
 
 def _reference_differences(ref, renderer) -> list[str]:
-    """What the reference's header says differs from ``renderer``'s scene (a header without an attribute says nothing)."""
+    """What the reference's EXR header says differs from ``renderer``'s scene (an absent attribute says nothing)."""
     h, w = renderer.shape
     out = []
     if ref.shape != renderer.shape:
@@ -155,7 +155,8 @@ def _reference_differences(ref, renderer) -> list[str]:
     names = ref.attributes.get("monitor.shape_names")
     if names is not None:
         # face ids split a shape into "<shape>/<face>": the same scene either way
-        theirs, ours = (list(dict.fromkeys(n.split("/")[0] for n in ns)) for ns in (json.loads(names), renderer.shape_names))
+        theirs, ours = (list(dict.fromkeys(n.split("/")[0] for n in ns))
+                        for ns in (json.loads(names), renderer.shape_names))
         if set(theirs) != set(ours):
             out.append(f"its shapes are not the scene's (only in the reference: "
                        f"{', '.join(n for n in theirs if n not in ours) or '-'}; only in the scene: "
@@ -167,7 +168,8 @@ def _reference_differences(ref, renderer) -> list[str]:
     # The viewing: the white only for now; compare the rest of the viewing model here once the header records it.
     if (ref.white_luminance is not None and renderer.white_luminance is not None
             and not np.isclose(ref.white_luminance, renderer.white_luminance, rtol=1e-4)):
-        out.append(f"its white luminance is {ref.white_luminance:.5g} but the scene's is {renderer.white_luminance:.5g}")
+        out.append(f"its white luminance is {ref.white_luminance:.5g} but the scene's is "
+                   f"{renderer.white_luminance:.5g}")
     return out
 
 
