@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import signal
 import threading
@@ -242,7 +243,8 @@ def render_until_converged(
                 raise ValueError(f"{out} already holds a render; pass --resume to continue it, --force to replace "
                                  "it, or choose another --out")
             start = RenderStart(settings, *build(settings)[:2], sources=source_digests(settings))
-        return _run(start, out, progress, resumed=resume)
+        # a replaced render's checkpoint goes at the first pass: a resume must not find it after a kill
+        return _run(start, out, progress, resumed=resume, replacing=not resume and ckpt.exists())
 
 
 @dataclass
@@ -290,7 +292,7 @@ def _resumed(ckpt: Path, changes: dict) -> RenderStart:
     return RenderStart(settings, renderer, monitor, extra["sources"], extra["records"], extra["next_budget"], changes)
 
 
-def _run(start: RenderStart, out: Path, progress, resumed: bool) -> RenderResult:
+def _run(start: RenderStart, out: Path, progress, resumed: bool, replacing: bool) -> RenderResult:
     """Passes from ``start`` to the monitor's stop, checkpointed every ``checkpoint_every`` seconds, at the stop
     and at a Ctrl-C; the outputs at the end."""
     settings, renderer, monitor, records = start.settings, start.renderer, start.monitor, start.records
@@ -298,7 +300,7 @@ def _run(start: RenderStart, out: Path, progress, resumed: bool) -> RenderResult
     if records and records[-1]["stop"] and not start.changes:  # finished: its outputs again
         return _finish(settings, renderer, records, out, monitor_map=None)
     written = resumed  # whether ckpt is this render's, for an interrupt's resume hint
-    last_map, last_write = None, time.monotonic()
+    last_map, last_write = None, -math.inf if replacing else time.monotonic()
     try:
         with _interrupt_between_passes() as interrupted:
             for record, decision in passes(renderer, monitor, settings, next_budget=start.next_budget,

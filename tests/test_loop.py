@@ -218,6 +218,22 @@ def test_checkpoints_follow_the_cadence(tmp_path, monkeypatch):
     assert state["pass_index"] == 4 and extra["records"][-1]["stop"]
 
 
+def test_a_replaced_render_loses_its_checkpoint_at_the_first_pass(short_render, tmp_path):
+    import shutil
+
+    out = tmp_path / "r"
+    shutil.copytree(short_render[1], out)
+    seen = []
+
+    def progress(record):
+        if record["pass_index"] == 1:  # the first pass's checkpoint is written before the second pass
+            seen.append(load_checkpoint(out / "checkpoint.npz")[1]["settings"]["seed"])
+
+    render_until_converged(out_dir=out, overwrite=True, checkpoint_every=1000, progress=progress,
+                           **{**SHORT, "seed": 5})
+    assert seen == [5]
+
+
 def test_checkpoint_holds_arrays_as_members(short_render):
     _, out = short_render
     with np.load(out / "checkpoint.npz") as data:
