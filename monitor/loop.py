@@ -3,13 +3,16 @@
 :func:`render_until_converged` joins the Mitsuba :class:`~monitor.render.ProgressiveRenderer`
 (render, accumulate) to the renderer-independent
 :class:`~monitor.stopping.ConvergenceMonitor` (measure, decide) and
-:class:`~monitor.allocation.Allocator` (allocate). After every pass it writes an
-atomic checkpoint, so a render killed at any point (SIGKILL, Ctrl-C) resumes
-from its last finished pass with :func:`render_until_converged` ``(resume=True)`` and ends with
-the same image and decisions as an uninterrupted run with the same seed (a
-wall-clock ``time_budget`` is the one input that is not reproducible). A Ctrl-C
-is held until the pass in flight is checkpointed, then raised as
-``KeyboardInterrupt``; a second Ctrl-C raises at once.
+:class:`~monitor.allocation.Allocator` (allocate). It writes an atomic checkpoint
+after a pass when ``checkpoint_every`` seconds have passed since the last one, at
+the stop and at a Ctrl-C, so a render killed at any point (SIGKILL) resumes from its
+last checkpoint with :func:`render_until_converged` ``(resume=True)``, renders the
+passes since again, and ends with the same image and decisions as an uninterrupted
+run with the same seed (a wall-clock ``time_budget`` is the one input that is not
+reproducible). A Ctrl-C is held until the pass in flight ends, then the checkpoint
+and the outputs of the image so far are written and :class:`Interrupted` is raised;
+a second Ctrl-C raises at once. The output folder is locked (``.lock``) for the
+whole render.
 
 Outputs in ``out_dir``: ``render.exr`` (RGB, ``shape_id``, ``spp``), ``render.png``
 (tone-mapped), ``distance.png`` (false grey of the last distance map),
@@ -23,22 +26,29 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
+import os
 import signal
 import threading
 import time
-from dataclasses import asdict, dataclass, field
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
-from .io import decode_array, encode_array
 from . import options
+from .render.checkpoint import CheckpointError
 from .validation import check_choice
 from .viewing import Viewing
 
 #: The checkpoint's file name in the output folder.
 CHECKPOINT = "checkpoint.npz"
+#: The lock file a render holds in its output folder.
+LOCK = ".lock"
+#: The settings a resume may change: they move only where the render stops.
+RESUMABLE = ("max_spp", "threshold", "time_budget", "checkpoint_every")
 MAX_RESOLUTION = 16384
 
 
@@ -76,6 +86,7 @@ class RenderSettings:
     viewing: str = options.VIEWINGS[0]  #: display, emitter or white (monitor.viewing)
     exposure: float = 0.0  #: display viewing: stops of exposure
     white_luminance: float | None = None  #: an explicit white (the ``white`` viewing)
+    checkpoint_every: float = 30.0  #: seconds between checkpoints at most (0: every pass); also at stop and Ctrl-C
 
     def __post_init__(self):
         check_choice(self.policy, options.POLICIES, "policy")
@@ -98,6 +109,8 @@ class RenderSettings:
             check_size(*self.resolution, self.pass_spp)
         if self.ppd is not None and not (isinstance(self.ppd, (int, float)) and 0 < self.ppd < float("inf")):
             raise ValueError(f"ppd must be a positive number of pixels per degree, got {self.ppd!r}")
+        if not self.checkpoint_every >= 0:
+            raise ValueError(f"checkpoint_every must be >= 0 seconds, got {self.checkpoint_every}")
         if self.max_spp is None and self.time_budget is None and self.threshold <= 0:
             raise ValueError("nothing would stop this render: give max_spp, time_budget or a positive threshold")
         self.viewing_of(None)  # a bad viewing fails here, before the scene loads
@@ -127,6 +140,18 @@ def check_size(width: int, height: int, pass_spp: int) -> None:
         )
 
 
+class Interrupted(KeyboardInterrupt):
+    """A Ctrl-C ended the render; ``checkpoint`` is the file it resumes from (None when it wrote none)."""
+
+    def __init__(self, checkpoint: Path | None = None):
+        super().__init__()
+        self.checkpoint = checkpoint
+
+
+class OutputBusy(ValueError):
+    """Another render holds the output folder's lock."""
+
+
 @dataclass
 class RenderResult:
     """The finished render: its settings, one record per pass, the final decision and files."""
@@ -143,18 +168,46 @@ class RenderResult:
         return self.records[-1] if self.records else {}
 
 
-def _load_reference(settings: RenderSettings, shape):
+def _load_reference(settings: RenderSettings, renderer):
+    """The reference image of ``settings``, refused when its EXR header says it is of another render."""
     if settings.reference is None:
         return None
     from .io import read_exr
 
     ref = read_exr(settings.reference)
-    if ref.shape != shape:
-        raise ValueError(
-            f"reference {settings.reference} is {ref.shape[1]}x{ref.shape[0]} but the render is "
-            f"{shape[1]}x{shape[0]}; render the reference at --resolution {shape[1]}x{shape[0]}"
-        )
+    differences = _reference_differences(ref, renderer)
+    if differences:
+        raise ValueError(f"reference {settings.reference} is not of this render: {'; '.join(differences)}")
     return ref.rgb
+
+
+def _reference_differences(ref, renderer) -> list[str]:
+    """What the reference's EXR header says differs from ``renderer``'s scene (an absent attribute says nothing)."""
+    h, w = renderer.shape
+    out = []
+    if ref.shape != renderer.shape:
+        out.append(f"it is {ref.shape[1]}x{ref.shape[0]} but the render is {w}x{h}; render the reference "
+                   f"at --resolution {w}x{h}")
+    names = ref.attributes.get("monitor.shape_names")
+    if names is not None:
+        # face ids split a shape into "<shape>/<face>": the same scene either way
+        theirs, ours = (list(dict.fromkeys(n.split("/")[0] for n in ns))
+                        for ns in (json.loads(names), renderer.shape_names))
+        if set(theirs) != set(ours):
+            out.append(f"its shapes are not the scene's (only in the reference: "
+                       f"{', '.join(n for n in theirs if n not in ours) or '-'}; only in the scene: "
+                       f"{', '.join(n for n in ours if n not in theirs) or '-'})")
+        elif theirs != ours:
+            out.append("its shapes are the scene's in another order")
+    if ref.fov_x is not None and renderer.fov_x is not None and not np.isclose(ref.fov_x, renderer.fov_x, rtol=1e-4):
+        out.append(f"its field of view is {ref.fov_x:.4g} degrees but the camera's is {renderer.fov_x:.4g}")
+    # An emitter white is the scene's light; another viewing's white says nothing of the scene.
+    seen = ref.viewing
+    if (seen is not None and seen.model == "emitter" and renderer.white_luminance is not None
+            and not np.isclose(seen.white_luminance, renderer.white_luminance, rtol=1e-4)):
+        out.append(f"its emitter white is {seen.white_luminance:.5g} but the scene's is "
+                   f"{renderer.white_luminance:.5g}")
+    return out
 
 
 def build(settings: RenderSettings):
@@ -175,7 +228,7 @@ def build(settings: RenderSettings):
             f"the scene's sensor ({type(renderer.sensor).__name__}) has no field of view (an orthographic "
             "camera?); give the viewing distance as pixels per degree with --ppd N"
         )
-    reference = _load_reference(settings, renderer.shape)
+    reference = _load_reference(settings, renderer)
     allocator = Allocator(
         mode=settings.allocation, floor=settings.floor,
         spread=settings.spread, seed=settings.seed,
@@ -200,62 +253,160 @@ def render_until_converged(
     """Render until perceptually converged (or a budget runs out); see the module docstring.
 
     ``settings`` or keyword arguments of :class:`RenderSettings`. With ``resume``
-    the settings come from ``out_dir``'s checkpoint and giving others is an
-    error. A render already in ``out_dir`` is an error unless ``overwrite`` (its files
-    are then replaced, each atomically). ``progress(record)`` is called after every pass.
+    the settings come from ``out_dir``'s checkpoint; keyword arguments may change
+    only those of :data:`RESUMABLE` (where the render stops), others are an error,
+    and so is a scene or reference file whose content changed since the render began.
+    A render already in ``out_dir`` is an error unless ``overwrite`` (its files
+    are then replaced, each atomically), and so is one still running there
+    (:class:`OutputBusy`). ``progress(record)`` is called after every pass. A Ctrl-C
+    writes the checkpoint and the outputs of the image so far, then raises
+    :class:`Interrupted`.
     """
-    from .render import load_checkpoint, save_checkpoint
-    from .stopping import ConvergenceMonitor
-
     out = Path(out_dir)
     ckpt = out / CHECKPOINT
-    records: list = []
-    next_budget = None
     if resume:
-        if settings is not None or kwargs:
-            raise ValueError("--resume takes its settings from the checkpoint; give no other render options")
-        state, extra = load_checkpoint(ckpt)
-        settings = RenderSettings(**extra["settings"])
-        renderer, _, reference = build(settings)
-        renderer.load_state(state)
-        monitor = ConvergenceMonitor.from_state(extra["monitor"], reference=reference, ids=renderer.ids)
-        records = extra["records"]
-        if extra.get("next_budget") is not None:
-            next_budget = decode_array(extra["next_budget"])
-        if records and records[-1]["stop"]:
-            return _finish(settings, renderer, records, out, monitor_map=None)
+        refused = sorted(set(kwargs) - set(RESUMABLE)) + (["settings"] if settings is not None else [])
+        if refused:
+            raise ValueError(f"a resumed render keeps its settings: {', '.join(refused)} cannot change mid-render "
+                             f"(only {', '.join(RESUMABLE)} can)")
+        if not ckpt.is_file():  # before the lock makes the folder
+            raise CheckpointError(f"checkpoint {ckpt} does not exist; check the render folder")
     else:
         settings = settings if settings is not None else RenderSettings(**kwargs)
-        if settings is not None and kwargs:
-            settings = RenderSettings(**{**asdict(settings), **kwargs})
-        if ckpt.exists() and not overwrite:
-            raise ValueError(f"{out} already holds a render; pass --resume to continue it, --force to replace it, or choose another --out")
-        renderer, monitor, reference = build(settings)
+        if kwargs:
+            settings = replace(settings, **kwargs)
+        # absolute: a resume from another working folder finds the same files
+        settings = replace(settings, **{k: str(Path(v).absolute()) for k in ("scene", "reference")
+                                        if (v := getattr(settings, k)) is not None})
+    with _locked(out):
+        if resume:
+            start = _resumed(ckpt, kwargs)
+        else:
+            if ckpt.exists() and not overwrite:
+                raise ValueError(f"{out} already holds a render; pass --resume to continue it, --force to replace "
+                                 "it, or choose another --out")
+            start = RenderStart(settings, *build(settings)[:2], sources=source_digests(settings))
+        # a replaced render's checkpoint goes at the first pass: a resume must not find it after a kill
+        return _run(start, out, progress, resumed=resume, replacing=not resume and ckpt.exists())
 
+
+@dataclass
+class RenderStart:
+    """A render's parts where its passes begin (new or resumed); its records grow as it runs."""
+
+    settings: RenderSettings
+    renderer: object
+    monitor: object
+    sources: dict  #: content digests of the scene and reference files
+    records: list = field(default_factory=list)
+    next_budget: np.ndarray | None = None
+    changes: dict = field(default_factory=dict)  #: the settings a resume changed
+
+
+def source_digests(settings: RenderSettings) -> dict:
+    """Content digests of ``settings``' scene and reference files (a resume checks them)."""
+    from .render.scene import scene_digest
+
+    return {"scene": scene_digest(settings.scene),
+            "reference": None if settings.reference is None else scene_digest(settings.reference)}
+
+
+def _resumed(ckpt: Path, changes: dict) -> RenderStart:
+    """The render checkpointed in ``ckpt``, with ``changes`` (of :data:`RESUMABLE`) applied."""
+    from .render import load_checkpoint
+    from .stopping import ConvergenceMonitor
+
+    state, extra = load_checkpoint(ckpt)
+    settings = RenderSettings(**{**extra["settings"], **changes})
+    for kind, path in (("scene", settings.scene), ("reference", settings.reference)):
+        if extra["sources"][kind] is None:
+            continue
+        shown = "the bundled scene" if path is None else f"the {kind} {path}"
+        if path is not None and not Path(path).is_file():
+            raise ValueError(f"{shown} of the render in {ckpt.parent} no longer exists; restore it")
+        if source_digests(settings)[kind] != extra["sources"][kind]:
+            raise ValueError(f"{shown} changed since the render in {ckpt.parent} began; restore it, "
+                             "or render it again (--force)")
+    renderer, _, reference = build(settings)
+    renderer.load_state(state)
+    monitor_state = extra["monitor"]
+    monitor_state["params"].update({k: v for k, v in changes.items() if k in monitor_state["params"]})
+    monitor = ConvergenceMonitor.from_state(monitor_state, reference=reference, ids=renderer.ids)
+    return RenderStart(settings, renderer, monitor, extra["sources"], extra["records"], extra["next_budget"], changes)
+
+
+def _run(start: RenderStart, out: Path, progress, resumed: bool, replacing: bool) -> RenderResult:
+    """Passes from ``start`` to the monitor's stop, checkpointed every ``checkpoint_every`` seconds, at the stop
+    and at a Ctrl-C; the outputs at the end."""
+    settings, renderer, monitor, records = start.settings, start.renderer, start.monitor, start.records
+    ckpt = out / CHECKPOINT
+    if records and records[-1]["stop"] and not start.changes:  # finished: its outputs again
+        return _finish(settings, renderer, records, out, monitor_map=None)
+    written = resumed  # whether ckpt is this render's, for an interrupt's resume hint
     last_map = map_spp = None
-    with _interrupt_between_passes() as interrupted:
-        for record, decision in passes(renderer, monitor, settings, next_budget=next_budget,
-                                       elapsed=records[-1]["elapsed"] if records else 0.0):
-            if decision.map is not None:
-                last_map, map_spp = decision.map, decision.map_spp
-            records.append(record)
-            extra = {
-                "settings": asdict(settings), "monitor": monitor.state(), "records": records,
-                "next_budget": None if decision.next_budget is None else encode_array(decision.next_budget),
-            }
-            save_checkpoint(ckpt, renderer, extra)
-            if progress is not None:
-                progress(record)
-            if interrupted.is_set():
-                raise KeyboardInterrupt
-            if decision.stop:
-                break
-    return _finish(settings, renderer, records, out, monitor_map=last_map, map_spp=map_spp)
+    last_write = -math.inf if replacing else time.monotonic()
+    try:
+        with _interrupt_between_passes() as interrupted:
+            for record, decision in passes(renderer, monitor, settings, next_budget=start.next_budget,
+                                           elapsed=records[-1]["elapsed"] if records else 0.0):
+                if decision.map is not None:
+                    last_map, map_spp = decision.map, decision.map_spp
+                records.append(record)
+                if progress is not None:
+                    progress(record)
+                if decision.stop:
+                    break
+                if interrupted.is_set() or time.monotonic() - last_write >= settings.checkpoint_every:
+                    write_checkpoint(ckpt, start, decision.next_budget)
+                    written, last_write = True, time.monotonic()
+                if interrupted.is_set():
+                    _finish(settings, renderer, records, out, monitor_map=last_map, map_spp=map_spp)
+                    raise Interrupted(ckpt)
+        # The stop's checkpoint is written while the outputs are: its zip writes and fsync leave the GIL.
+        with ThreadPoolExecutor(1) as pool:
+            saved = pool.submit(write_checkpoint, ckpt, start, None)
+            try:
+                result = _finish(settings, renderer, records, out, monitor_map=last_map, map_spp=map_spp)
+            finally:
+                saved.result()  # waited for even on a Ctrl-C: the file is whole either way
+                written = True
+        return result
+    except Interrupted:
+        raise
+    except KeyboardInterrupt:  # a second Ctrl-C, or one the caller's handler let through mid-pass
+        raise Interrupted(ckpt if written else None) from None
+
+
+def write_checkpoint(path, start: RenderStart, next_budget) -> Path:
+    """Write what a resume needs of the render ``start`` (its records and monitor as they are now) to ``path``."""
+    from .render import save_checkpoint
+
+    extra = {"settings": asdict(start.settings), "sources": start.sources, "monitor": start.monitor.state(),
+             "records": start.records, "next_budget": next_budget}
+    return save_checkpoint(path, start.renderer, extra)
+
+
+@contextlib.contextmanager
+def _locked(out: Path):
+    """Hold an exclusive lock on ``out`` (``out/.lock``): a second render into it is refused at once."""
+    import fcntl
+
+    out.mkdir(parents=True, exist_ok=True)
+    fd = os.open(out / LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise OutputBusy(f"another render is writing into {out} (it holds {out / LOCK}); wait for it to end, "
+                             "or choose another --out") from None
+        yield
+    finally:
+        os.close(fd)  # the lock goes with it; the file stays (removing it would race a second render)
 
 
 @contextlib.contextmanager
 def _interrupt_between_passes():
-    """Hold a first SIGINT until the pass in flight is checkpointed; a second one raises at once.
+    """Hold a first SIGINT until the pass in flight ends (the caller checkpoints); a second one raises at once.
 
     A KeyboardInterrupt raised inside Dr.Jit (a traced loop, a kernel launch) can
     leave its state half-built; deferring it to a pass boundary keeps every
