@@ -303,7 +303,7 @@ def test_a_second_render_into_a_busy_folder_fails_at_once(short_render, tmp_path
     ("monitor.shape_names", '["light", "floor", "teapot", "background"]',
      r"its shapes are not the scene's \(only in the reference: teapot; only in the scene: ceiling, back"),
     ("monitor.fov_x", 55.0, "its field of view is 55 degrees but the camera's is 39.31"),
-    ("monitor.white_luminance", 3.0, "its white luminance is 3 but the scene's is 14.4"),
+    ("monitor.white_luminance", 3.0, "its emitter white is 3 but the scene's is 14.4"),
 ])
 def test_a_reference_of_another_scene_is_refused(tmp_path, attribute, value, match):
     from monitor.io import write_exr
