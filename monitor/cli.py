@@ -86,7 +86,7 @@ def _viewing_options(p, *, default: str | None) -> None:
     """``--viewing``, ``--exposure``, ``--white-luminance``: how the observer sees the images (monitor.viewing)."""
     p.add_argument("--viewing", choices=options.VIEWINGS, default=default,
                    help="display: the picture as a screen shows it (exposure, clipped at 1, white 1); emitter: "
-                        "the scene's brightest emitter is white (the paper); white: --white-luminance is "
+                        "the scene's brightest emitter is white (the paper); white: --white-luminance Y is the white "
                         + ("(default: %(default)s)" if default else "(default: the reference's monitor.viewing, "
                                                                    "else display)"))
     p.add_argument("--exposure", type=float, metavar="EV",

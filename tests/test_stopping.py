@@ -550,39 +550,14 @@ def test_the_hook_does_not_import_mitsuba():
     assert subprocess.run([sys.executable, "-c", code], cwd=root, env=env).returncode == 0
 
 
-# The README's example, verbatim: a loop that is not Mitsuba's.
-README_EXAMPLE = '''
-import numpy as np
-from monitor.allocation import Allocator
-from monitor.stopping import ConvergenceMonitor
+def _readme_hook_example() -> str:
+    """The README's hook example (the python block that builds a ConvergenceMonitor), as it stands there."""
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    blocks = text.split("```python\n")[1:]
+    return next(b.split("```")[0] for b in blocks if "ConvergenceMonitor(" in b)
 
-# A stand-in renderer: every sample is the true colour times Gamma(4, 1/4) noise
-# (mean 1, relative deviation 0.5). Any progressive loop drives the monitor alike.
-rng = np.random.default_rng(0)
-h, w = 48, 64
-yy, xx = np.mgrid[0:h, 0:w]
-truth = np.stack([0.2 + 0.5 * xx / w, 0.3 + 0.3 * yy / h, np.full((h, w), 0.25)], axis=-1)
-truth[:, w // 2:] = (0.6, 0.2, 0.1)           # a flat orange shape on the right
-ids = (xx >= w // 2).astype(np.uint32)         # each pixel's shape id
 
-monitor = ConvergenceMonitor(
-    policy="previous", threshold=2.5, patience=2, max_spp=4096,
-    fov_x=40.0, ids=ids, white_luminance=1.0,  # camera aperture; the white's input value
-    allocation=Allocator(floor=0.25, spread=2),
-)
-total, count = np.zeros((h, w, 3)), np.zeros((h, w))
-budget = np.full((h, w), 8)                    # the first pass: 8 spp everywhere
-while True:
-    total += rng.gamma(4.0 * budget[..., None], truth / 4.0)  # one pass
-    count += budget
-    decision = monitor.update(total, count)
-    print(f"{decision.spp:6.1f} spp  distance {decision.distance:5.2f} "
-          f"+- {decision.stderr:.2f}  {decision.reason}")
-    if decision.stop:
-        break
-    budget = decision.next_budget              # more samples where it is still visible
-image = total / count[..., None]
-'''
+README_EXAMPLE = _readme_hook_example()
 
 
 def test_readme_example_runs_and_stops_below_the_threshold(jit_backend, capsys):
@@ -649,3 +624,13 @@ def test_the_monitor_takes_any_labels_and_checks_them_once():
         count += 4
         d = mon.update(total, count)
     assert np.isfinite(d.distance)
+
+
+def test_readme_api_example_runs(jit_backend, monkeypatch):
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    block = text.split("```python\n")[1].split("```")[0]
+    assert "monitor.Comparison(" in block
+    monkeypatch.chdir(Path(__file__).resolve().parents[1])  # its paths are the repository's
+    ns = {}
+    exec(compile(block, "README_API_EXAMPLE", "exec"), ns)
+    assert ns["g"].params["viewing"] == "display" and abs(ns["full"].mean - ns["quad"].mean) < 0.1 * ns["full"].mean
