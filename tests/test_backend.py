@@ -12,6 +12,7 @@ ROOT = Path(__file__).resolve().parents[1]
 OLD_LLVM = sorted(glob.glob("/usr/lib/*/libLLVM-1[56].so*") + glob.glob("/usr/lib/llvm-1[56]/lib/libLLVM*.so*"))
 
 
+@pytest.mark.slow  # subprocesses with another libLLVM
 @pytest.mark.skipif(not OLD_LLVM, reason="no libLLVM 15 or 16 on this machine to load instead")
 @pytest.mark.parametrize("command", [
     ["compare", "monitor/data/cornell-1024spp.exr", "monitor/data/cornell-16spp.exr"],

@@ -100,6 +100,7 @@ def test_same_seed_same_decisions(short_render, tmp_path):
     assert np.array_equal(a.image, b.image)
 
 
+@pytest.mark.slow  # subprocess renders and signals
 def test_resume_after_sigkill_reproduces_uninterrupted_run(tmp_path):
     # 32 passes: a kill after the third checkpoint lands well before the end.
     longer = [*LONG[:4], "--max-spp", "64", *LONG[6:], "--checkpoint-every", "0"]
@@ -130,6 +131,7 @@ def test_resume_after_sigkill_reproduces_uninterrupted_run(tmp_path):
     assert np.array_equal(read_exr(tmp_path / "whole" / "render.exr").rgb, read_exr(tmp_path / "cut" / "render.exr").rgb)
 
 
+@pytest.mark.slow  # subprocess renders and signals
 def test_resume_from_an_older_checkpoint_renders_the_passes_since_and_ends_identical(tmp_path):
     # What a SIGKILL leaves between two checkpoints of the cadence: the folder as it was some passes ago.
     import shutil
@@ -146,6 +148,7 @@ def test_resume_from_an_older_checkpoint_renders_the_passes_since_and_ends_ident
     assert np.array_equal(resumed.image, whole.image)
 
 
+@pytest.mark.slow  # subprocess renders and signals
 def test_ctrl_c_leaves_a_valid_checkpoint_and_the_image_so_far(tmp_path):
     # A render that cannot finish before the signal arrives (max-spp far away).
     endless = [*LONG[:4], "--max-spp", "100000", *LONG[6:], "--checkpoint-every", "0"]
@@ -175,6 +178,7 @@ def _interrupt_at_pass(index, after_signal):
     return progress
 
 
+@pytest.mark.slow  # subprocess renders and signals
 def test_ctrl_c_is_held_until_the_pass_is_checkpointed(tmp_path):
     after_signal = []
     previous = signal.signal(signal.SIGINT, signal.default_int_handler)  # as Python sets it up in a terminal
@@ -281,6 +285,7 @@ def test_resume_from_another_folder_and_of_an_edited_scene(tmp_path, monkeypatch
         render_until_converged(out_dir=tmp_path / "r", resume=True)
 
 
+@pytest.mark.slow  # subprocess renders and signals
 def test_a_second_render_into_a_busy_folder_fails_at_once(short_render, tmp_path, capsys):
     import fcntl
     import shutil
