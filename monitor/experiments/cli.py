@@ -185,7 +185,9 @@ def run_stopping(args) -> int:
 
 
 #: One registering function per ``monitor experiment`` sub-subcommand; add yours here.
-EXPERIMENTS = [add_amb_diff_mc, add_stopping]
+from .scenes_cli import add_scenes  # noqa: E402
+
+EXPERIMENTS = [add_amb_diff_mc, add_stopping, add_scenes]
 
 
 def add_experiment(subparsers) -> None:

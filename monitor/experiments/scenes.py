@@ -1,0 +1,528 @@
+"""The scene-suite study: the monitor's stop and allocation where error is uneven, against a user's choices.
+
+For every scene of the suite (``scenes/*.xml``, listed in :data:`SUITE`), method
+and seed, :func:`run_one` renders with :func:`monitor.loop.passes` (the loop
+``monitor render`` uses) and measures after every pass the *true* global
+distance to a high-spp reference (as :mod:`monitor.experiments.stopping`: n =
+2000, centres fixed per pass index, the viewing of the grid, display by default).
+The methods:
+
+- ``monitor-adaptive``, ``monitor-uniform``: the monitor (policy previous, its default
+  calibration) with adaptive or uniform allocation; the adaptive run keeps
+  allocating from the monitor's last map after it stops;
+- ``cycles``: Cycles-style adaptive sampling (:class:`monitor.baselines.CyclesAdaptive`) at the
+  noise threshold of the grid (Cycles' default 0.01); after each stop the run goes on
+  at half the threshold (a *ladder*: every pixel unconverged again), so that one run
+  gives the true distance at 0.01, 0.005, ... and the threshold the scene would have
+  needed (interpolated in log-log where the true distance crosses the stopping threshold);
+- ``cycles-ladder``: the same ladder from 16 times the Cycles threshold (0.16) down, for the
+  threshold a scene needs when Cycles' default already overshoots the stopping threshold;
+- ``fixed``: uniform passes with :class:`monitor.baselines.FixedSpp` (``fixed_spp``, what a user
+  sets by hand); its trace, timed without any monitor, also gives uniform sampling at
+  *equal time* (the true distance at the wall time of the adaptive monitor's stop).
+
+A run goes on until its first stop and its oracle (the first pass whose true
+distance is below the threshold) are both behind it, and, for ``cycles``, a
+ladder stop below the threshold; or to ``max_spp`` (for ``cycles``, Cycles' max samples: every
+pixel's own count). At the first stop it records
+spp, wall time (render plus the method's own work, not the study's truth), the
+true distance of the full map (every pixel a centre) against the reference, FLIP-LDR
+(:func:`monitor.experiments.judge.flip`) and whether the stop is false (converged
+with a true distance not below the threshold). Runs are rows of ``runs.jsonl``
+(:func:`monitor.experiments.sweep.sweep`: local processes or Ray, resumable).
+
+References are rendered once per scene (seed :data:`~.stopping.REFERENCE_SEED`, no run uses it) and
+cached in ``out/references`` under the scene file's SHA-256, resolution and spp.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from monitor import options
+from monitor.jsonsafe import jsonable, number
+
+from .sweep import ROWS, sweep
+from .tables import csv_text, fmt, markdown_table
+
+__all__ = ["METHODS", "SCENES_DIR", "STUDY_VERSION", "SUITE", "Grid", "Study", "cycles_needed", "describe",
+           "reference_images", "run", "run_one", "summarise"]
+
+#: The repository's scene folder.
+SCENES_DIR = Path(__file__).resolve().parents[2] / "scenes"
+#: The suite: each scene file ``scenes/<name>.xml`` is chosen for one way a stop rule can fail (scenes/README.md).
+SUITE = ("caustics", "textures", "dark-corners", "sky", "indirect", "glossy")
+#: The stop rules compared.
+METHODS = ("monitor-adaptive", "monitor-uniform", "cycles", "cycles-ladder", "fixed")
+#: Part of every spec: raised when a run's results change meaning.
+STUDY_VERSION = 1
+#: Lowest rung of the Cycles ladder: below it the run gives up on the threshold.
+LADDER_FLOOR = 1e-4
+#: The ``cycles-ladder`` run starts at this many times the grid's Cycles threshold (0.16 for 0.01).
+LADDER_START = 16
+
+
+@dataclass(frozen=True)
+class Grid:
+    """The study's runs: scenes x methods x seeds, at one resolution and pass size."""
+
+    scenes: tuple = SUITE
+    methods: tuple = METHODS
+    seeds: tuple = (0, 1, 2)
+    resolution: int = options.RESOLUTION
+    pass_spp: int = options.PASS_SPP
+    threshold: float = options.THRESHOLD
+    max_spp: int = 512
+    reference_spp: int = 2048
+    fixed_spp: int = 64
+    cycles_threshold: float = 0.01
+    viewing: str = options.VIEWINGS[0]
+    judge: bool = True  #: FLIP at the stop (needs flip-evaluator)
+
+    def __post_init__(self):
+        bad = [m for m in self.methods if m not in METHODS]
+        if not self.methods or bad:
+            raise ValueError(f"methods must be one or more of {', '.join(METHODS)}, got {list(self.methods)}")
+        object.__setattr__(self, "methods", tuple(dict.fromkeys(self.methods)))
+        object.__setattr__(self, "scenes", tuple(dict.fromkeys(self.scenes)))
+        for s in self.scenes:
+            scene_path(s)  # a missing scene fails here, before any rendering
+        if self.reference_spp <= self.max_spp:
+            raise ValueError(f"reference_spp ({self.reference_spp}) must exceed max_spp ({self.max_spp}); "
+                             "raise --reference-spp or lower --max-spp")
+        if not 8 <= self.resolution:
+            raise ValueError(f"resolution must be at least 8 pixels, got {self.resolution}")
+        if not (self.threshold > 0 and self.cycles_threshold > 0):
+            raise ValueError("thresholds must be positive numbers; give --threshold T and --cycles-threshold T > 0")
+
+    def specs(self, shas: dict) -> list[dict]:
+        """One JSON-able spec per run; its hash is the run's id."""
+        base = {k: v for k, v in dataclasses.asdict(self).items() if k not in ("scenes", "methods", "seeds")}
+        return [{"study": "scenes", "version": STUDY_VERSION, **base, "scene": s, "method": m, "seed": seed,
+                 "reference_sha256": shas[s], "true_n": options.GLOBAL_N}
+                for s in self.scenes for m in self.methods for seed in self.seeds]
+
+    def command(self, out_dir) -> str:
+        """The ``monitor experiment scenes`` line that runs this grid."""
+        import shlex
+
+        words = ["monitor", "experiment", "scenes", "--out", str(out_dir), "--scenes", *self.scenes,
+                 "--methods", *self.methods, "--seeds", *map(str, self.seeds),
+                 "--resolution", str(self.resolution), "--pass-spp", str(self.pass_spp),
+                 "--threshold", f"{self.threshold:g}", "--max-spp", str(self.max_spp),
+                 "--reference-spp", str(self.reference_spp), "--fixed-spp", str(self.fixed_spp),
+                 "--cycles-threshold", f"{self.cycles_threshold:g}", "--viewing", self.viewing,
+                 *(() if self.judge else ("--no-judge",))]
+        return " ".join(shlex.quote(w) for w in words)
+
+
+def scene_path(name: str) -> Path:
+    """``scenes/<name>.xml``, or ``name`` itself when it is a scene file."""
+    path = Path(name) if str(name).endswith(".xml") else SCENES_DIR / f"{name}.xml"
+    if not path.is_file():
+        raise ValueError(f"no scene {name!r}: expected {path}; choose from {', '.join(SUITE)} or give a scene file")
+    return path
+
+
+# --------------------------------------------------------------------------- references
+
+
+def reference_images(out_dir, grid: Grid, *, progress=None) -> dict:
+    """``{scene: (rgb, path)}``: each scene's reference, rendered once and cached under its file's SHA-256."""
+    from monitor.io import read_exr, write_exr
+    from monitor.render import ProgressiveRenderer
+    from monitor.render.scene import scene_digest
+
+    from .stopping.grid import REFERENCE_SEED
+
+    folder = Path(out_dir) / "references"
+    folder.mkdir(parents=True, exist_ok=True)
+    out = {}
+    for i, name in enumerate(grid.scenes):
+        path = scene_path(name)
+        cached = folder / f"{path.stem}-{scene_digest(path)[:16]}-{grid.resolution}px-{grid.reference_spp}spp.exr"
+        if cached.exists():
+            out[name] = (read_exr(cached).rgb, cached)
+            continue
+        r = ProgressiveRenderer(str(path), seed=REFERENCE_SEED, resolution=grid.resolution)
+        r.render_spp(grid.reference_spp)
+        rgb = r.image()
+        write_exr(cached, {"RGB": rgb, "shape_id": r.ids.astype(np.uint32)},
+                  attributes={**r.exr_attributes(grid.reference_spp), "monitor.reference_seed": str(REFERENCE_SEED)})
+        out[name] = (rgb, cached)
+        if progress is not None:
+            progress(i + 1, len(grid.scenes), {"reference": name})
+    return out
+
+
+# --------------------------------------------------------------------------- one run
+
+
+def _stopper(spec, renderer, settings):
+    """The method's stop rule in the monitor's place (None: the monitor ``build`` made)."""
+    from monitor.baselines import CyclesAdaptive, FixedSpp
+
+    if spec["method"] in ("cycles", "cycles-ladder"):
+        start = LADDER_START if spec["method"] == "cycles-ladder" else 1
+        return CyclesAdaptive(renderer.shape, threshold=start * spec["cycles_threshold"], pass_spp=spec["pass_spp"],
+                              max_spp=spec["max_spp"], exposure=settings.viewing_of(renderer).exposure)
+    if spec["method"] == "fixed":
+        return FixedSpp(spec["fixed_spp"], pass_spp=spec["pass_spp"])
+    return None
+
+
+def _baseline_passes(renderer, stopper, settings):
+    """:func:`monitor.loop.passes` with a baseline; a Cycles stop goes on at half the threshold (the ladder)."""
+    from monitor.baselines import CyclesAdaptive
+    from monitor.loop import passes
+
+    while True:
+        for record, decision in passes(renderer, stopper, settings):
+            yield record, decision
+            if decision.stop and isinstance(stopper, CyclesAdaptive) and decision.reason == "converged":
+                stopper.reset(stopper.threshold / 2)
+                break
+        else:  # pragma: no cover - passes never ends
+            return
+        if stopper.threshold < LADDER_FLOOR:
+            return
+
+
+def run_one(spec: dict, references: dict) -> dict:
+    """Carry out one run (a :func:`~monitor.experiments.sweep.sweep` task); see the module docstring."""
+    from monitor.distance import Comparison
+    from monitor.loop import RenderSettings, build
+
+    from .stopping.runs import _passes, _true_seed
+
+    t_start = time.perf_counter()
+    reference = np.asarray(references[spec["scene"]], dtype=np.float32)
+    method = spec["method"]
+    settings = RenderSettings(scene=str(scene_path(spec["scene"])), resolution=spec["resolution"],
+                              policy="previous", threshold=spec["threshold"], pass_spp=spec["pass_spp"],
+                              max_spp=float(spec["max_spp"]), adaptive=method == "monitor-adaptive",
+                              seed=spec["seed"], viewing=spec["viewing"])
+    renderer, monitor, _ = build(settings)
+    viewing = settings.viewing_of(renderer)
+    view = {"ids": renderer.ids, "fov_x": renderer.fov_x, "fov_y": renderer.fov_y, "viewing": viewing}
+    stopper = _stopper(spec, renderer, settings)
+    loop = _passes(renderer, monitor, settings) if stopper is None else _baseline_passes(renderer, stopper, settings)
+    threshold, max_spp = float(spec["threshold"]), float(spec["max_spp"])
+    trace, ladder, stop, oracle, wall = [], [], None, None, 0.0
+    truth_seconds = 0.0
+    for record, decision in loop:
+        wall += record["render_seconds"] + record["monitor_seconds"]
+        t0 = time.perf_counter()
+        k, spp = len(trace), record["spp"]
+        image = renderer.image()
+        truth = Comparison(reference, image, **view)
+        g = truth.global_distance(n=spec["true_n"], seed=_true_seed(k))
+        trace.append({"pass_index": k, "spp": spp, "samples": record["samples"], "wall": wall,
+                      "stop": record["stop"], "reason": record["reason"], "estimate": record.get("distance"),
+                      "true_distance": number(g.mean), "threshold": record.get("threshold")})
+        if decision.stop and method.startswith("cycles"):
+            ladder.append({"threshold": record["threshold"], "spp": spp, "true_distance": number(g.mean),
+                           "reason": record["reason"]})
+        if stop is None and decision.stop:
+            full = truth.full_map()
+            flip = None
+            if spec["judge"]:
+                from .judge import flip as flip_score
+
+                flip = flip_score(reference, image, mode="LDR", ppd=renderer.width / renderer.fov_x,
+                                  exposure=viewing.exposure).mean
+            stop = {"stop_pass": k, "stop_spp": spp, "stop_wall": wall, "stop_reason": record["reason"],
+                    "stop_true": number(full.mean), "stop_true_global": number(g.mean),
+                    "stop_p95": number(full.percentiles["p95"]), "stop_flip": number(flip)}
+        if oracle is None and g.mean < threshold:
+            oracle = {"oracle_pass": k, "oracle_spp": spp, "oracle_wall": wall}
+        truth_seconds += time.perf_counter() - t0
+        done = stop is not None and oracle is not None
+        if method.startswith("cycles"):
+            done = done and any(r["true_distance"] is not None and r["true_distance"] < threshold for r in ladder)
+        # Cycles' max samples ends its render (each pixel's own count); the others go on to their oracle.
+        if spp >= max_spp or done or (method.startswith("cycles") and record["reason"] == "max_spp"):
+            break
+    oracle = oracle or {"oracle_pass": None, "oracle_spp": None, "oracle_wall": None}
+    stop = stop or {"stop_pass": None, "stop_spp": None, "stop_wall": None, "stop_reason": "trace ended",
+                    "stop_true": None, "stop_true_global": None, "stop_p95": None, "stop_flip": None}
+    converged = stop["stop_reason"] == "converged"
+    return {
+        **spec, **stop, **oracle, "converged": converged,
+        "false_stop": bool(converged and not (stop["stop_true"] is not None and stop["stop_true"] < threshold)),
+        "stop_over_oracle": None if oracle["oracle_spp"] is None or stop["stop_spp"] is None
+        else stop["stop_spp"] / oracle["oracle_spp"],
+        "oracle_interpolated": _crossing(trace, threshold),
+        "cycles_needed": cycles_needed(ladder, threshold) if method.startswith("cycles") else None,
+        "ladder": ladder, "final_spp": trace[-1]["spp"], "passes": len(trace),
+        "seconds": {"method": wall, "truth": truth_seconds, "total": time.perf_counter() - t_start},
+        "trace": trace,
+    }
+
+
+def _crossing(trace, threshold) -> float | None:
+    """spp where the true distance first falls below ``threshold``, interpolated in log-log between passes."""
+    for i, t in enumerate(trace):
+        d = t["true_distance"]
+        if d is not None and d < threshold:
+            if i == 0:
+                return float(t["spp"])
+            s0, d0 = trace[i - 1]["spp"], trace[i - 1]["true_distance"]
+            return _loglog(s0, d0, t["spp"], d, threshold)
+    return None
+
+
+def _loglog(x0, y0, x1, y1, y) -> float:
+    """x where the log-log line through (x0, y0), (x1, y1) takes the value y (x1 when it is flat or rising)."""
+    if not (x0 > 0 and x1 > 0 and y0 is not None and y0 > y1 > 0):
+        return float(x1)
+    w = (math.log(y0) - math.log(y)) / (math.log(y0) - math.log(y1))
+    return float(math.exp(math.log(x0) + w * (math.log(x1) - math.log(x0))))
+
+
+def cycles_needed(ladder, threshold) -> float | None:
+    """The Cycles noise threshold whose stop has true distance ``threshold``, log-log between ladder rungs.
+
+    The first rung (the grid's Cycles threshold) when already below: the needed
+    threshold is at least that; None when no rung got below.
+    """
+    rungs = [r for r in ladder if r["reason"] == "converged" and r["true_distance"] is not None]
+    for i, r in enumerate(rungs):
+        if r["true_distance"] < threshold:
+            if i == 0:
+                return float(r["threshold"])
+            p = rungs[i - 1]
+            return _loglog(p["threshold"], p["true_distance"], r["threshold"], r["true_distance"], threshold)
+    return None
+
+
+def describe(row: dict) -> str:
+    """One progress line for a finished run (or a reference)."""
+    if "reference" in row:
+        return f"reference: {row['reference']}"
+    if not row:
+        return "resumed"
+    stop = "no stop" if row["stop_spp"] is None else f"stop at {row['stop_spp']:.0f} spp ({row['stop_reason']}), " \
+        f"true {fmt(row['stop_true'])}"
+    oracle = "not reached" if row["oracle_spp"] is None else f"{row['oracle_spp']:.0f} spp"
+    return f"{row['scene']} {row['method']} seed {row['seed']}: {stop}; oracle {oracle}; {row['seconds']['total']:.0f} s"
+
+
+# --------------------------------------------------------------------------- summary
+
+
+def _median(values):
+    v = [x for x in values if x is not None]
+    return float(np.median(v)) if v else None
+
+
+def _equal_time(fixed_row, wall) -> float | None:
+    """True distance of the uniform (fixed) trace at ``wall`` seconds, log-log interpolated between passes."""
+    if fixed_row is None or wall is None:
+        return None
+    t = fixed_row["trace"]
+    for a, b in zip(t, t[1:]):
+        if a["wall"] <= wall <= b["wall"]:
+            w = (wall - a["wall"]) / max(b["wall"] - a["wall"], 1e-12)
+            return float(math.exp((1 - w) * math.log(a["true_distance"]) + w * math.log(b["true_distance"])))
+    return None if wall > t[-1]["wall"] else t[0]["true_distance"]
+
+
+def summarise(rows, threshold: float = options.THRESHOLD) -> dict:
+    """The study's tables from its rows alone (a report can be made again without rendering)."""
+    rows = list(rows)
+    by = {}
+    for r in rows:
+        by.setdefault((r["scene"], r["method"]), []).append(r)
+    methods = [(r["scene"], r["method"]) for r in rows]
+    methods_table = []
+    for key in dict.fromkeys(methods):
+        group = by[key]
+        conv = [r for r in group if r["converged"]]
+        false = sum(r["false_stop"] for r in group)
+        methods_table.append({
+            "scene": key[0], "method": key[1], "runs": len(group), "converged_stops": len(conv),
+            "false_stops": false, "good_stop_rate": None if not conv else 1 - false / len(conv),
+            "stop_spp_median": _median([r["stop_spp"] for r in group]),
+            "stop_wall_median": _median([r["stop_wall"] for r in group]),
+            "true_at_stop_median": _median([r["stop_true"] for r in group]),
+            "true_at_stop_max": max((r["stop_true"] for r in group if r["stop_true"] is not None), default=None),
+            "flip_at_stop_median": _median([r["stop_flip"] for r in group]),
+            "oracle_spp_median": _median([r["oracle_interpolated"] for r in group]),
+            "oracle_missing": sum(r["oracle_spp"] is None for r in group),
+            "stop_over_oracle_median": _median([r["stop_over_oracle"] for r in group]),
+            "cycles_needed_median": _median([r["cycles_needed"] for r in group]),
+        })
+    scenes_table = []
+    for scene in dict.fromkeys(r["scene"] for r in rows):
+        cell = {m: {r["seed"]: r for r in by.get((scene, m), [])} for m in METHODS}
+        oracle = {m: _median([r["oracle_interpolated"] for r in cell[m].values()]) for m in METHODS}
+        uniform = oracle["fixed"] if oracle["fixed"] is not None else oracle["monitor-uniform"]
+        equal_time = [_equal_time(cell["fixed"].get(s), r["stop_wall"])
+                      for s, r in cell["monitor-adaptive"].items()]
+        mon = [r for m in ("monitor-adaptive", "monitor-uniform") for r in cell[m].values()]
+        conv = [r for r in mon if r["converged"]]
+        scenes_table.append({
+            "scene": scene, "monitor_runs": len(mon),
+            "monitor_false_stops": sum(r["false_stop"] for r in mon),
+            "monitor_good_stop_rate": None if not conv else 1 - sum(r["false_stop"] for r in conv) / len(conv),
+            "adaptive_stop_over_oracle": _median([r["stop_over_oracle"] for r in cell["monitor-adaptive"].values()]),
+            "uniform_stop_over_oracle": _median([r["stop_over_oracle"] for r in cell["monitor-uniform"].values()]),
+            "adaptive_oracle_spp": oracle["monitor-adaptive"], "uniform_oracle_spp": uniform,
+            "cycles_oracle_spp": oracle["cycles"],
+            "adaptive_over_uniform": _ratio(oracle["monitor-adaptive"], uniform),
+            "adaptive_over_cycles": _ratio(oracle["monitor-adaptive"], oracle["cycles"]),
+            "cycles_false_stops": sum(r["false_stop"] for r in cell["cycles"].values()),
+            "cycles_true_at_stop": _median([r["stop_true"] for r in cell["cycles"].values()]),
+            "cycles_needed_threshold": _median([r["cycles_needed"] for r in
+                                                (cell["cycles-ladder"] or cell["cycles"]).values()]),
+            "fixed_true_at_stop": _median([r["stop_true"] for r in cell["fixed"].values()]),
+            "uniform_true_at_equal_time": _median(equal_time),
+            "adaptive_true_at_stop": _median([r["stop_true"] for r in cell["monitor-adaptive"].values()]),
+        })
+    return {"threshold": threshold, "methods": methods_table, "scenes": scenes_table}
+
+
+def _ratio(a, b):
+    return None if a is None or b is None or b == 0 else a / b
+
+
+# --------------------------------------------------------------------------- report
+
+
+@dataclass(frozen=True)
+class Study:
+    """What :func:`run` measured and wrote."""
+
+    out_dir: Path
+    grid: Grid
+    references: dict
+    rows: list = field(repr=False, default_factory=list)
+    summary: dict = field(repr=False, default_factory=dict)
+    files: list = field(default_factory=list)
+    markdown: str = field(repr=False, default="")
+    seconds: float = 0.0
+
+    def to_dict(self) -> dict:
+        return jsonable({"out_dir": str(self.out_dir), "grid": dataclasses.asdict(self.grid),
+                         "references": self.references, "summary": self.summary, "files": self.files,
+                         "seconds": self.seconds, "runs": len(self.rows)})
+
+
+def scene_lines(summary) -> list[str]:
+    """The Markdown table of the suite, one line per scene."""
+    return markdown_table(
+        ("scene", "monitor false stops (runs)", "spp at stop / oracle, adaptive (uniform)",
+         "oracle spp: adaptive, uniform, Cycles", "adaptive / uniform", "adaptive / Cycles",
+         "Cycles 0.01: true at stop (false stops)", "Cycles threshold needed",
+         "fixed: true at fixed spp", "uniform at equal time: true", "adaptive: true at stop"),
+        [(s["scene"], f"{s['monitor_false_stops']} ({s['monitor_runs']})",
+          f"{fmt(s['adaptive_stop_over_oracle'])} ({fmt(s['uniform_stop_over_oracle'])})",
+          f"{fmt(s['adaptive_oracle_spp'])}, {fmt(s['uniform_oracle_spp'])}, {fmt(s['cycles_oracle_spp'])}",
+          s["adaptive_over_uniform"], s["adaptive_over_cycles"],
+          f"{fmt(s['cycles_true_at_stop'])} ({s['cycles_false_stops']})",
+          fmt(s["cycles_needed_threshold"], 2), s["fixed_true_at_stop"], s["uniform_true_at_equal_time"],
+          s["adaptive_true_at_stop"]) for s in summary["scenes"]])
+
+
+def markdown(study: Study) -> str:
+    g, s = study.grid, study.summary
+    lines = [
+        "# Scene-suite study", "",
+        f"Scenes {', '.join(g.scenes)} at {g.resolution} x {g.resolution} px; methods {', '.join(g.methods)}; "
+        f"seeds {', '.join(map(str, g.seeds))}; passes of {g.pass_spp} spp; threshold {g.threshold:g} "
+        f"Delta E_L; viewing {g.viewing}; fixed spp {g.fixed_spp}; Cycles noise threshold {g.cycles_threshold:g} "
+        f"(ladder down by halves); max {g.max_spp} spp; references {g.reference_spp} spp. "
+        f"{len(study.rows)} runs.", "",
+        "Command:", "", f"    {g.command(study.out_dir)}", "",
+        "## Per scene", "",
+        "False stop: a converged stop whose true distance (full map against the reference) is not below "
+        "the threshold. Oracle spp: where the true global distance first falls below the threshold "
+        "(log-log interpolated; medians over seeds): the samples each method needs to reach the "
+        "threshold's true distance. Uniform: the fixed-spp runs' uniform trace. Cycles threshold "
+        "needed: the noise threshold whose stop has the threshold's true distance (the ladder, log-log; "
+        "a value equal to the ladder's first rung means at least that). Equal time: uniform sampling for the "
+        "adaptive monitor's wall time at its stop.", "",
+        *scene_lines(s), "",
+        "## Per scene and method", "",
+        *markdown_table(
+            ("scene", "method", "runs", "converged", "false stops", "spp at stop", "wall s at stop",
+             "true at stop (max)", "FLIP-LDR at stop", "oracle spp", "stop / oracle", "Cycles needed"),
+            [(m["scene"], m["method"], m["runs"], m["converged_stops"], m["false_stops"], m["stop_spp_median"],
+              m["stop_wall_median"], f"{fmt(m['true_at_stop_median'])} ({fmt(m['true_at_stop_max'])})",
+              m["flip_at_stop_median"], m["oracle_spp_median"], m["stop_over_oracle_median"],
+              fmt(m["cycles_needed_median"], 2)) for m in s["methods"]]), "",
+        "Figures: true distance against spp per scene, every method, stops marked (distance-<scene>.png).", "",
+        f"Wall time {study.seconds:.0f} s.", "",
+    ]
+    return "\n".join(lines)
+
+
+def plot_scene(rows, path, threshold) -> str:
+    """True distance against spp for every method and seed of one scene, the stops marked."""
+    from monitor.display import new_figure, save_figure
+
+    fig = new_figure(6.0, 4.2)
+    ax = fig.add_subplot(1, 1, 1)
+    for c, method in enumerate(METHODS):
+        group = [r for r in rows if r["method"] == method]
+        for i, r in enumerate(group):
+            t = [x for x in r["trace"] if x["true_distance"] is not None]
+            ax.plot([x["spp"] for x in t], [x["true_distance"] for x in t], color=f"C{c}", lw=0.9, alpha=0.6,
+                    label=method if i == 0 else None)
+            if r["stop_spp"] is not None:
+                ax.plot(r["stop_spp"], r["stop_true_global"] or np.nan, "x" if r["false_stop"] else "v",
+                        color=f"C{c}", ms=7)
+    ax.axhline(threshold, color="0.3", ls="--", lw=1.0, label=f"threshold {threshold:g}")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("samples per pixel (mean)")
+    ax.set_ylabel(r"true distance ($\Delta E_L$)")
+    ax.set_title(f"{rows[0]['scene']}: stops marked (v; x: false stop)", fontsize="small")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize="x-small")
+    return str(save_figure(fig, Path(path)))
+
+
+def write_reports(out: Path, study: Study, text: str) -> list[str]:
+    from monitor.io import write_text
+
+    s = study.summary
+    contents = {
+        "report.md": text,
+        "report.csv": csv_text(s["methods"], list(s["methods"][0]) if s["methods"] else ["scene"]),
+        "scenes.csv": csv_text(s["scenes"], list(s["scenes"][0]) if s["scenes"] else ["scene"]),
+        "report.json": json.dumps(study.to_dict(), indent=1, allow_nan=False) + "\n",
+    }
+    return [str(write_text(out / name, body)) for name, body in contents.items()]
+
+
+def run(out_dir, grid: Grid | None = None, *, workers: int | None = None, ray: str | None = None,
+        progress=None) -> Study:
+    """Run (or resume) the study in ``out_dir`` and write its report and figures."""
+    from .stopping.runs import digest
+
+    t0 = time.perf_counter()
+    grid = grid or Grid()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    refs = reference_images(out, grid, progress=progress)
+    shared = {name: rgb for name, (rgb, _) in refs.items()}
+    specs = grid.specs({name: digest(rgb) for name, rgb in shared.items()})
+    rows = sweep(run_one, specs, out, shared=shared, workers=workers, ray=ray, progress=progress)
+    study = Study(out_dir=out, grid=grid, references={n: str(p) for n, (_, p) in refs.items()}, rows=rows,
+                  summary=summarise(rows, grid.threshold), seconds=time.perf_counter() - t0)
+    files = [str(out / ROWS)]
+    for scene in grid.scenes:
+        files.append(plot_scene([r for r in rows if r["scene"] == scene], out / f"distance-{scene}.png",
+                                grid.threshold))
+    text = markdown(study)
+    files += write_reports(out, dataclasses.replace(study, files=files), text)
+    return dataclasses.replace(study, files=files, markdown=text)

@@ -1,0 +1,166 @@
+"""The scene suite, the baselines (fixed spp, Cycles-style adaptive sampling) and the scene-suite study."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+
+from monitor.baselines import CyclesAdaptive, FixedSpp, _dilate, cycles_error, cycles_min_samples
+from monitor.experiments.scenes import SCENES_DIR, SUITE, Grid, cycles_needed, scene_path, summarise
+
+
+# --------------------------------------------------------------------------- the suite
+
+
+@pytest.mark.parametrize("name", SUITE)
+def test_every_suite_scene_has_a_box_filter_a_stated_depth_and_a_readme_line(name):
+    root = ET.parse(scene_path(name)).getroot()
+    films = root.findall(".//film")
+    assert films and all(f.find("rfilter") is not None and f.find("rfilter").get("type") == "box" for f in films)
+    integrator = root.find("integrator")
+    assert integrator.get("type") == "path"
+    assert integrator.find("integer[@name='max_depth']") is not None
+    defaults = {d.get("name"): d.get("value") for d in root.findall("default")}
+    assert defaults["res"] == "128"
+    assert f"`{name}`" in (SCENES_DIR / "README.md").read_text()
+
+
+def test_an_unknown_scene_is_a_one_line_error_naming_the_choices():
+    with pytest.raises(ValueError, match="choose from caustics"):
+        Grid(scenes=("nope",))
+
+
+# --------------------------------------------------------------------------- baselines
+
+
+def test_cycles_automatic_min_samples_follow_its_source():
+    # integrator.cpp: "Threshold 0.1 -> 32, 0.01 -> 64, 0.001 -> 128"
+    assert [cycles_min_samples(t) for t in (0.1, 0.01, 0.001)] == [32, 64, 128]
+
+
+def test_cycles_error_is_the_half_buffer_difference_over_the_root_intensity():
+    full = np.full((1, 1, 3), 0.25)  # intensity 0.75 < 1: normalised by its square root
+    half = np.full((1, 1, 3), 0.3)
+    e = cycles_error(full * 8, np.array([[8]]), half * 4, np.array([[4]]))
+    assert e[0, 0] == pytest.approx(3 * 0.05 / (1e-4 + math.sqrt(0.75)))
+    bright = cycles_error(np.full((1, 1, 3), 2.0) * 8, np.array([[8]]), np.full((1, 1, 3), 2.2) * 4, np.array([[4]]))
+    assert bright[0, 0] == pytest.approx(3 * 0.2 / (1e-4 + 6.0))  # above 1: by the intensity itself
+    assert np.isinf(cycles_error(full, np.array([[1]]), half, np.array([[0]])))[0, 0]
+
+
+def test_the_unconverged_mask_is_dilated_to_a_three_by_three_box():
+    m = np.zeros((5, 5), dtype=bool)
+    m[2, 2] = True
+    assert _dilate(m).sum() == 9 and _dilate(m)[1:4, 1:4].all()
+
+
+def _half(shape, value, n, rng=None):
+    s = np.full((*shape, 3), value * n, dtype=np.float64)
+    c = np.full(shape, n, dtype=np.int64)
+    return s, c
+
+
+def test_cycles_checks_from_min_samples_every_step_and_stops_when_all_converged():
+    shape = (6, 6)
+    c = CyclesAdaptive(shape, threshold=0.01, pass_spp=4, max_spp=4096)
+    stops = []
+    for k in range(20):
+        n = 4 * (k + 1)
+        s, cnt = _half(shape, 0.5, n)
+        so, co = _half(shape, 0.5, n // 2)  # a noiseless image: every check converges every pixel
+        d = c.update(s, cnt, half=(s - so, cnt - co, so, co))
+        stops.append(d.stop)
+        if d.stop:
+            break
+    assert stops.index(True) == 64 // 4 - 1  # the first check is at the automatic minimum, 64 samples
+    assert d.reason == "converged" and d.next_budget is None
+
+
+def test_cycles_samples_only_unconverged_pixels_and_their_neighbours():
+    shape = (7, 7)
+    c = CyclesAdaptive(shape, threshold=0.01, pass_spp=4, max_spp=4096, min_samples=4)
+    s, cnt = _half(shape, 0.5, 4)
+    so, co = _half(shape, 0.5, 2)
+    so[3, 3] = 0.9 * 2  # one noisy pixel
+    d = c.update(s, cnt, half=(s - so, cnt - co, so, co))
+    assert not d.stop and d.next_budget.dtype == np.int32
+    assert d.next_budget.sum() == 9 * 4 and (d.next_budget[2:5, 2:5] == 4).all()
+
+
+def test_fixed_spp_stops_at_its_spp():
+    f = FixedSpp(16, pass_spp=4)
+    decisions = [f.update(None, np.full((2, 2), 4 * (k + 1)), half=None) for k in range(4)]
+    assert [d.stop for d in decisions] == [False, False, False, True] and decisions[-1].reason == "max_spp"
+
+
+def test_cycles_needed_interpolates_between_ladder_rungs():
+    ladder = [{"threshold": 0.04, "true_distance": 5.0, "reason": "converged"},
+              {"threshold": 0.02, "true_distance": 2.0, "reason": "converged"}]
+    t = cycles_needed(ladder, 2.5)
+    assert 0.02 < t < 0.04
+    assert cycles_needed(ladder[1:], 2.5) == 0.02  # already below at the first rung: at least that
+    assert cycles_needed(ladder[:1], 2.5) is None
+
+
+# --------------------------------------------------------------------------- the study
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory):
+    pytest.importorskip("mitsuba")
+    from monitor.experiments.scenes import run
+
+    out = tmp_path_factory.mktemp("scenes-study")
+    grid = Grid(scenes=("sky", "textures"), seeds=(0,), resolution=24, max_spp=48, reference_spp=96,
+                fixed_spp=16)
+    return run(out, grid, workers=1)
+
+
+def test_the_reduced_study_reports_its_rows(study):
+    rows, s = study.rows, study.summary
+    assert len(rows) == 2 * 5 and study.seconds < 60
+    assert summarise(rows, study.grid.threshold) == json.loads(json.dumps(s))
+    for r in rows:
+        assert r["passes"] == len(r["trace"]) and r["final_spp"] <= study.grid.max_spp
+        if r["stop_spp"] is not None and r["oracle_spp"] is not None:
+            assert r["stop_over_oracle"] == pytest.approx(r["stop_spp"] / r["oracle_spp"])
+        assert r["false_stop"] == (r["converged"] and not r["stop_true"] < study.grid.threshold)
+        assert r["stop_flip"] is None or 0 <= r["stop_flip"] <= 1
+        if r["method"] == "fixed":
+            assert r["stop_spp"] == 16 and not r["converged"]
+    out = study.out_dir
+    with open(out / "report.csv") as f:
+        table = list(csv.DictReader(f))
+    assert [(t["scene"], t["method"]) for t in table] == [(m["scene"], m["method"]) for m in s["methods"]]
+    for t, m in zip(table, s["methods"]):
+        group = [r for r in rows if (r["scene"], r["method"]) == (m["scene"], m["method"])]
+        assert int(t["false_stops"]) == sum(r["false_stop"] for r in group)
+        assert float(t["stop_spp_median"]) == pytest.approx(np.median([r["stop_spp"] for r in group]))
+    text = (out / "report.md").read_text()
+    assert "monitor experiment scenes" in text
+    for sc in s["scenes"]:
+        assert f"| {sc['scene']} | {sc['monitor_false_stops']} ({sc['monitor_runs']}) |" in text
+    assert {f"distance-{n}.png" for n in ("sky", "textures")} <= {p.name for p in out.iterdir()}
+    assert len(list((out / "references").glob("*.exr"))) == 2
+
+
+def test_the_study_resumes_without_rendering_again(study):
+    from monitor.experiments.scenes import run
+
+    again = run(study.out_dir, study.grid, workers=1)
+    assert [r["run_id"] for r in again.rows] == [r["run_id"] for r in study.rows]
+    assert again.seconds < study.seconds
+
+
+def test_the_cli_registers_the_study():
+    from monitor.cli import build_parser
+
+    args = build_parser().parse_args(["experiment", "scenes", "--out", "x", "--scenes", "sky", "--seeds", "3"])
+    from monitor.experiments.scenes_cli import scenes_grid
+
+    assert scenes_grid(args).scenes == ("sky",) and scenes_grid(args).seeds == (3,)
