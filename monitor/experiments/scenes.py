@@ -41,18 +41,18 @@ import dataclasses
 import json
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from monitor import options
-from monitor.jsonsafe import jsonable, number
+from monitor.jsonsafe import number
 
 from .sweep import ROWS, sweep
 from .tables import csv_text, fmt, markdown_table
 
-__all__ = ["METHODS", "SCENES_DIR", "STUDY_VERSION", "SUITE", "Grid", "Study", "cycles_needed", "describe",
+__all__ = ["METHODS", "SCENES_DIR", "STUDY_VERSION", "SUITE", "Grid", "cycles_needed", "describe",
            "reference_images", "run", "run_one", "summarise"]
 
 #: The repository's scene folder.
@@ -107,7 +107,7 @@ class Grid:
         base = {k: v for k, v in dataclasses.asdict(self).items() if k not in ("scenes", "methods", "seeds")}
         return [{"study": "scenes", "version": STUDY_VERSION, **base, "scene": s, "method": m, "seed": seed,
                  "reference_sha256": shas[s], "true_n": options.GLOBAL_N}
-                for s in self.scenes for m in self.methods for seed in self.seeds]
+                for seed in self.seeds for s in self.scenes for m in self.methods]  # a seed at a time
 
     def command(self, out_dir) -> str:
         """The ``monitor experiment scenes`` line that runs this grid."""
@@ -225,7 +225,8 @@ def run_one(spec: dict, references: dict) -> dict:
         truth = Comparison(reference, image, **view)
         g = truth.global_distance(n=spec["true_n"], seed=_true_seed(k))
         trace.append({"pass_index": k, "spp": spp, "samples": record["samples"], "wall": wall,
-                      "stop": record["stop"], "reason": record["reason"], "estimate": record.get("distance"),
+                      "stop": record["stop"], "reason": record["reason"], "distance": record.get("distance"),
+                      "stderr": record.get("stderr"),
                       "true_distance": number(g.mean), "threshold": record.get("threshold")})
         if decision.stop and method.startswith("cycles"):
             ladder.append({"threshold": record["threshold"], "spp": spp, "true_distance": number(g.mean),
@@ -254,8 +255,12 @@ def run_one(spec: dict, references: dict) -> dict:
     stop = stop or {"stop_pass": None, "stop_spp": None, "stop_wall": None, "stop_reason": "trace ended",
                     "stop_true": None, "stop_true_global": None, "stop_p95": None, "stop_flip": None}
     converged = stop["stop_reason"] == "converged"
+    # The fields the stopping study's replay (stopping.summary.calibrate) groups and replays by.
+    rule = {} if stopper is not None else {"policy": "previous", "lag": "half", "scale": monitor.scale,
+                                           "patience": settings.patience, "confidence": monitor.confidence,
+                                           "allocation": "adaptive" if settings.adaptive else "uniform"}
     return {
-        **spec, **stop, **oracle, "converged": converged,
+        **spec, **rule, **stop, **oracle, "converged": converged,
         "false_stop": bool(converged and not (stop["stop_true"] is not None and stop["stop_true"] < threshold)),
         "stop_over_oracle": None if oracle["oracle_spp"] is None or stop["stop_spp"] is None
         else stop["stop_spp"] / oracle["oracle_spp"],
@@ -387,7 +392,36 @@ def summarise(rows, threshold: float = options.THRESHOLD) -> dict:
             "uniform_true_at_equal_time": _median(equal_time),
             "adaptive_true_at_stop": _median([r["stop_true"] for r in cell["monitor-adaptive"].values()]),
         })
-    return {"threshold": threshold, "methods": methods_table, "scenes": scenes_table}
+    return {"threshold": threshold, "methods": methods_table, "scenes": scenes_table, "replay": _replay_table(rows)}
+
+
+def _replay_table(rows) -> list[dict]:
+    """Per scene and allocation: the calibration factor each needs, and every scene at the one that suits all.
+
+    The stopping study's replay of the recorded traces (:func:`~.stopping.summary.calibrate`): the
+    smallest factor on the monitor's calibration whose replayed false-stop rate is within 5 %;
+    the global factor is the largest of them (over the scenes where one exists), one setting for the suite.
+    """
+    from .stopping.summary import _replay, calibrate
+
+    mon = [r for r in rows if r.get("policy") == "previous"]
+    table = []
+    for allocation in dict.fromkeys(r["allocation"] for r in mon):
+        per = {}
+        for scene in dict.fromkeys(r["scene"] for r in mon):
+            group = [r for r in mon if r["scene"] == scene and r["allocation"] == allocation]
+            per[scene] = (group, calibrate(group)[0])
+        factors = [c["factor"] for _, c in per.values() if c["factor"] is not None]
+        overall = max(factors) if factors else None  # scenes no factor up to 4 saves show their rate at it
+        for scene, (group, c) in per.items():
+            at = _replay(group, overall) if overall is not None else {}
+            table.append({"scene": scene, "allocation": allocation, "runs": len(group), "factor": c["factor"],
+                          "global_factor": overall, "global_scale": None if overall is None
+                          else overall * group[0]["scale"],
+                          "global_false_stop_rate": at.get("false_stop_rate"),
+                          "global_stop_over_oracle_median": at.get("stop_over_oracle_median"),
+                          "global_beyond_trace": at.get("beyond_trace")})
+    return table
 
 
 def _ratio(a, b):
@@ -395,25 +429,6 @@ def _ratio(a, b):
 
 
 # --------------------------------------------------------------------------- report
-
-
-@dataclass(frozen=True)
-class Study:
-    """What :func:`run` measured and wrote."""
-
-    out_dir: Path
-    grid: Grid
-    references: dict
-    rows: list = field(repr=False, default_factory=list)
-    summary: dict = field(repr=False, default_factory=dict)
-    files: list = field(default_factory=list)
-    markdown: str = field(repr=False, default="")
-    seconds: float = 0.0
-
-    def to_dict(self) -> dict:
-        return jsonable({"out_dir": str(self.out_dir), "grid": dataclasses.asdict(self.grid),
-                         "references": self.references, "summary": self.summary, "files": self.files,
-                         "seconds": self.seconds, "runs": len(self.rows)})
 
 
 def scene_lines(summary) -> list[str]:
@@ -432,7 +447,7 @@ def scene_lines(summary) -> list[str]:
           s["adaptive_true_at_stop"]) for s in summary["scenes"]])
 
 
-def markdown(study: Study) -> str:
+def markdown(study) -> str:
     g, s = study.grid, study.summary
     lines = [
         "# Scene-suite study", "",
@@ -459,6 +474,17 @@ def markdown(study: Study) -> str:
               m["stop_wall_median"], f"{fmt(m['true_at_stop_median'])} ({fmt(m['true_at_stop_max'])})",
               m["flip_at_stop_median"], m["oracle_spp_median"], m["stop_over_oracle_median"],
               fmt(m["cycles_needed_median"], 2)) for m in s["methods"]]), "",
+        "## One global setting (replayed)", "",
+        "The stopping study's replay of the recorded traces: per scene, the smallest factor on the "
+        "monitor's calibration (0.5 to 4) at which at most 5 % of the converged stops are false; the "
+        "global factor is the largest over the scenes that have one (n/a: none up to 4 does), and each scene replayed at it (a stop beyond a "
+        "trace's end, which lies past the oracle, counts as good; its spp is left out).", "",
+        *markdown_table(("scene", "allocation", "runs", "factor needed", "global factor (scale)",
+                         "false-stop rate at it", "spp at stop / oracle at it", "beyond the trace"),
+                        [(r["scene"], r["allocation"], r["runs"], r["factor"],
+                          f"{fmt(r['global_factor'])} ({fmt(r['global_scale'])})",
+                          "n/a" if r["global_false_stop_rate"] is None else f"{r['global_false_stop_rate']:.0%}",
+                          r["global_stop_over_oracle_median"], r["global_beyond_trace"]) for r in s["replay"]]), "",
         "Figures: true distance against spp per scene, every method, stops marked (distance-<scene>.png).", "",
         f"Wall time {study.seconds:.0f} s.", "",
     ]
@@ -491,7 +517,7 @@ def plot_scene(rows, path, threshold) -> str:
     return str(save_figure(fig, Path(path)))
 
 
-def write_reports(out: Path, study: Study, text: str) -> list[str]:
+def write_reports(out: Path, study, text: str) -> list[str]:
     from monitor.io import write_text
 
     s = study.summary
@@ -505,8 +531,9 @@ def write_reports(out: Path, study: Study, text: str) -> list[str]:
 
 
 def run(out_dir, grid: Grid | None = None, *, workers: int | None = None, ray: str | None = None,
-        progress=None) -> Study:
+        progress=None):
     """Run (or resume) the study in ``out_dir`` and write its report and figures."""
+    from .stopping import Study
     from .stopping.runs import digest
 
     t0 = time.perf_counter()
@@ -517,7 +544,8 @@ def run(out_dir, grid: Grid | None = None, *, workers: int | None = None, ray: s
     shared = {name: rgb for name, (rgb, _) in refs.items()}
     specs = grid.specs({name: digest(rgb) for name, rgb in shared.items()})
     rows = sweep(run_one, specs, out, shared=shared, workers=workers, ray=ray, progress=progress)
-    study = Study(out_dir=out, grid=grid, references={n: str(p) for n, (_, p) in refs.items()}, rows=rows,
+    # The stopping study's record of a study; its reference here is one EXR per scene.
+    study = Study(out_dir=out, grid=grid, reference={n: str(p) for n, (_, p) in refs.items()}, rows=rows,
                   summary=summarise(rows, grid.threshold), seconds=time.perf_counter() - t0)
     files = [str(out / ROWS)]
     for scene in grid.scenes:
