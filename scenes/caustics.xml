@@ -40,9 +40,9 @@
         <float name="alpha" value="0.08"/>
     </bsdf>
     <shape type="rectangle" id="light">
-        <transform name="to_world"><scale value="0.08, 0.08, 0.08"/><rotate x="1" angle="90"/><translate value="0, 0.99, 0"/></transform>
+        <transform name="to_world"><scale value="0.18, 0.18, 0.18"/><rotate x="1" angle="90"/><translate value="0, 0.99, 0"/></transform>
         <ref id="grey"/>
-        <emitter type="area"><rgb name="radiance" value="150, 140, 120"/></emitter>
+        <emitter type="area"><rgb name="radiance" value="30, 28, 24"/></emitter>
     </shape>
     <shape type="rectangle" id="floor">
         <transform name="to_world"><rotate x="1" angle="-90"/><translate value="0, -1, 0"/></transform>

@@ -34,8 +34,8 @@
     <bsdf type="diffuse" id="white"><rgb name="reflectance" value="0.7, 0.7, 0.7"/></bsdf>
     <bsdf type="diffuse" id="blue"><rgb name="reflectance" value="0.15, 0.2, 0.5"/></bsdf>
     <shape type="sphere" id="lamp">
-        <point name="center" value="0.8, 0.8, -0.6"/><float name="radius" value="0.04"/>
-        <emitter type="area"><rgb name="radiance" value="400, 380, 330"/></emitter>
+        <point name="center" value="0.7, 0.7, -0.6"/><float name="radius" value="0.2"/>
+        <emitter type="area"><rgb name="radiance" value="16, 15, 13"/></emitter>
     </shape>
     <shape type="rectangle" id="floor">
         <transform name="to_world"><rotate x="1" angle="-90"/><translate value="0, -1, 0"/></transform>

@@ -31,14 +31,14 @@
             <rfilter type="box"/>
         </film>
     </sensor>
-    <bsdf type="roughconductor" id="alu"><string name="material" value="Al"/><float name="alpha" value="0.2"/></bsdf>
+    <bsdf type="roughconductor" id="alu"><string name="material" value="Al"/><float name="alpha" value="0.3"/></bsdf>
     <bsdf type="roughconductor" id="copper"><string name="material" value="Cu"/><float name="alpha" value="0.15"/></bsdf>
     <bsdf type="roughplastic" id="floor-plastic"><rgb name="diffuse_reflectance" value="0.3, 0.3, 0.35"/><float name="alpha" value="0.1"/></bsdf>
     <bsdf type="diffuse" id="white"><rgb name="reflectance" value="0.7, 0.7, 0.7"/></bsdf>
     <shape type="rectangle" id="light">
-        <transform name="to_world"><scale value="0.12, 0.12, 0.12"/><rotate x="1" angle="90"/><translate value="0, 0.99, 0.2"/></transform>
+        <transform name="to_world"><scale value="0.4, 0.4, 0.4"/><rotate x="1" angle="90"/><translate value="0, 0.99, 0.2"/></transform>
         <ref id="white"/>
-        <emitter type="area"><rgb name="radiance" value="120, 115, 100"/></emitter>
+        <emitter type="area"><rgb name="radiance" value="11, 10.5, 9"/></emitter>
     </shape>
     <shape type="rectangle" id="floor">
         <transform name="to_world"><rotate x="1" angle="-90"/><translate value="0, -1, 0"/></transform>

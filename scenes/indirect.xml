@@ -34,9 +34,9 @@
     <bsdf type="diffuse" id="white"><rgb name="reflectance" value="0.8, 0.78, 0.75"/></bsdf>
     <bsdf type="diffuse" id="green"><rgb name="reflectance" value="0.12, 0.4, 0.1"/></bsdf>
     <shape type="rectangle" id="lamp">
-        <transform name="to_world"><scale value="0.3, 0.2, 0.2"/><rotate y="1" angle="180"/><translate value="0, -0.4, -0.4"/></transform>
+        <transform name="to_world"><scale value="0.9, 0.3, 1"/><rotate x="1" angle="-90"/><translate value="0, -0.5, -0.65"/></transform>
         <ref id="white"/>
-        <emitter type="area"><rgb name="radiance" value="120, 110, 90"/></emitter>
+        <emitter type="area"><rgb name="radiance" value="15, 14, 12"/></emitter>
     </shape>
     <shape type="rectangle" id="floor">
         <transform name="to_world"><rotate x="1" angle="-90"/><translate value="0, -1, 0"/></transform>
@@ -58,9 +58,9 @@
         <transform name="to_world"><rotate y="1" angle="-90"/><translate value="1, 0, 0"/></transform>
         <ref id="white"/>
     </shape>
-    <!-- The screen: wall to wall in front of the lamp, from the floor to 0.3 below the ceiling. -->
+    <!-- The screen: wall to wall in front of the lamp, from the floor to 0.7 below the ceiling. -->
     <shape type="cube" id="screen">
-        <transform name="to_world"><scale value="1, 0.85, 0.02"/><translate value="0, -0.15, -0.3"/></transform>
+        <transform name="to_world"><scale value="1, 0.65, 0.02"/><translate value="0, -0.35, -0.3"/></transform>
         <ref id="white"/>
     </shape>
     <shape type="cube" id="box">

@@ -80,7 +80,7 @@ class Grid:
     pass_spp: int = options.PASS_SPP
     threshold: float = options.THRESHOLD
     max_spp: int = 512
-    reference_spp: int = 2048
+    reference_spp: int = 4096
     fixed_spp: int = 64
     cycles_threshold: float = 0.01
     viewing: str = options.VIEWINGS[0]
