@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from monitor.baselines import CyclesAdaptive, FixedSpp, _dilate, cycles_error, cycles_min_samples
-from monitor.experiments.scenes import SCENES_DIR, SUITE, Grid, cycles_needed, scene_path, summarise
+from monitor.experiments.scenes import SCENES_DIR, SUITE, Grid, _label, cycles_needed, scene_path, summarise
 
 
 # --------------------------------------------------------------------------- the suite
@@ -98,13 +98,12 @@ def test_fixed_spp_stops_at_its_spp():
     assert [d.stop for d in decisions] == [False, False, False, True] and decisions[-1].reason == "max_spp"
 
 
-def test_cycles_needed_interpolates_between_ladder_rungs():
-    ladder = [{"threshold": 0.04, "true_distance": 5.0, "reason": "converged"},
-              {"threshold": 0.02, "true_distance": 2.0, "reason": "converged"}]
-    t = cycles_needed(ladder, 2.5)
+def test_cycles_needed_interpolates_between_thresholds():
+    points = [(0.02, 2.0), (0.04, 5.0), (0.08, None)]
+    t = cycles_needed(points, 2.5)
     assert 0.02 < t < 0.04
-    assert cycles_needed(ladder[1:], 2.5) == 0.02  # already below at the first rung: at least that
-    assert cycles_needed(ladder[:1], 2.5) is None
+    assert cycles_needed(points[:1], 2.5) == 0.02  # already below at the largest: at least that
+    assert cycles_needed(points[1:], 2.5) is None
 
 
 # --------------------------------------------------------------------------- the study
@@ -123,7 +122,7 @@ def study(tmp_path_factory):
 
 def test_the_reduced_study_reports_its_rows(study):
     rows, s = study.rows, study.summary
-    assert len(rows) == 2 * 5 and study.seconds < 60
+    assert len(rows) == 2 * (4 + 4) and study.seconds < 60  # four methods and the Cycles sweep's four thresholds
     assert summarise(rows, study.grid.threshold) == json.loads(json.dumps(s))
     for r in rows:
         assert r["passes"] == len(r["trace"]) and r["final_spp"] <= study.grid.max_spp
@@ -133,12 +132,19 @@ def test_the_reduced_study_reports_its_rows(study):
         assert r["stop_flip"] is None or 0 <= r["stop_flip"] <= 1
         if r["method"] == "fixed":
             assert r["stop_spp"] == 16 and not r["converged"]
+        if r["method"] == "cycles-sweep":
+            assert r["passes"] == r["stop_pass"] + 1  # its render ends at its stop
+    for sc in s["scenes"]:
+        points = [(r["cycles_threshold"], r["stop_true"]) for r in rows
+                  if r["scene"] == sc["scene"] and r["method"].startswith("cycles")]
+        assert sc["cycles_needed_threshold"] == cycles_needed(points, study.grid.threshold)
     out = study.out_dir
     with open(out / "report.csv") as f:
         table = list(csv.DictReader(f))
     assert [(t["scene"], t["method"]) for t in table] == [(m["scene"], m["method"]) for m in s["methods"]]
+    assert {m["method"] for m in s["methods"]} >= {"cycles 0.16", "cycles 0.02", "fixed"}
     for t, m in zip(table, s["methods"]):
-        group = [r for r in rows if (r["scene"], r["method"]) == (m["scene"], m["method"])]
+        group = [r for r in rows if (r["scene"], _label(r)) == (m["scene"], m["method"])]
         assert int(t["false_stops"]) == sum(r["false_stop"] for r in group)
         assert float(t["stop_spp_median"]) == pytest.approx(np.median([r["stop_spp"] for r in group]))
     text = (out / "report.md").read_text()

@@ -12,19 +12,19 @@ The methods:
   allocating from the monitor's last map after it stops;
 - ``cycles``: Cycles-style adaptive sampling (:class:`monitor.baselines.CyclesAdaptive`) at the
   noise threshold of the grid (Cycles' default 0.01); after each stop the run goes on
-  at half the threshold (a *ladder*: every pixel unconverged again), so that one run
-  gives the true distance at 0.01, 0.005, ... and the threshold the scene would have
-  needed (interpolated in log-log where the true distance crosses the stopping threshold);
-- ``cycles-ladder``: the same ladder from 16 times the Cycles threshold (0.16) down, for the
-  threshold a scene needs when Cycles' default already overshoots the stopping threshold;
+  at half the threshold (a *ladder*: every pixel unconverged again), so that its samples to
+  the oracle are Cycles-style throughout;
+- ``cycles-sweep``: one Cycles-style render (to its end: every pixel converged, or max samples)
+  at each threshold of :data:`CYCLES_SWEEP`; with the ``cycles`` run's stop they give the
+  threshold the scene would have needed (log-log where the true distance at the render's end
+  crosses the stopping threshold);
 - ``fixed``: uniform passes with :class:`monitor.baselines.FixedSpp` (``fixed_spp``, what a user
   sets by hand); its trace, timed without any monitor, also gives uniform sampling at
   *equal time* (the true distance at the wall time of the adaptive monitor's stop).
 
 A run goes on until its first stop and its oracle (the first pass whose true
-distance is below the threshold) are both behind it, and, for ``cycles``, a
-ladder stop below the threshold; or to ``max_spp`` (for ``cycles``, Cycles' max samples: every
-pixel's own count). At the first stop it records
+distance is below the threshold) are both behind it (``cycles-sweep``: its first stop); or to
+``max_spp`` (for Cycles-style runs, Cycles' max samples: every pixel's own count). At the first stop it records
 spp, wall time (render plus the method's own work, not the study's truth), the
 true distance of the full map (every pixel a centre) against the reference, FLIP-LDR
 (:func:`monitor.experiments.judge.flip`) and whether the stop is false (converged
@@ -60,13 +60,13 @@ SCENES_DIR = Path(__file__).resolve().parents[2] / "scenes"
 #: The suite: each scene file ``scenes/<name>.xml`` is chosen for one way a stop rule can fail (scenes/README.md).
 SUITE = ("caustics", "textures", "dark-corners", "sky", "indirect", "glossy")
 #: The stop rules compared.
-METHODS = ("monitor-adaptive", "monitor-uniform", "cycles", "cycles-ladder", "fixed")
+METHODS = ("monitor-adaptive", "monitor-uniform", "cycles", "cycles-sweep", "fixed")
+#: Noise thresholds of the ``cycles-sweep`` runs, above Cycles' default: where the scene's needed one lies.
+CYCLES_SWEEP = (0.16, 0.08, 0.04, 0.02)
 #: Part of every spec: raised when a run's results change meaning.
 STUDY_VERSION = 1
 #: Lowest rung of the Cycles ladder: below it the run gives up on the threshold.
 LADDER_FLOOR = 1e-4
-#: The ``cycles-ladder`` run starts at this many times the grid's Cycles threshold (0.16 for 0.01).
-LADDER_START = 16
 
 
 @dataclass(frozen=True)
@@ -105,9 +105,15 @@ class Grid:
     def specs(self, shas: dict) -> list[dict]:
         """One JSON-able spec per run; its hash is the run's id."""
         base = {k: v for k, v in dataclasses.asdict(self).items() if k not in ("scenes", "methods", "seeds")}
-        return [{"study": "scenes", "version": STUDY_VERSION, **base, "scene": s, "method": m, "seed": seed,
-                 "reference_sha256": shas[s], "true_n": options.GLOBAL_N}
-                for seed in self.seeds for s in self.scenes for m in self.methods]  # a seed at a time
+        out = []
+        for seed in self.seeds:  # a seed at a time
+            for s in self.scenes:
+                for m in self.methods:
+                    spec = {"study": "scenes", "version": STUDY_VERSION, **base, "scene": s, "method": m,
+                            "seed": seed, "reference_sha256": shas[s], "true_n": options.GLOBAL_N}
+                    thresholds = CYCLES_SWEEP if m == "cycles-sweep" else (self.cycles_threshold,)
+                    out += [{**spec, "cycles_threshold": t} for t in thresholds]
+        return out
 
     def command(self, out_dir) -> str:
         """The ``monitor experiment scenes`` line that runs this grid."""
@@ -169,9 +175,8 @@ def _stopper(spec, renderer, settings):
     """The method's stop rule in the monitor's place (None: the monitor ``build`` made)."""
     from monitor.baselines import CyclesAdaptive, FixedSpp
 
-    if spec["method"] in ("cycles", "cycles-ladder"):
-        start = LADDER_START if spec["method"] == "cycles-ladder" else 1
-        return CyclesAdaptive(renderer.shape, threshold=start * spec["cycles_threshold"], pass_spp=spec["pass_spp"],
+    if spec["method"] in ("cycles", "cycles-sweep"):
+        return CyclesAdaptive(renderer.shape, threshold=spec["cycles_threshold"], pass_spp=spec["pass_spp"],
                               max_spp=spec["max_spp"], exposure=settings.viewing_of(renderer).exposure)
     if spec["method"] == "fixed":
         return FixedSpp(spec["fixed_spp"], pass_spp=spec["pass_spp"])
@@ -246,9 +251,9 @@ def run_one(spec: dict, references: dict) -> dict:
             oracle = {"oracle_pass": k, "oracle_spp": spp, "oracle_wall": wall}
         truth_seconds += time.perf_counter() - t0
         done = stop is not None and oracle is not None
-        if method.startswith("cycles"):
-            done = done and any(r["true_distance"] is not None and r["true_distance"] < threshold for r in ladder)
         # Cycles' max samples ends its render (each pixel's own count); the others go on to their oracle.
+        if method == "cycles-sweep" and stop is not None:  # its render ends at its first stop
+            break
         if spp >= max_spp or done or (method.startswith("cycles") and record["reason"] == "max_spp"):
             break
     oracle = oracle or {"oracle_pass": None, "oracle_spp": None, "oracle_wall": None}
@@ -265,7 +270,7 @@ def run_one(spec: dict, references: dict) -> dict:
         "stop_over_oracle": None if oracle["oracle_spp"] is None or stop["stop_spp"] is None
         else stop["stop_spp"] / oracle["oracle_spp"],
         "oracle_interpolated": _crossing(trace, threshold),
-        "cycles_needed": cycles_needed(ladder, threshold) if method.startswith("cycles") else None,
+
         "ladder": ladder, "final_spp": trace[-1]["spp"], "passes": len(trace),
         "seconds": {"method": wall, "truth": truth_seconds, "total": time.perf_counter() - t_start},
         "trace": trace,
@@ -292,19 +297,16 @@ def _loglog(x0, y0, x1, y1, y) -> float:
     return float(math.exp(math.log(x0) + w * (math.log(x1) - math.log(x0))))
 
 
-def cycles_needed(ladder, threshold) -> float | None:
-    """The Cycles noise threshold whose stop has true distance ``threshold``, log-log between ladder rungs.
+def cycles_needed(points, threshold) -> float | None:
+    """The Cycles noise threshold whose render ends at true distance ``threshold``, log-log between runs.
 
-    The first rung (the grid's Cycles threshold) when already below: the needed
-    threshold is at least that; None when no rung got below.
+    ``points``: ``(noise threshold, true distance at the render's end)`` of one scene and seed.
+    The largest threshold when already below (the needed one is at least that); None when none is.
     """
-    rungs = [r for r in ladder if r["reason"] == "converged" and r["true_distance"] is not None]
-    for i, r in enumerate(rungs):
-        if r["true_distance"] < threshold:
-            if i == 0:
-                return float(r["threshold"])
-            p = rungs[i - 1]
-            return _loglog(p["threshold"], p["true_distance"], r["threshold"], r["true_distance"], threshold)
+    pts = sorted(((t, d) for t, d in points if d is not None), reverse=True)
+    for i, (t, d) in enumerate(pts):
+        if d < threshold:
+            return float(t) if i == 0 else _loglog(pts[i - 1][0], pts[i - 1][1], t, d, threshold)
     return None
 
 
@@ -345,8 +347,8 @@ def summarise(rows, threshold: float = options.THRESHOLD) -> dict:
     rows = list(rows)
     by = {}
     for r in rows:
-        by.setdefault((r["scene"], r["method"]), []).append(r)
-    methods = [(r["scene"], r["method"]) for r in rows]
+        by.setdefault((r["scene"], _label(r)), []).append(r)
+    methods = [(r["scene"], _label(r)) for r in rows]
     methods_table = []
     for key in dict.fromkeys(methods):
         group = by[key]
@@ -363,7 +365,6 @@ def summarise(rows, threshold: float = options.THRESHOLD) -> dict:
             "oracle_spp_median": _median([r["oracle_interpolated"] for r in group]),
             "oracle_missing": sum(r["oracle_spp"] is None for r in group),
             "stop_over_oracle_median": _median([r["stop_over_oracle"] for r in group]),
-            "cycles_needed_median": _median([r["cycles_needed"] for r in group]),
         })
     scenes_table = []
     for scene in dict.fromkeys(r["scene"] for r in rows):
@@ -373,6 +374,11 @@ def summarise(rows, threshold: float = options.THRESHOLD) -> dict:
         equal_time = [_equal_time(cell["fixed"].get(s), r["stop_wall"])
                       for s, r in cell["monitor-adaptive"].items()]
         mon = [r for m in ("monitor-adaptive", "monitor-uniform") for r in cell[m].values()]
+        points: dict = {}
+        for r in rows:
+            if r["scene"] == scene and r["method"] in ("cycles", "cycles-sweep"):
+                points.setdefault(r["seed"], []).append((r["cycles_threshold"], r["stop_true"]))
+        needed = [cycles_needed(p, threshold) for p in points.values()]
         conv = [r for r in mon if r["converged"]]
         scenes_table.append({
             "scene": scene, "monitor_runs": len(mon),
@@ -386,8 +392,7 @@ def summarise(rows, threshold: float = options.THRESHOLD) -> dict:
             "adaptive_over_cycles": _ratio(oracle["monitor-adaptive"], oracle["cycles"]),
             "cycles_false_stops": sum(r["false_stop"] for r in cell["cycles"].values()),
             "cycles_true_at_stop": _median([r["stop_true"] for r in cell["cycles"].values()]),
-            "cycles_needed_threshold": _median([r["cycles_needed"] for r in
-                                                (cell["cycles-ladder"] or cell["cycles"]).values()]),
+            "cycles_needed_threshold": _median(needed),
             "fixed_true_at_stop": _median([r["stop_true"] for r in cell["fixed"].values()]),
             "uniform_true_at_equal_time": _median(equal_time),
             "adaptive_true_at_stop": _median([r["stop_true"] for r in cell["monitor-adaptive"].values()]),
@@ -424,6 +429,11 @@ def _replay_table(rows) -> list[dict]:
     return table
 
 
+def _label(row) -> str:
+    """A method's name in the tables; the sweep's runs by their threshold."""
+    return row["method"] if row["method"] != "cycles-sweep" else f"cycles {row['cycles_threshold']:g}"
+
+
 def _ratio(a, b):
     return None if a is None or b is None or b == 0 else a / b
 
@@ -454,7 +464,7 @@ def markdown(study) -> str:
         f"Scenes {', '.join(g.scenes)} at {g.resolution} x {g.resolution} px; methods {', '.join(g.methods)}; "
         f"seeds {', '.join(map(str, g.seeds))}; passes of {g.pass_spp} spp; threshold {g.threshold:g} "
         f"Delta E_L; viewing {g.viewing}; fixed spp {g.fixed_spp}; Cycles noise threshold {g.cycles_threshold:g} "
-        f"(ladder down by halves); max {g.max_spp} spp; references {g.reference_spp} spp. "
+        f"(and {', '.join(f'{t:g}' for t in CYCLES_SWEEP)} for the threshold needed); max {g.max_spp} spp; references {g.reference_spp} spp. "
         f"{len(study.rows)} runs.", "",
         "Command:", "", f"    {g.command(study.out_dir)}", "",
         "## Per scene", "",
@@ -462,18 +472,19 @@ def markdown(study) -> str:
         "the threshold. Oracle spp: where the true global distance first falls below the threshold "
         "(log-log interpolated; medians over seeds): the samples each method needs to reach the "
         "threshold's true distance. Uniform: the fixed-spp runs' uniform trace. Cycles threshold "
-        "needed: the noise threshold whose stop has the threshold's true distance (the ladder, log-log; "
-        "a value equal to the ladder's first rung means at least that). Equal time: uniform sampling for the "
+        "needed: the noise threshold whose render ends at the threshold's true distance (log-log between "
+        f"the Cycles-style runs at {', '.join(f'{t:g}' for t in CYCLES_SWEEP)} and {g.cycles_threshold:g}; "
+        f"{max(CYCLES_SWEEP):g} means at least that). Equal time: uniform sampling for the "
         "adaptive monitor's wall time at its stop.", "",
         *scene_lines(s), "",
         "## Per scene and method", "",
         *markdown_table(
             ("scene", "method", "runs", "converged", "false stops", "spp at stop", "wall s at stop",
-             "true at stop (max)", "FLIP-LDR at stop", "oracle spp", "stop / oracle", "Cycles needed"),
+             "true at stop (max)", "FLIP-LDR at stop", "oracle spp", "stop / oracle"),
             [(m["scene"], m["method"], m["runs"], m["converged_stops"], m["false_stops"], m["stop_spp_median"],
               m["stop_wall_median"], f"{fmt(m['true_at_stop_median'])} ({fmt(m['true_at_stop_max'])})",
-              m["flip_at_stop_median"], m["oracle_spp_median"], m["stop_over_oracle_median"],
-              fmt(m["cycles_needed_median"], 2)) for m in s["methods"]]), "",
+              m["flip_at_stop_median"], m["oracle_spp_median"], m["stop_over_oracle_median"])
+             for m in s["methods"]]), "",
         "## One global setting (replayed)", "",
         "The stopping study's replay of the recorded traces: per scene, the smallest factor on the "
         "monitor's calibration (0.5 to 4) at which at most 5 % of the converged stops are false; the "
@@ -497,7 +508,11 @@ def plot_scene(rows, path, threshold) -> str:
 
     fig = new_figure(6.0, 4.2)
     ax = fig.add_subplot(1, 1, 1)
-    for c, method in enumerate(METHODS):
+    sweep_ends = [r for r in rows if r["method"] == "cycles-sweep" and r["stop_spp"] is not None]
+    if sweep_ends:  # renders that end at their stop: their ends only
+        ax.scatter([r["stop_spp"] for r in sweep_ends], [r["stop_true_global"] for r in sweep_ends], marker="*",
+                   color="C3", s=30, label=f"Cycles-style at {', '.join(f'{t:g}' for t in CYCLES_SWEEP)} (ends)")
+    for c, method in enumerate(m for m in METHODS if m != "cycles-sweep"):
         group = [r for r in rows if r["method"] == method]
         for i, r in enumerate(group):
             t = [x for x in r["trace"] if x["true_distance"] is not None]
