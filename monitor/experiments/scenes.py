@@ -511,7 +511,7 @@ def plot_scene(rows, path, threshold) -> str:
     sweep_ends = [r for r in rows if r["method"] == "cycles-sweep" and r["stop_spp"] is not None]
     if sweep_ends:  # renders that end at their stop: their ends only
         ax.scatter([r["stop_spp"] for r in sweep_ends], [r["stop_true_global"] for r in sweep_ends], marker="*",
-                   color="C3", s=30, label=f"Cycles-style at {', '.join(f'{t:g}' for t in CYCLES_SWEEP)} (ends)")
+                   color="k", s=30, label=f"Cycles-style at {', '.join(f'{t:g}' for t in CYCLES_SWEEP)} (ends)")
     for c, method in enumerate(m for m in METHODS if m != "cycles-sweep"):
         group = [r for r in rows if r["method"] == method]
         for i, r in enumerate(group):
