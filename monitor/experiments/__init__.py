@@ -5,6 +5,8 @@
 - :mod:`.judge`: NVIDIA FLIP as an independent judge, and Spearman rank agreement.
 - :mod:`.stopping`: the perceptual-stopping study (false stops, spp at stop over oracle spp,
   adaptive against uniform, the calibration data), run by :mod:`.sweep` locally or on Ray.
+- :mod:`.scenes`: the scene-suite study (``scenes/``): the monitor against fixed spp and
+  Cycles-style adaptive sampling (:mod:`monitor.baselines`) where error is uneven.
 - :mod:`.cli`: ``monitor experiment <name>``.
 
 Nothing heavy is imported here, so ``monitor --help`` stays fast.
