@@ -205,20 +205,21 @@ def run_one(spec: dict, references: dict) -> dict:
     from monitor.distance import Comparison
     from monitor.loop import RenderSettings, build
 
-    from .stopping.runs import _passes, _true_seed
+    from .stopping.runs import study_passes, true_seed
 
     t_start = time.perf_counter()
     reference = np.asarray(references[spec["scene"]], dtype=np.float32)
     method = spec["method"]
     settings = RenderSettings(scene=str(scene_path(spec["scene"])), resolution=spec["resolution"],
                               policy="previous", threshold=spec["threshold"], pass_spp=spec["pass_spp"],
-                              max_spp=float(spec["max_spp"]), adaptive=method == "monitor-adaptive",
+                              max_spp=float(spec["max_spp"]),
+                              allocation="adaptive" if method == "monitor-adaptive" else "uniform",
                               seed=spec["seed"], viewing=spec["viewing"])
     renderer, monitor, _ = build(settings)
     viewing = settings.viewing_of(renderer)
     view = {"ids": renderer.ids, "fov_x": renderer.fov_x, "fov_y": renderer.fov_y, "viewing": viewing}
     stopper = _stopper(spec, renderer, settings)
-    loop = _passes(renderer, monitor, settings) if stopper is None else _baseline_passes(renderer, stopper, settings)
+    loop = study_passes(renderer, monitor, settings) if stopper is None else _baseline_passes(renderer, stopper, settings)
     threshold, max_spp = float(spec["threshold"]), float(spec["max_spp"])
     trace, ladder, stop, oracle, wall = [], [], None, None, 0.0
     truth_seconds = 0.0
@@ -228,7 +229,7 @@ def run_one(spec: dict, references: dict) -> dict:
         k, spp = len(trace), record["spp"]
         image = renderer.image()
         truth = Comparison(reference, image, **view)
-        g = truth.global_distance(n=spec["true_n"], seed=_true_seed(k))
+        g = truth.global_distance(n=spec["true_n"], seed=true_seed(k))
         trace.append({"pass_index": k, "spp": spp, "samples": record["samples"], "wall": wall,
                       "stop": record["stop"], "reason": record["reason"], "distance": record.get("distance"),
                       "stderr": record.get("stderr"),
@@ -263,7 +264,7 @@ def run_one(spec: dict, references: dict) -> dict:
     # The fields the stopping study's replay (stopping.summary.calibrate) groups and replays by.
     rule = {} if stopper is not None else {"policy": "previous", "lag": "half", "scale": monitor.scale,
                                            "patience": settings.patience, "confidence": monitor.confidence,
-                                           "allocation": "adaptive" if settings.adaptive else "uniform"}
+                                           "allocation": settings.allocation}
     return {
         **spec, **rule, **stop, **oracle, "converged": converged,
         "false_stop": bool(converged and not (stop["stop_true"] is not None and stop["stop_true"] < threshold)),
@@ -407,7 +408,7 @@ def _replay_table(rows) -> list[dict]:
     smallest factor on the monitor's calibration whose replayed false-stop rate is within 5 %;
     the global factor is the largest of them (over the scenes where one exists), one setting for the suite.
     """
-    from .stopping.summary import _replay, calibrate
+    from .stopping.summary import replay_group, calibrate
 
     mon = [r for r in rows if r.get("policy") == "previous"]
     table = []
@@ -419,7 +420,7 @@ def _replay_table(rows) -> list[dict]:
         factors = [c["factor"] for _, c in per.values() if c["factor"] is not None]
         overall = max(factors) if factors else None  # scenes no factor up to 4 saves show their rate at it
         for scene, (group, c) in per.items():
-            at = _replay(group, overall) if overall is not None else {}
+            at = replay_group(group, overall) if overall is not None else {}
             table.append({"scene": scene, "allocation": allocation, "runs": len(group), "factor": c["factor"],
                           "global_factor": overall, "global_scale": None if overall is None
                           else overall * group[0]["scale"],

@@ -21,7 +21,7 @@ from monitor.jsonsafe import number
 
 from .grid import REFERENCE_SEED, Grid
 
-__all__ = ["describe", "digest", "reference_image", "run_one"]
+__all__ = ["describe", "digest", "reference_image", "run_one", "study_passes", "true_seed"]
 
 #: Tag of the per-pass seeds of the true distance's centres.
 _TRUE_TAG = 0x74727565
@@ -79,7 +79,7 @@ def _render_reference(path: Path, grid: Grid, progress: Progress | None) -> np.n
     return rgb
 
 
-def _true_seed(pass_index: int) -> int:
+def true_seed(pass_index: int) -> int:
     """Centres of the true distance after pass ``pass_index``: the same for every run."""
     return int(np.random.SeedSequence([_TRUE_TAG, int(pass_index)]).generate_state(1)[0])
 
@@ -109,7 +109,7 @@ def _build(spec: dict, reference: np.ndarray):
     return settings, renderer, monitor
 
 
-def _passes(renderer, monitor, settings):
+def study_passes(renderer, monitor, settings):
     """:func:`monitor.loop.passes`, except that an adaptive run keeps its allocation after a stop.
 
     At a stop the monitor gives no budget (``passes`` would go on uniformly);
@@ -145,16 +145,16 @@ def run_one(spec: dict, reference: np.ndarray) -> dict:
     trace, stop, oracle = [], None, None
     seconds = {"render": 0.0, "monitor": 0.0, "truth": 0.0}
     previous = None
-    for record, decision in _passes(renderer, monitor, settings):
+    for record, decision in study_passes(renderer, monitor, settings):
         seconds["render"] += record["render_seconds"]
         seconds["monitor"] += record["monitor_seconds"]
         t0 = time.perf_counter()
         k = record["pass_index"]
         image = renderer.image()
         truth = Comparison(reference, image, **view)
-        g = truth.global_distance(n=spec["true_n"], seed=_true_seed(k))
+        g = truth.global_distance(n=spec["true_n"], seed=true_seed(k))
         lag1 = None if previous is None else Comparison(previous[1], image, **view).global_distance(
-            n=spec["true_n"], seed=_true_seed(k)).mean
+            n=spec["true_n"], seed=true_seed(k)).mean
         trace.append({
             "pass_index": k, "spp": record["spp"], "spp_before": None if previous is None else previous[0],
             "samples": record["samples"], "stop": record["stop"], "reason": record["reason"],

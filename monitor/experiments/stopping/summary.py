@@ -12,7 +12,7 @@ import numpy as np
 
 from monitor.options import ALLOCATIONS
 
-__all__ = ["GROUP_KEYS", "TARGET", "calibrate", "groups", "interpolated_oracle", "replay_stop", "summarise"]
+__all__ = ["GROUP_KEYS", "TARGET", "calibrate", "groups", "interpolated_oracle", "replay_group", "replay_stop", "summarise"]
 
 #: Fraction of converged stops whose true distance must be below the threshold.
 TARGET = 0.95
@@ -174,7 +174,7 @@ def replay_stop(trace, *, threshold: float, patience: int, confidence: float, ma
     return None, None
 
 
-def _replay(group, factor) -> dict:
+def replay_group(group, factor) -> dict:
     """False-stop rate and spp at stop over oracle of ``group``'s runs replayed at ``factor``."""
     conv, false, beyond, ratios = 0, 0, 0, []
     for r in group:
@@ -205,7 +205,7 @@ def calibrate(rows, factors=REPLAY_FACTORS) -> list[dict]:
         best = {"factor": None, "suggested_scale": None, "false_stop_rate": None, "converged_stops": None,
                 "beyond_trace": None, "stop_over_oracle_median": None}
         for f in factors:
-            result = _replay(group, float(f))
+            result = replay_group(group, float(f))
             if result["false_stop_rate"] is not None and result["false_stop_rate"] <= 1 - TARGET:
                 best = {"factor": float(f), "suggested_scale": float(f) * group[0]["scale"], **result}
                 break
