@@ -37,6 +37,14 @@ CASES = {
         "files": ["library_hook/noise_convergence.png", "library_hook/mitsuba_convergence.png"],
         "sized": None,
     },
+    "scene_suite.ipynb": {
+        "env": {"MONITOR_NB_RESOLUTION": "24", "MONITOR_NB_SEEDS": "1", "MONITOR_NB_SCENES": "sky,textures",
+                "MONITOR_NB_MAX_SPP": "48", "MONITOR_NB_SPP_REFERENCE": "96", "MONITOR_NB_FIXED_SPP": "16",
+                "MONITOR_NB_WORKERS": "1"},
+        "figures": 3,
+        "files": ["scene_suite/report.md", "scene_suite/distance-sky.png", "scene_suite/runs.jsonl"],
+        "sized": None,
+    },
     "stopping_study.ipynb": {
         "env": {"MONITOR_NB_RESOLUTION": "32", "MONITOR_NB_SEEDS": "2", "MONITOR_NB_MAX_SPP": "256",
                 "MONITOR_NB_SPP_REFERENCE": "512", "MONITOR_NB_WORKERS": "1"},
