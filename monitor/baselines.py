@@ -34,6 +34,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .validation import check_number
+
 __all__ = ["ADAPTIVE_STEP", "CYCLES_THRESHOLD", "BaselineDecision", "CyclesAdaptive", "FixedSpp",
            "cycles_error", "cycles_min_samples"]
 
@@ -64,19 +66,12 @@ class BaselineDecision:
                 "raw_distance": None}
 
 
-def _check_positive(name, value):
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
-            or not math.isfinite(value) or value <= 0:
-        raise ValueError(f"{name} must be a positive number, got {value!r}")
-    return value
-
-
 class FixedSpp:
     """Stop at ``spp`` samples per pixel, uniform passes: what a user sets by hand."""
 
     def __init__(self, spp: int, *, pass_spp: int):
-        self.spp = int(_check_positive("spp", spp))
-        self.pass_spp = int(_check_positive("pass_spp", pass_spp))
+        self.spp = check_number("spp", spp, low=0, low_inclusive=False, integer=True)
+        self.pass_spp = check_number("pass_spp", pass_spp, low=0, low_inclusive=False, integer=True)
         self.pass_index = 0
 
     def update(self, accum_sum, count, *, half=None, elapsed=None, copy=True) -> BaselineDecision:
@@ -138,8 +133,8 @@ class CyclesAdaptive:
     def __init__(self, shape, *, threshold: float = CYCLES_THRESHOLD, pass_spp: int, max_spp: int,
                  min_samples: int | None = None, exposure: float = 0.0):
         self.shape = tuple(int(s) for s in shape)
-        self.pass_spp = int(_check_positive("pass_spp", pass_spp))
-        self.max_spp = int(_check_positive("max_spp", max_spp))
+        self.pass_spp = check_number("pass_spp", pass_spp, low=0, low_inclusive=False, integer=True)
+        self.max_spp = check_number("max_spp", max_spp, low=0, low_inclusive=False, integer=True)
         self.exposure = float(exposure)
         self.pass_index = 0
         self.sample = 0  # Cycles' sample index: passes times pass_spp
@@ -147,7 +142,7 @@ class CyclesAdaptive:
 
     def reset(self, threshold: float, *, min_samples: int | None = None) -> None:
         """Start over at another threshold: every pixel unconverged (Cycles' reset when the threshold changes)."""
-        self.threshold = float(_check_positive("threshold", threshold))
+        self.threshold = check_number("threshold", threshold, low=0, low_inclusive=False)
         self.min_samples = cycles_min_samples(self.threshold) if min_samples is None else int(min_samples)
         self.converged = np.zeros(self.shape, dtype=bool)
         self._next_check = max(self.sample + 1, self.min_samples)
