@@ -13,6 +13,7 @@ Synthetic Images Based on Perceptual Color Differences. IEEE TIP 11(9), Section 
 from __future__ import annotations
 
 import math
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +32,7 @@ __all__ = [
     "plot_summary",
     "new_figure",
     "save_figure",
+    "preload",
     "dispersion_pictures",
     "write_dispersion",
 ]
@@ -240,9 +242,12 @@ def plot_convergence(
         if values is not None and np.shape(values) != x.shape:
             raise ValueError(f"{name} must have the shape of spp {x.shape}, got {np.shape(values)}")
 
+    from matplotlib.ticker import ScalarFormatter
+
     fig = new_figure(6.4, 4.0)
     ax = fig.add_subplot()
-    ax.set_xscale("log")
+    ax.set_xscale("log", base=2)  # passes double the spp between maps: 8, 16, 32 ... spp
+    ax.xaxis.set_major_formatter(ScalarFormatter())
     ax.plot(x, y, marker="o", color="C0", label="distance")
     if stderr is not None:
         s = np.asarray(stderr, dtype=np.float64)
@@ -256,10 +261,27 @@ def plot_convergence(
     ax.set_ylabel(r"distance ($\Delta E_L$)")
     ax.set_ylim(bottom=0.0)
     if title:
-        ax.set_title(title)
+        ax.set_title(title, fontsize="medium")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(loc="best", fontsize="small")
-    return save_figure(fig, path)
+    fig.subplots_adjust(left=0.1, right=0.97, bottom=0.12, top=0.9 if title else 0.96)
+    return save_figure(fig, path, tight=False)
+
+
+def preload() -> threading.Thread:
+    """Import matplotlib's figure and Agg canvas, and draw a first text, in a daemon thread; return it.
+
+    A render calls it as its passes begin: the import and the font cache (about half a
+    second) then load beside the passes, whose kernels leave the GIL, not after the stop.
+    """
+    def warm():  # the import, and the font cache and mathtext parser a first text draw loads
+        fig = new_figure(1.0, 1.0)
+        fig.text(0.5, 0.5, r"0 $\Delta E_L$")
+        fig.canvas.draw()
+
+    thread = threading.Thread(target=warm, name="monitor-matplotlib", daemon=True)
+    thread.start()
+    return thread
 
 
 def new_figure(width: float = 6.4, height: float = 4.0):
@@ -272,9 +294,14 @@ def new_figure(width: float = 6.4, height: float = 4.0):
     return fig
 
 
-def save_figure(fig, path) -> Path:
-    """Lay out a matplotlib ``Figure`` and write it to ``path`` as PNG, atomically."""
-    fig.tight_layout()
+def save_figure(fig, path, *, tight: bool = True) -> Path:
+    """Write a matplotlib ``Figure`` to ``path`` as PNG, atomically; ``tight`` lays it out first.
+
+    The render's own figures set their margins instead (``tight=False``): the layout
+    pass costs about as much as drawing them.
+    """
+    if tight:
+        fig.tight_layout()
     path = Path(path)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", pil_kwargs={"compress_level": PNG_COMPRESSION})
@@ -315,7 +342,8 @@ def plot_summary(path, panels, *, thresholds=(IMPERCEPTIBLE, ACCEPTABLE), title:
         checked.append((str(label), a, kind))
     h, w = checked[0][1].shape[:2]
     aspect = h / w
-    fig = new_figure(3.6 * len(checked), 3.6 * aspect + 0.6)
+    height = 3.6 * aspect + 0.6
+    fig = new_figure(3.6 * len(checked), height)
     grey = ListedColormap(np.linspace(0.0, 1.0, 256)[:, None].repeat(3, axis=1), name="false_grey").with_extremes(
         bad=np.array(NAN_COLOUR) / 255.0)
     for i, (label, a, kind) in enumerate(checked):
@@ -338,7 +366,9 @@ def plot_summary(path, panels, *, thresholds=(IMPERCEPTIBLE, ACCEPTABLE), title:
         ax.set_yticks([])
     if title:
         fig.suptitle(title)
-    return save_figure(fig, path)
+    # panel titles 0.3 inch, the title 0.3 more; colour bars' labels on the right
+    fig.subplots_adjust(left=0.01, right=0.95, bottom=0.02, top=1 - (0.62 if title else 0.32) / height, wspace=0.3)
+    return save_figure(fig, path, tight=False)
 
 
 # --------------------------------------------------------------------------- dispersion maps (Section V-C)
