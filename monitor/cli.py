@@ -490,6 +490,9 @@ def _render_options(p, *, size=None) -> None:
                         "(default: %(default)s)")
     _viewing_options(p, default=d.viewing)
     _metric_options(p)
+    p.add_argument("--no-rate", dest="rate", action="store_false",
+                   help="policy previous: keep the calibration fixed where the distance falls slower than "
+                        "1/sqrt(spp) (rare bright paths; see docs/stopping.md)")
     p.add_argument("--seed", type=non_negative_int, default=d.seed, help="seed of the render and the monitor")
     p.add_argument("--resolution", type=resolution, default=size, metavar="W[xH]",
                    help="film size in pixels, W for a square film (default: "
@@ -567,7 +570,7 @@ def run_render(args) -> int:
             max_depth=args.max_depth, face_ids=args.face_ids, luminance=args.luminance, pool=args.pool,
             surround=args.surround, chroma=args.chroma, viewing=args.viewing,
             exposure=0.0 if args.exposure is None else args.exposure, white_luminance=args.white_luminance,
-            checkpoint_every=args.checkpoint_every,
+            checkpoint_every=args.checkpoint_every, rate=args.rate,
         )
         result = render_until_converged(settings, out_dir=args.out, overwrite=args.force, progress=progress)
     final = result.final
@@ -579,6 +582,11 @@ def run_render(args) -> int:
         print(f"stopped: {final.get('reason')} at {final.get('spp', 0):.1f} spp"
               + ("" if d is None else f", distance {d:.3f} +- {final['stderr']:.3f}")
               + f"; outputs in {Path(result.outputs[0]).parent}")
+        alpha, scale = final.get("rate_exponent"), final.get("scale")
+        floor = result.settings.scale or options.DEFAULT_SCALE
+        if alpha is not None and scale is not None and scale > 1.1 * floor:  # the rate raised it
+            print(f"note: the distance fell like spp^-{alpha:.2f}, slower than noise's spp^-0.5 (rare bright paths: "
+                  f"caustics, fireflies); its estimate was raised {scale:.2f}x to match (docs/stopping.md)")
     return 0
 
 

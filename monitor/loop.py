@@ -73,6 +73,7 @@ class RenderSettings:
     sampling: str = options.MONITOR_SAMPLING  #: how the monitor draws its centres
     lag: int | str = "half"
     scale: float | None = None  #: None: the monitor's default for the policy
+    rate: bool = True  #: previous: raise the calibration where the estimate falls slower than 1/sqrt(spp)
     max_depth: int | None = None
     face_ids: bool = False
     box_filter: bool = False  #: render a film with another reconstruction filter with a box
@@ -238,7 +239,7 @@ def build(settings: RenderSettings):
         patience=settings.patience, min_spp=settings.min_spp, max_spp=settings.max_spp,
         time_budget=settings.time_budget, n=settings.n, sampling=settings.sampling, seed=settings.seed,
         lag=settings.lag,
-        scale=settings.scale, ids=renderer.ids,
+        scale=settings.scale, rate=settings.rate, ids=renderer.ids,
         **({"ppd": settings.ppd} if settings.ppd is not None else {"fov_x": renderer.fov_x, "fov_y": renderer.fov_y}),
         viewing=settings.viewing_of(renderer), allocation=allocator, pass_spp=settings.pass_spp,
         luminance=settings.luminance, pool=settings.pool, surround=settings.surround, chroma=settings.chroma,

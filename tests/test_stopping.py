@@ -14,7 +14,7 @@ from monitor.allocation import Allocator
 from monitor.distance import Comparison, prepare_image, stratified_centres
 from monitor.render.checkpoint import flatten, unflatten
 from monitor.viewing import Viewing
-from monitor.stopping import (REFRESH, SAMPLINGS, SEQUENTIAL_BATCH, SEQUENTIAL_Z, SEQUENTIAL_Z_ABOVE,
+from monitor.stopping import (REFRESH, SAMPLINGS, SEQUENTIAL_BATCH, STATE_VERSION, SEQUENTIAL_Z, SEQUENTIAL_Z_ABOVE,
                               ConvergenceMonitor, Decision, focus_sum, policies)
 
 H = W = 48
@@ -335,7 +335,7 @@ def test_from_state_refuses_another_reference_or_a_foreign_state(world):
         ConvergenceMonitor.from_state(st, reference=truth * 0.5, ids=ids)
     with pytest.raises(ValueError, match="ids differs"):
         ConvergenceMonitor.from_state(st, reference=truth, ids=None)
-    with pytest.raises(ValueError, match="not a monitor state of version 5"):
+    with pytest.raises(ValueError, match=f"not a monitor state of version {STATE_VERSION}"):
         ConvergenceMonitor.from_state({"version": 99})
 
 

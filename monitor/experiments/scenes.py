@@ -64,7 +64,7 @@ METHODS = ("monitor-adaptive", "monitor-uniform", "cycles", "cycles-sweep", "fix
 #: Noise thresholds of the ``cycles-sweep`` runs, above Cycles' default: where the scene's needed one lies.
 CYCLES_SWEEP = (0.16, 0.08, 0.04, 0.02)
 #: Part of every spec: raised when a run's results change meaning.
-STUDY_VERSION = 1
+STUDY_VERSION = 2
 #: Lowest rung of the Cycles ladder: below it the run gives up on the threshold.
 LADDER_FLOOR = 1e-4
 
@@ -232,7 +232,8 @@ def run_one(spec: dict, references: dict) -> dict:
         g = truth.global_distance(n=spec["true_n"], seed=true_seed(k))
         trace.append({"pass_index": k, "spp": spp, "samples": record["samples"], "wall": wall,
                       "stop": record["stop"], "reason": record["reason"], "distance": record.get("distance"),
-                      "stderr": record.get("stderr"),
+                      "stderr": record.get("stderr"), "scale": record.get("scale"),
+                      "rate_exponent": record.get("rate_exponent"),
                       "true_distance": number(g.mean), "threshold": record.get("threshold")})
         if decision.stop and method.startswith("cycles"):
             ladder.append({"threshold": record["threshold"], "spp": spp, "true_distance": number(g.mean),

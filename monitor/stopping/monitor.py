@@ -18,10 +18,11 @@ from ..validation import check_choice, check_number
 from ..viewing import Viewing
 from . import policies, sequential
 from .policies import Snapshot
+from .rate import RATE_SPAN, decay_exponent, rate_factor
 from .rule import StopRule, default_scale
 from .sequential import SEQUENTIAL_BATCH, Spread
 
-STATE_VERSION = 5
+STATE_VERSION = 6
 #: The allocation map is made anew when the mean spp has grown by this factor since the
 #: last one: where error is visible changes slowly, and the budgets follow the map every pass.
 REFRESH = 4.0
@@ -40,7 +41,8 @@ class Decision:
     is clear). ``next_budget`` is the (H, W) int32
     budget of the next pass (``None`` without an allocator or when stopping);
     ``map`` the calibrated distance map it came from (``None`` when none was made), ``map_spp``
-    the mean spp it was made at.
+    the mean spp it was made at. ``scale`` is the calibration multiplier the update used and
+    ``rate_exponent`` the exponent of the estimate's fall it came from (``None``: not fitted).
     """
 
     stop: bool
@@ -59,6 +61,8 @@ class Decision:
     map: np.ndarray | None = field(repr=False, default=None)
     #: mean spp of the render ``map`` was measured at (maps are refreshed only every few passes)
     map_spp: float | None = None
+    scale: float | None = None
+    rate_exponent: float | None = None
 
     def to_dict(self) -> dict:
         """Strict-JSON record: no per-pixel arrays (the budget's total and range), None for NaN."""
@@ -121,6 +125,8 @@ class Measurement:
     pair: Pair | None = None  # what was compared
     map: AllocationMap | None = None  # the allocation map the budget follows (made now or kept)
     new_map: bool = False  # whether ``map`` was made at this update
+    scale: float | None = None  # the calibration multiplier used
+    alpha: float | None = None  # the fitted exponent it came from
 
 
 def _digest(a) -> str | None:
@@ -160,6 +166,12 @@ class ConvergenceMonitor:
         the largest spp not above half the current one) or a number of passes
         back (1: the literal previous pass); and a multiplier on every
         policy's calibration factor (``None``: :func:`~monitor.stopping.rule.default_scale`).
+    rate
+        ``previous`` with lag ``"half"`` only: each update's multiplier is the
+        larger of ``scale`` and :func:`~monitor.stopping.rate.rate_factor` of the
+        exponent its past estimates fell with (:mod:`monitor.stopping.rate`): 1
+        for noise that falls like ``1 / sqrt(spp)``, more where rare bright paths
+        make the distance fall slower and the half-lag change misses their error.
     fov_x, fov_y, ppd, ids, colour_space, viewing, white_luminance, luminance, pool, surround, chroma
         Viewing and metric options of :class:`~monitor.distance.Comparison`
         (by default the display viewing: white 1, channels clipped at 1).
@@ -189,7 +201,7 @@ class ConvergenceMonitor:
         colour_space: str = "srgb-linear", viewing: Viewing | None = None, white_luminance: float | None = None,
         luminance: float = llab.L_PAPER, pool: str = "mean", surround: str = "smooth",
         chroma: str = "luo1996", allocation: Allocator | None = None, pass_spp: float | None = None,
-        sequential: bool = True, sampling: str = "stratified",
+        sequential: bool = True, sampling: str = "stratified", rate: bool = True,
     ):
         check_choice(policy, POLICIES, "policy")
         if (policy == "reference") != (reference is not None):
@@ -211,6 +223,7 @@ class ConvergenceMonitor:
             raise ValueError("give exactly one of fov_x (camera aperture, degrees) or ppd (pixels per degree)")
         self.policy, self.allocation = policy, allocation
         self.sequential = bool(sequential)
+        self.rate = bool(rate)
         self.sampling = check_choice(sampling, SAMPLINGS, "sampling")
         # Copies: the monitor's prepared reference serves every update.
         self.reference = None if reference is None else np.array(reference, copy=True)
@@ -227,6 +240,7 @@ class ConvergenceMonitor:
         self.streak = 0
         self.last_spp = 0.0
         self._history: list[Snapshot] = []  # accumulations kept for `previous`
+        self._decay: list[tuple[float, float]] = []  # (spp, estimate / its multiplier) of recent updates
         self._map: AllocationMap | None = None  # the allocation map last made
         self._reference_image: PreparedImage | None = None  # `reference`, prepared at the first update
         self._areas: dict = {}  # image shape -> mean focus area (the viewing is the monitor's)
@@ -250,7 +264,7 @@ class ConvergenceMonitor:
             "min_spp": self.min_spp, "max_spp": self.max_spp, "time_budget": self.time_budget,
             "n": self.n, "seed": self.seed, "lag": self.lag, "scale": self.scale,
             "confidence": self.confidence, "pass_spp": self.pass_spp, "sequential": self.sequential,
-            "sampling": self.sampling,
+            "sampling": self.sampling, "rate": self.rate,
             **self._metric, "viewing": self.viewing.params,
             "allocation": None if self.allocation is None else self.allocation.params,
             **self._digests,
@@ -310,7 +324,9 @@ class ConvergenceMonitor:
         if pair is None:
             return Measurement()
         cmp = Comparison(pair.a, pair.b, ids=ids, **self._metric)
-        est = self._global(cmp, pair.factor)
+        alpha = decay_exponent(self._decay, spp) if self._follows_rate else None
+        scale = max(self.scale, rate_factor(alpha))
+        est = self._global(cmp, pair.factor, scale)
         done = np.isfinite(est.values)
         cal_map, new_map = None, False
         if self.allocation is not None and self.allocation.mode == "adaptive":
@@ -320,15 +336,19 @@ class ConvergenceMonitor:
                                                      initial=(est.centres, est.values))
                 if pair.factor is not None:
                     fresh *= pair.factor(policies.focus_sum(pair.count_a, cmp), policies.focus_sum(pair.count_b, cmp))
-                fresh *= self.scale
+                fresh *= scale
                 w = self.allocation.weights(fresh)
                 cal_map, new_map = AllocationMap(spp, fresh, w, np.cumsum(w.ravel())), True
         return Measurement(
             distance=est.distance, stderr=est.stderr,
             raw=float(est.values[done].mean()) if done.any() else float("nan"), centres=int(est.values.size),
             batch=self._next_first_batch(est.spread, est.distance, spp, keep), pair=pair, map=cal_map,
-            new_map=new_map,
+            new_map=new_map, scale=scale, alpha=alpha,
         )
+
+    @property
+    def _follows_rate(self) -> bool:
+        return self.rate and self.policy == "previous" and self.lag == "half"
 
     def _allocate(self, cal_map: AllocationMap | None, shape, budget_spp) -> np.ndarray | None:
         """The next pass's budget: ``cal_map``'s weights (uniform without one), rounded."""
@@ -356,6 +376,8 @@ class ConvergenceMonitor:
                 history[pair.snapshot_at] = replace(history[pair.snapshot_at], prepared=pair.a)
             new = Snapshot(spp, s, c, None if pair is None else pair.b) if keep else None
             self._history = policies.kept_history(history, spp, self.lag, new)
+        if measured.scale is not None and math.isfinite(measured.distance):
+            self._decay = [p for p in self._decay if p[0] >= spp / RATE_SPAN] + [(spp, measured.distance / measured.scale)]
         verdict = self.rule.decide(measured.distance, measured.stderr, spp=spp, elapsed=elapsed, streak=self.streak)
         self.streak = verdict.streak
         d = measured.distance
@@ -365,7 +387,8 @@ class ConvergenceMonitor:
             raw_distance=measured.raw, spp=spp, pass_index=self.pass_index, streak=verdict.streak,
             eta_spp=float(eta), elapsed=elapsed, centres=measured.centres, params=self.params,
             next_budget=None if verdict.stop else budget, map=None if measured.map is None else measured.map.map,
-            map_spp=None if measured.map is None else float(measured.map.spp),
+            map_spp=None if measured.map is None else float(measured.map.spp), scale=measured.scale,
+            rate_exponent=measured.alpha,
         )
         self.pass_index += 1
         self.last_spp = spp
@@ -396,7 +419,7 @@ class ConvergenceMonitor:
         a = old.prepared or self._prepare(old.sum, old.count)
         return Pair(a, self._prepare(s, c), old.count, c, policies.previous_factor, at)
 
-    def _global(self, cmp, factor) -> Estimate:
+    def _global(self, cmp, factor, scale: float) -> Estimate:
         """Section V-D with the calibration ``factor``, evaluated in stages (:mod:`monitor.stopping.sequential`).
 
         ``uniform`` sampling draws the ``n`` centres up front from the pass's
@@ -408,7 +431,7 @@ class ConvergenceMonitor:
         number the measured spread says makes the decision clear, at least
         twice the last, at most ``n``. ``factor``: the policy's calibration from
         both accumulations' counts summed over each centre's focus (which the
-        kernel sums in the same launch), or None (1).
+        kernel sums in the same launch), or None (1); ``scale`` multiplies it.
         """
         seed = self._seed("global")
         drawn = cmp.draw_centres(self.n, seed=seed) if self.sampling == "uniform" else None
@@ -432,7 +455,7 @@ class ConvergenceMonitor:
             else:
                 d, n_a, n_b = cmp.dist(batch, with_counts=True)
                 fb = factor(n_a, n_b)
-            centres, values, f = (np.concatenate(p) for p in ((centres, batch), (values, d), (f, fb * self.scale)))
+            centres, values, f = (np.concatenate(p) for p in ((centres, batch), (values, d), (f, fb * scale)))
             v = values.astype(np.float64) * f
             distance, stderr, spread = sequential.mean_stderr(v, stages, **images)
             if sequential.is_clear(distance, stderr, self.threshold) or stop >= self.n:
@@ -474,6 +497,7 @@ class ConvergenceMonitor:
             "streak": self.streak, "last_spp": self.last_spp, "batch": self._batch,
             "elapsed": self._elapsed0 + time.monotonic() - self._t0,
             "history": [{"spp": h.spp, "sum": h.sum, "count": h.count} for h in self._history],
+            "decay": [list(p) for p in self._decay],
             "map": None if self._map is None else {"spp": self._map.spp, "map": self._map.map},
         }
 
@@ -495,6 +519,7 @@ class ConvergenceMonitor:
         m.pass_index, m.streak, m.last_spp = int(state["pass_index"]), int(state["streak"]), float(state["last_spp"])
         m._elapsed0 = float(state["elapsed"])
         m._batch = int(state.get("batch", SEQUENTIAL_BATCH))
+        m._decay = [(float(a), float(b)) for a, b in state["decay"]]
         m._history = [Snapshot(float(h["spp"]), np.array(h["sum"]), np.array(h["count"]))
                       for h in state["history"]]
         if state.get("map") is not None and m.allocation is not None:

@@ -1,0 +1,54 @@
+"""The convergence rate: how fast the estimate falls, and the calibration it implies for ``previous``.
+
+``previous`` (lag half) measures one doubling's change, ``h = d(I_n, I_{n/2})``.
+The error left in ``I_n`` is every later doubling's change together: added in
+quadrature, each ``2^-alpha`` of the one before when the distance falls like
+``spp^-alpha``, they give ``h / sqrt(2^(2 alpha) - 1)``. Noise that falls like
+``1 / sqrt(spp)`` (alpha = 1/2) gives ``h`` itself, the calibration the policy
+already makes. Rare bright paths (caustics, fireflies through glass) make the
+distance fall more slowly, and the half-lag change then misses much of the error:
+on the scene suite's caustics the estimate fell like ``spp^-0.24`` to ``spp^-0.36``
+and read 0.71 of the true distance, where every other scene fell like ``spp^-0.42``
+or faster (docs/stopping.md, "Slow convergence").
+
+The exponent is the least-squares slope of the log of the monitor's own past
+estimates (their calibration taken out) against the log of their spp, over the
+updates since a quarter of the current spp.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+#: The updates the exponent is fitted over: those since ``spp / RATE_SPAN``.
+RATE_SPAN = 4.0
+#: The fewest updates a fitted exponent needs.
+RATE_POINTS = 3
+#: Exponents are taken in [RATE_MIN, 0.5]: faster than noise's 1/2 is read as 1/2 (the
+#: policy's own calibration), and a distance that does not fall at all has no finite factor.
+RATE_MIN = 0.1
+
+
+def decay_exponent(points, spp: float) -> float | None:
+    """``alpha`` of a distance falling like ``spp^-alpha``, fitted over ``points`` = ``(spp, distance)`` pairs.
+
+    Only the points with spp in ``[spp / RATE_SPAN, spp]`` and a positive finite
+    distance count; None with fewer than :data:`RATE_POINTS` of them or no spread in spp.
+    """
+    kept = [(s, d) for s, d in points if spp / RATE_SPAN <= s <= spp and d is not None and math.isfinite(d) and d > 0]
+    if len(kept) < RATE_POINTS:
+        return None
+    x, y = np.log([s for s, _ in kept]), np.log([d for _, d in kept])
+    if np.ptp(x) <= 0:
+        return None
+    return float(-np.polyfit(x, y, 1)[0])
+
+
+def rate_factor(alpha: float | None) -> float:
+    """``1 / sqrt(2^(2 alpha) - 1)``, alpha taken in [:data:`RATE_MIN`, 0.5]: 1 at 1/2 and faster (or None)."""
+    if alpha is None or not math.isfinite(alpha):
+        return 1.0
+    a = min(max(alpha, RATE_MIN), 0.5)
+    return 1.0 / math.sqrt(2.0 ** (2.0 * a) - 1.0)
