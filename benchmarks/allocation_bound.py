@@ -1,6 +1,12 @@
-"""How much can any sample allocation save on the Cornell box? (issue 4, adaptive vs uniform)
+"""How much can any sample allocation save on a scene? (issues 4 and 19, adaptive vs uniform)
 
-    python benchmarks/allocation_bound.py [--resolution 128] [--pilots 8] [--seeds 5]
+    python benchmarks/allocation_bound.py [--scene NAME] [--reference EXR] [--resolution 128] [--pilots 8] [--seeds 5]
+
+``--scene``: the bundled Cornell box by default, or a scene of ``scenes/`` by name
+(``caustics``) or path; ``--reference``: a cached high-spp EXR of it (the scene
+study's ``OUT/references/``) instead of rendering one. The viewing is the
+tool's default, the display (white 1, channels clipped at 1); ``--viewing
+emitter`` for the scene's brightest emitter, unclipped.
 
 The global distance is a mean over centres of a mean of Delta E_L over each
 centre's target (Section V-B, V-D). For unbiased noise, pixel q's Delta E_L
@@ -54,13 +60,14 @@ def target_weights(cmp, ids: np.ndarray) -> np.ndarray:
 
 
 def per_pixel_delta_e(ref: np.ndarray, test: np.ndarray, yb_ref: np.ndarray, yb_test: np.ndarray,
-                      white: float) -> np.ndarray:
-    """Delta E_L at each pixel, each image under its own Y_b there (equation 2)."""
+                      viewing) -> np.ndarray:
+    """Delta E_L at each pixel, each image under its own Y_b there (equation 2), as ``viewing`` sees them."""
     from monitor import llab
     from monitor.colour import to_xyz
 
-    a = llab.XYZ_to_LLAB(to_xyz(ref, white_luminance=white), yb_ref)
-    b = llab.XYZ_to_LLAB(to_xyz(test, white_luminance=white), yb_test)
+    seen = [img if viewing.clip is None else np.minimum(img, viewing.clip) for img in (ref, test)]
+    a = llab.XYZ_to_LLAB(to_xyz(seen[0], white_luminance=viewing.white_luminance), yb_ref)
+    b = llab.XYZ_to_LLAB(to_xyz(seen[1], white_luminance=viewing.white_luminance), yb_test)
     return llab.delta_E_L(a, b)
 
 
@@ -75,6 +82,9 @@ def crossing(spp: list, dist: list, threshold: float = THRESHOLD) -> float:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scene", help="a scene of scenes/ by name, or a scene file (default: the bundled box)")
+    ap.add_argument("--reference", metavar="EXR", help="a cached reference of the scene at --resolution")
+    ap.add_argument("--viewing", choices=("display", "emitter"), default="display")
     ap.add_argument("--resolution", type=int, default=128)
     ap.add_argument("--pilots", type=int, default=8)
     ap.add_argument("--pilot-spp", type=int, default=16)
@@ -85,20 +95,26 @@ def main() -> int:
 
     from monitor.allocation import stochastic_round
     from monitor.distance import Comparison
+    from monitor.experiments.scenes import scene_path
+    from monitor.io import read_exr
     from monitor.render import ProgressiveRenderer
+    from monitor.viewing import Viewing
+
+    scene = None if args.scene is None else str(scene_path(args.scene))
 
     def render(spp, seed):
-        r = ProgressiveRenderer(resolution=args.resolution, seed=seed)
+        r = ProgressiveRenderer(scene, resolution=args.resolution, seed=seed)
         left = spp
         while left > 0:
             r.render_pass(min(left, 64))
             left -= min(left, 64)
         return r
 
-    ref_r = render(args.reference_spp, 2**31 - 1)
-    ref = ref_r.image()
-    ids, white = ref_r.ids, ref_r.white_luminance
-    opts = dict(ids=ids, fov_x=ref_r.fov_x, fov_y=ref_r.fov_y, white_luminance=white)
+    ref_r = render(0 if args.reference else args.reference_spp, 2**31 - 1)
+    ref = read_exr(args.reference).rgb if args.reference else ref_r.image()
+    ids = ref_r.ids
+    viewing = Viewing.display() if args.viewing == "display" else Viewing.emitter(ref_r.white_luminance)
+    opts = dict(ids=ids, fov_x=ref_r.fov_x, fov_y=ref_r.fov_y, viewing=viewing)
     H, W_ = ref.shape[:2]
     everywhere = np.arange(H * W_)
 
@@ -109,7 +125,7 @@ def main() -> int:
         test = render(args.pilot_spp, 1000 + k).image()
         cmp = Comparison(ref, test, **opts)
         _, yb1, yb2 = cmp.dist(everywhere, with_background=True)
-        dE += per_pixel_delta_e(ref, test, yb1.reshape(H, W_), yb2.reshape(H, W_), white) / args.pilots
+        dE += per_pixel_delta_e(ref, test, yb1.reshape(H, W_), yb2.reshape(H, W_), viewing) / args.pilots
         G_pilot.append(cmp.global_distance(n=2000, seed=k).mean)
     Wq = target_weights(cmp, ids)
     c = Wq * dE
@@ -123,7 +139,7 @@ def main() -> int:
     out = {"uniform": [], "oracle": []}
     for s in range(args.seeds):
         for name in out:
-            r = ProgressiveRenderer(resolution=args.resolution, seed=2000 + s)
+            r = ProgressiveRenderer(scene, resolution=args.resolution, seed=2000 + s)
             spp, dist = [], []
             while not spp or (dist[-1] >= THRESHOLD and spp[-1] < args.max_spp):
                 r.render_pass(4 if name == "uniform" else stochastic_round(4 * share, rng_round))
@@ -133,7 +149,7 @@ def main() -> int:
             out[name].append(crossing(spp, dist))
     med = {k: float(np.nanmedian(v)) for k, v in out.items()}
     result = {
-        "resolution": args.resolution, "pilots": args.pilots, "pilot_spp": args.pilot_spp,
+        "scene": args.scene or "cornell-box", "viewing": args.viewing, "resolution": args.resolution, "pilots": args.pilots, "pilot_spp": args.pilot_spp,
         "reference_spp": args.reference_spp, "model_bound": bound,
         "model_global_at_pilot_spp": model_G, "measured_global_at_pilot_spp": float(np.mean(G_pilot)),
         "c_q_p95_over_median": float(np.percentile(c, 95) / np.median(c)),

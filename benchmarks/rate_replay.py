@@ -1,0 +1,87 @@
+"""Replay a scene study's monitor traces under other settings of the rate calibration (docs/stopping.md).
+
+    python benchmarks/rate_replay.py OUT/runs.jsonl [--spans 4 8 2] [--minimums 0.1 0.25 0.3]
+
+Each monitor run's trace holds, per pass, the estimate and the multiplier it used
+(``scale``); the estimate over its multiplier is what was measured. The replay fits
+the exponent as :mod:`monitor.stopping.rate` does, over the updates since
+``spp / span``, takes it in [minimum, 0.5], applies the stop rule and reports per
+scene the false stops and the median spp at stop over the oracle spp. A replayed
+stop past the end of a trace (which ends at the later of the recorded stop and the
+oracle) counts as a stop at 512 spp there.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import math
+import sys
+
+import numpy as np
+
+from monitor.options import DEFAULT_SCALE
+from monitor.stopping.rule import StopRule
+
+
+def factor(points, spp, span, minimum) -> float:
+    kept = [(s, d) for s, d in points if spp / span <= s <= spp and d > 0]
+    if len(kept) < 3:
+        return DEFAULT_SCALE
+    alpha = -np.polyfit(np.log([s for s, _ in kept]), np.log([d for _, d in kept]), 1)[0]
+    a = min(max(alpha, minimum), 0.5)
+    return max(DEFAULT_SCALE, 1.0 / math.sqrt(2.0 ** (2.0 * a) - 1.0))
+
+
+def replay(row, span, minimum):
+    """``(spp, true distance)`` at the replayed converged stop, or None past the trace."""
+    rule = StopRule(threshold=row["threshold"], patience=row["patience"], confidence=row["confidence"])
+    streak, points = 0, []
+    for t in row["trace"]:
+        if t["distance"] is None:
+            continue
+        used = t.get("scale") or row["scale"]
+        raw, raw_se = t["distance"] / used, t["stderr"] / used
+        f = factor(points, t["spp"], span, minimum)
+        points.append((t["spp"], raw))
+        verdict = rule.decide(raw * f, raw_se * f, spp=t["spp"], streak=streak)
+        streak = verdict.streak
+        if verdict.stop and verdict.reason == "converged":
+            return t["spp"], t["true_distance"]
+    return None
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("runs", help="a scene study's runs.jsonl")
+    ap.add_argument("--spans", type=float, nargs="+", default=[4.0])
+    ap.add_argument("--minimums", type=float, nargs="+", default=[0.1])
+    args = ap.parse_args()
+    with open(args.runs) as f:
+        rows = [json.loads(line) for line in f]
+    by = collections.defaultdict(list)
+    for r in rows:
+        if r["method"].startswith("monitor") and r.get("oracle_spp"):
+            by[r["scene"]].append(r)
+    for span in args.spans:
+        for minimum in args.minimums:
+            cells = []
+            for scene, group in by.items():
+                false, ratios, beyond = 0, [], 0
+                for r in group:
+                    oracle = r.get("oracle_interpolated") or r["oracle_spp"]
+                    got = replay(r, span, minimum)
+                    if got is None:
+                        beyond += 1
+                        ratios.append(r["max_spp"] / oracle)
+                        continue
+                    false += got[1] >= r["threshold"]
+                    ratios.append(got[0] / oracle)
+                cells.append(f"{scene} {false}/{len(group)} false, {np.median(ratios):.2f} ({beyond} past)")
+            print(f"span {span:g}, alpha >= {minimum:g}: " + "; ".join(cells))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
