@@ -1,8 +1,8 @@
 """The perceptual-stopping study at 32 px: its rows, and a summary consistent with them.
 
 One small study (all policies, both allocations, 2 seeds, 32 spp at most, a 256-spp
-reference, threshold 6 (display viewing) and the calibration scaled by 0.8 so that both good and false
-stops occur) is run once; the tests recompute from its rows (and from Mitsuba and the
+reference, threshold 6 (display viewing) and the calibration fixed at 0.8, without the rate, so that
+both good and false stops occur) is run once; the tests recompute from its rows (and from Mitsuba and the
 metric directly) what the study reports.
 """
 
@@ -26,7 +26,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("jit_backend")]  # rende
 ROOT = Path(__file__).resolve().parents[1]
 RES, THRESHOLD, PASS, MAX = 32, 6.0, 4, 32
 GRID = dict(resolution=RES, seeds=(0, 1), max_spp=MAX, pass_spp=(PASS,), reference_spp=256,
-            thresholds=(THRESHOLD,), scale=0.8, tail=1.25)
+            thresholds=(THRESHOLD,), scale=0.8, rate=False, tail=1.25)
 SPEC_FIELDS = {"policy", "allocation", "threshold", "pass_spp", "lag", "seed", "resolution", "max_spp",
                "patience", "scale", "n", "reference_spp", "reference_sha256"}
 RESULT_FIELDS = {"run_id", "stop_spp", "stop_reason", "stop_true", "stop_p95", "stop_full_mean", "oracle_spp",

@@ -116,6 +116,9 @@ def add_stopping(subparsers) -> None:
                    help="what policy previous compares against: 'half' or passes back (default: half)")
     p.add_argument("--scale", type=positive_float,
                    help=f"calibration multiplier (default: {options.DEFAULT_SCALE} for previous and split, 1 for reference)")
+    p.add_argument("--no-rate", dest="rate", action="store_false",
+                   help="policy previous: keep the calibration fixed where its estimate falls slower than "
+                        "1/sqrt(spp) (docs/stopping.md)")
     p.add_argument("--patience", type=positive_int, default=d.patience,
                    help="passes below the threshold to stop (default: %(default)s)")
     p.add_argument("--samples", type=positive_int, default=d.n, metavar="N",
@@ -153,7 +156,7 @@ def stopping_grid(args):
         policies=tuple(args.policies), thresholds=tuple(args.thresholds), pass_spp=tuple(args.pass_spp),
         allocations=tuple(args.allocations), seeds=tuple(range(args.first_seed, args.first_seed + args.seeds)),
         lags=tuple(args.lags), resolution=args.resolution, max_spp=args.max_spp,
-        reference_spp=args.reference_spp, patience=args.patience, scale=args.scale, n=args.samples,
+        reference_spp=args.reference_spp, patience=args.patience, scale=args.scale, rate=args.rate, n=args.samples,
         sampling=args.sampling, tail=args.tail, viewing=args.viewing,
     )
 

@@ -13,7 +13,7 @@ import numpy as np
 from .. import llab
 from ..allocation import Allocator
 from ..distance import Comparison, PreparedImage, prepare_image, shape_labels, stratified_centres
-from ..options import CONFIDENCE, GLOBAL_N, PATIENCE, POLICIES, SAMPLINGS, THRESHOLD
+from ..options import CONFIDENCE, DEFAULT_SCALE, GLOBAL_N, PATIENCE, POLICIES, SAMPLINGS, THRESHOLD
 from ..validation import check_choice, check_number
 from ..viewing import Viewing
 from . import policies, sequential
@@ -167,11 +167,13 @@ class ConvergenceMonitor:
         back (1: the literal previous pass); and a multiplier on every
         policy's calibration factor (``None``: :func:`~monitor.stopping.rule.default_scale`).
     rate
-        ``previous`` with lag ``"half"`` only: each update's multiplier is the
-        larger of ``scale`` and :func:`~monitor.stopping.rate.rate_factor` of the
-        exponent its past estimates fell with (:mod:`monitor.stopping.rate`): 1
-        for noise that falls like ``1 / sqrt(spp)``, more where rare bright paths
-        make the distance fall slower and the half-lag change misses their error.
+        ``previous`` with lag ``"half"`` only: each update's multiplier is ``scale``
+        times ``max(1, f / DEFAULT_SCALE)``, ``f`` the
+        :func:`~monitor.stopping.rate.rate_factor` of the exponent its past
+        estimates fell with (:mod:`monitor.stopping.rate`): about the default
+        calibration for noise that falls like ``1 / sqrt(spp)``, more where rare
+        bright paths make the distance fall slower and the half-lag change misses
+        their error. With the default scale it is ``max(DEFAULT_SCALE, f)``.
     fov_x, fov_y, ppd, ids, colour_space, viewing, white_luminance, luminance, pool, surround, chroma
         Viewing and metric options of :class:`~monitor.distance.Comparison`
         (by default the display viewing: white 1, channels clipped at 1).
@@ -325,7 +327,8 @@ class ConvergenceMonitor:
             return Measurement()
         cmp = Comparison(pair.a, pair.b, ids=ids, **self._metric)
         alpha = decay_exponent(self._decay, spp) if self._follows_rate else None
-        scale = max(self.scale, rate_factor(alpha))
+        # the rate raises the calibration where it asks for more than the default one (noise's)
+        scale = self.scale * max(1.0, rate_factor(alpha) / DEFAULT_SCALE)
         est = self._global(cmp, pair.factor, scale)
         done = np.isfinite(est.values)
         cal_map, new_map = None, False

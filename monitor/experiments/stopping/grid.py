@@ -23,7 +23,7 @@ REFERENCE_SEED = 2**31 - 1
 TRUE_N = options.GLOBAL_N
 #: Part of every spec: raised when a run's results change meaning (2: centres drawn stratified by
 #: default; 3: the viewing, display by default, is part of the spec).
-STUDY_VERSION = 3
+STUDY_VERSION = 4
 
 
 def _positive_ints(name, values):
@@ -38,7 +38,8 @@ class Grid:
     """The study's runs: every combination of the tuples, at one resolution.
 
     ``lags`` applies to the ``previous`` policy only (the others have none);
-    ``scale`` is the monitor's calibration multiplier for every run; ``tail``
+    ``scale`` is the monitor's calibration multiplier for every run (``rate``: raised
+    where policy previous's estimate falls slower than ``1 / sqrt(spp)``); ``tail``
     how far past the later of stop and oracle a run goes on (a factor on spp, 1
     or more).
     """
@@ -54,6 +55,7 @@ class Grid:
     reference_spp: int = 4096
     patience: int = options.PATIENCE
     scale: float | None = None  #: None: the monitor's default for the policy
+    rate: bool = True  #: policy previous follows its convergence rate (monitor.stopping.rate)
     n: int = options.GLOBAL_N
     sampling: str = options.MONITOR_SAMPLING  #: how the monitor draws its centres
     tail: float = 2.0
@@ -117,6 +119,7 @@ class Grid:
                  "--thresholds", *(f"{t:g}" for t in self.thresholds), "--pass-spp", *map(str, self.pass_spp),
                  "--allocations", *self.allocations, "--seeds", str(len(self.seeds)), "--first-seed", str(first),
                  "--lags", *map(str, self.lags), *(() if self.scale is None else ("--scale", f"{self.scale:g}")),
+                 *(() if self.rate else ("--no-rate",)),
                  "--patience", str(self.patience),
                  "--samples", str(self.n), "--sampling", self.sampling,
                  "--resolution", str(self.resolution), "--max-spp", str(self.max_spp),
@@ -146,7 +149,7 @@ class Grid:
                                     "allocation": allocation, "threshold": threshold, "pass_spp": pass_spp,
                                     "lag": lag, "seed": seed, "resolution": self.resolution,
                                     "max_spp": self.max_spp, "tail": self.tail, "patience": self.patience,
-                                    "scale": self.scale_for(policy), "n": self.n, "sampling": self.sampling,
+                                    "scale": self.scale_for(policy), "rate": self.rate, "n": self.n, "sampling": self.sampling,
                                     "true_n": TRUE_N, "viewing": self.viewing,
                                     "reference_spp": self.reference_spp, "reference_sha256": reference_sha256,
                                 })

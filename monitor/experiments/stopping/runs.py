@@ -93,7 +93,7 @@ def _settings(spec: dict, reference_path):
         reference=None if reference_path is None else str(reference_path), threshold=spec["threshold"],
         patience=spec["patience"], pass_spp=spec["pass_spp"], min_spp=0.0, max_spp=float(spec["max_spp"]),
         allocation=spec["allocation"], seed=spec["seed"], n=spec["n"], sampling=spec["sampling"],
-        scale=spec["scale"], viewing=spec["viewing"], **extra,
+        scale=spec["scale"], rate=spec["rate"], viewing=spec["viewing"], **extra,
     )
 
 
