@@ -312,8 +312,9 @@ def save_figure(fig, path, *, tight: bool = True) -> Path:
 PANEL_KINDS = ("image", "distance", "count")
 
 
-def plot_summary(path, panels, *, thresholds=(IMPERCEPTIBLE, ACCEPTABLE), title: str | None = None) -> Path:
-    """Panels side by side, each with its scale, written as one PNG, atomically.
+def plot_summary(path, panels, *, thresholds=(IMPERCEPTIBLE, ACCEPTABLE), title: str | None = None,
+                 columns: int | None = None) -> Path:
+    """Panels side by side (``columns`` to a row, default all), each with its scale, written as one PNG, atomically.
 
     ``panels``: ``(label, array, kind)`` triples. ``kind`` ``"image"``: an (H, W, 3)
     uint8 picture (:func:`tonemap`); ``"distance"``: an (H, W) Delta E_L map in the
@@ -342,12 +343,16 @@ def plot_summary(path, panels, *, thresholds=(IMPERCEPTIBLE, ACCEPTABLE), title:
         checked.append((str(label), a, kind))
     h, w = checked[0][1].shape[:2]
     aspect = h / w
-    height = 3.6 * aspect + 0.6
-    fig = new_figure(3.6 * len(checked), height)
+    ncols = len(checked) if columns is None else int(columns)
+    if ncols < 1:
+        raise ValueError(f"columns must be a positive number of panels a row, got {columns!r}")
+    nrows = -(-len(checked) // ncols)
+    height = (3.6 * aspect + 0.3) * nrows + 0.3
+    fig = new_figure(3.6 * ncols, height)
     grey = ListedColormap(np.linspace(0.0, 1.0, 256)[:, None].repeat(3, axis=1), name="false_grey").with_extremes(
         bad=np.array(NAN_COLOUR) / 255.0)
     for i, (label, a, kind) in enumerate(checked):
-        ax = fig.add_subplot(1, len(checked), i + 1)
+        ax = fig.add_subplot(nrows, ncols, i + 1)
         if kind == "image":
             ax.imshow(a, interpolation="nearest")
         elif kind == "distance":
@@ -358,7 +363,9 @@ def plot_summary(path, panels, *, thresholds=(IMPERCEPTIBLE, ACCEPTABLE), title:
             finite = a[np.isfinite(a)]
             vmax = float(finite.max()) if finite.size else 1.0
             vmin = float(finite.min()) if finite.size else 0.0
-            im = ax.imshow(a, cmap="viridis", vmin=vmin, vmax=max(vmax, vmin + 1e-9), interpolation="nearest")
+            if vmax - vmin < 1e-6 * max(abs(vmax), 1.0):  # one count everywhere: a scale from 0 to it
+                vmin, vmax = 0.0, max(vmax, 1.0)
+            im = ax.imshow(a, cmap="viridis", vmin=vmin, vmax=vmax, interpolation="nearest")
             bar = fig.colorbar(im, ax=ax, fraction=0.046, pad=0.03)
             bar.set_label("samples per pixel")
         ax.set_title(label, fontsize="medium")
@@ -367,7 +374,8 @@ def plot_summary(path, panels, *, thresholds=(IMPERCEPTIBLE, ACCEPTABLE), title:
     if title:
         fig.suptitle(title)
     # panel titles 0.3 inch, the title 0.3 more; colour bars' labels on the right
-    fig.subplots_adjust(left=0.01, right=0.95, bottom=0.02, top=1 - (0.62 if title else 0.32) / height, wspace=0.3)
+    fig.subplots_adjust(left=0.01, right=0.94, bottom=0.02 / nrows, top=1 - (0.62 if title else 0.32) / height,
+                        wspace=0.3, hspace=0.35 / (3.6 * aspect))
     return save_figure(fig, path, tight=False)
 
 

@@ -162,6 +162,16 @@ def test_plot_summary_draws_each_panel_with_its_scale(tmp_path):
     assert _pylab_helpers.Gcf.get_num_fig_managers() == managers
 
 
+def test_plot_summary_lays_panels_out_in_rows(tmp_path):
+    image = np.zeros((16, 24, 3), np.uint8)
+    row = [("render", image, "image"), ("distance", np.ones((16, 24)), "distance"),
+           ("spp", np.full((16, 24), 352.0), "count")]  # one count everywhere: a scale from 0
+    one_row = plot_summary(tmp_path / "one.png", row)
+    two_rows = plot_summary(tmp_path / "two.png", row * 2, columns=3)
+    with Image.open(one_row) as a, Image.open(two_rows) as b:
+        assert b.size[0] == a.size[0] and b.size[1] > 1.8 * a.size[1] - 60
+
+
 def test_plot_summary_errors(tmp_path):
     image = np.zeros((4, 4, 3), np.uint8)
     with pytest.raises(ValueError, match="at least one panel"):
@@ -174,6 +184,8 @@ def test_plot_summary_errors(tmp_path):
         plot_summary(tmp_path / "x.png", [("d", image, "distance")])
     with pytest.raises(ValueError, match=r"thresholds must be 0 <= imperceptible < acceptable, got \(6.0, 2.5\)"):
         plot_summary(tmp_path / "x.png", [("a", image, "image")], thresholds=(6.0, 2.5))
+    with pytest.raises(ValueError, match="columns must be a positive number of panels a row, got 0"):
+        plot_summary(tmp_path / "x.png", [("a", image, "image")], columns=0)
     assert not (tmp_path / "x.png").exists()
 
 

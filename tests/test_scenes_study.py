@@ -151,7 +151,7 @@ def test_the_reduced_study_reports_its_rows(study):
     assert "monitor experiment scenes" in text
     for sc in s["scenes"]:
         assert f"| {sc['scene']} | {sc['monitor_false_stops']} ({sc['monitor_runs']}) |" in text
-    assert {f"distance-{n}.png" for n in ("sky", "textures")} <= {p.name for p in out.iterdir()}
+    assert {f"{k}-{n}.png" for k in ("distance", "stops") for n in ("sky", "textures")} <= {p.name for p in out.iterdir()}
     assert len(list((out / "references").glob("*.exr"))) == 2
 
 

@@ -31,6 +31,10 @@ true distance of the full map (every pixel a centre) against the reference, FLIP
 with a true distance not below the threshold). Runs are rows of ``runs.jsonl``
 (:func:`monitor.experiments.sweep.sweep`: local processes or Ray, resumable).
 
+Pictures per scene: the true distance against spp of every run (:func:`plot_scene`) and, for
+the first seed, each method's stopped image beside its true distance and spp maps
+(:func:`plot_stops`, which renders those runs again to their stop: about a minute a scene at 128²).
+
 References are rendered once per scene (seed :data:`~.stopping.REFERENCE_SEED`, no run uses it) and
 cached in ``out/references`` under the scene file's SHA-256, resolution and spp.
 """
@@ -200,15 +204,12 @@ def _baseline_passes(renderer, stopper, settings):
             return
 
 
-def run_one(spec: dict, references: dict) -> dict:
-    """Carry out one run (a :func:`~monitor.experiments.sweep.sweep` task); see the module docstring."""
-    from monitor.distance import Comparison
+def _start(spec: dict):
+    """``(settings, renderer, monitor, stopper, loop, view)`` of one run before its first pass."""
     from monitor.loop import RenderSettings, build
 
-    from .stopping.runs import study_passes, true_seed
+    from .stopping.runs import study_passes
 
-    t_start = time.perf_counter()
-    reference = np.asarray(references[spec["scene"]], dtype=np.float32)
     method = spec["method"]
     settings = RenderSettings(scene=str(scene_path(spec["scene"])), resolution=spec["resolution"],
                               policy="previous", threshold=spec["threshold"], pass_spp=spec["pass_spp"],
@@ -216,10 +217,24 @@ def run_one(spec: dict, references: dict) -> dict:
                               allocation="adaptive" if method == "monitor-adaptive" else "uniform",
                               seed=spec["seed"], viewing=spec["viewing"])
     renderer, monitor, _ = build(settings)
-    viewing = settings.viewing_of(renderer)
-    view = {"ids": renderer.ids, "fov_x": renderer.fov_x, "fov_y": renderer.fov_y, "viewing": viewing}
+    view = {"ids": renderer.ids, "fov_x": renderer.fov_x, "fov_y": renderer.fov_y,
+            "viewing": settings.viewing_of(renderer)}
     stopper = _stopper(spec, renderer, settings)
     loop = study_passes(renderer, monitor, settings) if stopper is None else _baseline_passes(renderer, stopper, settings)
+    return settings, renderer, monitor, stopper, loop, view
+
+
+def run_one(spec: dict, references: dict) -> dict:
+    """Carry out one run (a :func:`~monitor.experiments.sweep.sweep` task); see the module docstring."""
+    from monitor.distance import Comparison
+
+    from .stopping.runs import true_seed
+
+    t_start = time.perf_counter()
+    reference = np.asarray(references[spec["scene"]], dtype=np.float32)
+    method = spec["method"]
+    settings, renderer, monitor, stopper, loop, view = _start(spec)
+    viewing = view["viewing"]
     threshold, max_spp = float(spec["threshold"]), float(spec["max_spp"])
     trace, ladder, stop, oracle, wall = [], [], None, None, 0.0
     truth_seconds = 0.0
@@ -504,6 +519,44 @@ def markdown(study) -> str:
     return "\n".join(lines)
 
 
+#: The methods :func:`plot_stops` shows, one row each.
+PICTURED = ("monitor-adaptive", "monitor-uniform", "cycles", "fixed")
+
+
+def plot_stops(rows, reference, path, threshold) -> str | None:
+    """One seed's stopped images of one scene, a row per method: the image, its true distance map, its spp.
+
+    ``rows``: that scene's runs of one seed. Each run is rendered again, deterministically,
+    to the pass of its first stop (its last pass where it has none). None without a run to show.
+    """
+    from monitor.display import plot_summary, tonemap
+    from monitor.distance import Comparison
+
+    panels = []
+    for method in PICTURED:
+        row = next((r for r in rows if r["method"] == method), None)
+        if row is None:
+            continue
+        spec = {k: row[k] for k in ("scene", "method", "seed", "resolution", "threshold", "pass_spp", "max_spp",
+                                    "viewing", "fixed_spp", "cycles_threshold")}
+        last = row["stop_pass"] if row["stop_pass"] is not None else row["passes"] - 1
+        _, renderer, _, _, loop, view = _start(spec)
+        for k, _ in enumerate(loop):
+            if k >= last:
+                break
+        image, count = renderer.image(), renderer.count
+        full = Comparison(np.asarray(reference, dtype=np.float32), image, **view).full_map()
+        stopped = f"{row['stop_reason']} at {float(count.mean()):.4g} spp" if row["stop_pass"] is not None else \
+            f"no stop, {float(count.mean()):.4g} spp"
+        panels += [(f"{method}: {stopped}", tonemap(image, exposure=view["viewing"].exposure), "image"),
+                   (f"true distance, mean {full.mean:.2f}", full.map, "distance"),
+                   ("samples per pixel", count.astype(np.float32), "count")]
+    if not panels:
+        return None
+    return str(plot_summary(path, panels, thresholds=(threshold, options.ACCEPTABLE), columns=3,
+                            title=f"{rows[0]['scene']}, seed {rows[0]['seed']}: the stopped images"))
+
+
 def plot_scene(rows, path, threshold) -> str:
     """True distance against spp for every method and seed of one scene, the stops marked."""
     from monitor.display import new_figure, save_figure
@@ -568,6 +621,9 @@ def run(out_dir, grid: Grid | None = None, *, workers: int | None = None, ray: s
     for scene in grid.scenes:
         files.append(plot_scene([r for r in rows if r["scene"] == scene], out / f"distance-{scene}.png",
                                 grid.threshold))
+        first = [r for r in rows if r["scene"] == scene and r["seed"] == grid.seeds[0]]
+        files.append(plot_stops(first, shared[scene], out / f"stops-{scene}.png", grid.threshold))
+    files = [f for f in files if f is not None]
     text = markdown(study)
     files += write_reports(out, dataclasses.replace(study, files=files), text)
     return dataclasses.replace(study, files=files, markdown=text)
