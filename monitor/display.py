@@ -268,6 +268,11 @@ def plot_convergence(
     return save_figure(fig, path, tight=False)
 
 
+#: The thread :func:`preload` started, while it may still run: matplotlib's fonts are not
+#: thread-safe, so every other figure waits for it (:func:`new_figure`).
+_warming: threading.Thread | None = None
+
+
 def preload() -> threading.Thread:
     """Import matplotlib's figure and Agg canvas, and draw a first text, in a daemon thread; return it.
 
@@ -279,13 +284,17 @@ def preload() -> threading.Thread:
         fig.text(0.5, 0.5, r"0 $\Delta E_L$")
         fig.canvas.draw()
 
+    global _warming
     thread = threading.Thread(target=warm, name="monitor-matplotlib", daemon=True)
+    _warming = thread
     thread.start()
     return thread
 
 
 def new_figure(width: float = 6.4, height: float = 4.0):
     """A matplotlib ``Figure`` of ``width`` x ``height`` inches at 100 dpi on an Agg canvas (no pyplot state)."""
+    if _warming is not None and _warming is not threading.current_thread():
+        _warming.join()
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 

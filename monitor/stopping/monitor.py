@@ -18,7 +18,7 @@ from ..validation import check_choice, check_number
 from ..viewing import Viewing
 from . import policies, sequential
 from .policies import Snapshot
-from .rate import RATE_SPAN, decay_exponent, rate_factor
+from .rate import RATE_MIN, RATE_SPAN, decay_exponent, rate_factor
 from .rule import StopRule, default_scale
 from .sequential import SEQUENTIAL_BATCH, Spread
 
@@ -36,7 +36,7 @@ class Decision:
     the converged one (Delta E_L), ``raw_distance`` the distance actually
     measured between the compared images, ``spp`` the mean samples per pixel so
     far, ``eta_spp`` the mean spp at which ``distance`` would reach the threshold
-    if it falls like ``1 / sqrt(spp)``, ``centres`` the number of centres
+    if it falls like ``spp^-rate_exponent`` (``1 / sqrt(spp)`` where none was fitted), ``centres`` the number of centres
     evaluated, at most ``n`` (sequential sampling stops early when the decision
     is clear). ``next_budget`` is the (H, W) int32
     budget of the next pass (``None`` without an allocator or when stopping);
@@ -384,7 +384,9 @@ class ConvergenceMonitor:
         verdict = self.rule.decide(measured.distance, measured.stderr, spp=spp, elapsed=elapsed, streak=self.streak)
         self.streak = verdict.streak
         d = measured.distance
-        eta = spp * (d / self.threshold) ** 2 if math.isfinite(d) else float("nan")
+        # where the distance would reach the threshold, falling as fitted (1 / sqrt(spp) when not)
+        fall = 0.5 if measured.alpha is None else min(max(measured.alpha, RATE_MIN), 0.5)
+        eta = spp * (d / self.threshold) ** (1.0 / fall) if math.isfinite(d) else float("nan")
         decision = Decision(
             stop=verdict.stop, reason=verdict.reason, distance=d, stderr=measured.stderr,
             raw_distance=measured.raw, spp=spp, pass_index=self.pass_index, streak=verdict.streak,
