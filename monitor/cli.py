@@ -551,8 +551,11 @@ def run_render(args) -> int:
 
     from monitor.loop import RenderSettings, render_until_converged
 
+    from monitor.display import preload
+
     progress = None if args.quiet else pass_line(args.threshold)
     _check_out(args)
+    preload()  # the pictures' matplotlib import runs beside the passes, not after the stop
     if args.resume:
         changes = _resume_changes(args)
         if changes:

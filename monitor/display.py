@@ -12,6 +12,7 @@ Synthetic Images Based on Perceptual Color Differences. IEEE TIP 11(9), Section 
 
 from __future__ import annotations
 
+import gc
 import math
 import threading
 from pathlib import Path
@@ -276,8 +277,11 @@ _warming: threading.Thread | None = None
 def preload() -> threading.Thread:
     """Import matplotlib's figure and Agg canvas, and draw a first text, in a daemon thread; return it.
 
-    A render calls it as its passes begin: the import and the font cache (about half a
-    second) then load beside the passes, whose kernels leave the GIL, not after the stop.
+    ``monitor render`` calls it as its passes begin: the import and the font cache (about
+    half a second) then load beside the passes, whose kernels leave the GIL, not after the
+    stop. It collects garbage first: a collection on that thread could free Mitsuba objects
+    of an earlier scene while a pass traces (Dr.Jit's registry then loses them mid-trace), so
+    a process that renders scene after scene should not call it.
     """
     def warm():  # the import, and the font cache and mathtext parser a first text draw loads
         fig = new_figure(1.0, 1.0)
@@ -285,6 +289,7 @@ def preload() -> threading.Thread:
         fig.canvas.draw()
 
     global _warming
+    gc.collect()
     thread = threading.Thread(target=warm, name="monitor-matplotlib", daemon=True)
     _warming = thread
     thread.start()

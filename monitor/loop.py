@@ -343,9 +343,6 @@ def _run(start: RenderStart, out: Path, progress, resumed: bool, replacing: bool
     ckpt = out / CHECKPOINT
     if records and records[-1]["stop"] and not start.changes:  # finished: its outputs again
         return _finish(settings, renderer, records, out, monitor_map=None)
-    from .display import preload
-
-    preload()  # the pictures' matplotlib import runs beside the passes, not after the stop
     written = resumed  # whether ckpt is this render's, for an interrupt's resume hint
     last_map = map_spp = None
     last_write = -math.inf if replacing else time.monotonic()
