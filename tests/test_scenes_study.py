@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from monitor.baselines import CyclesAdaptive, FixedSpp, _dilate, cycles_error, cycles_min_samples
-from monitor.experiments.scenes import SCENES_DIR, SUITE, Grid, _label, cycles_needed, scene_path, summarise
+from monitor.experiments.scenes import (SCENES_DIR, SUITE, Grid, _crossing, _flip_spp, _flip_target, _label,
+                                        cycles_needed, scene_path, summarise)
 
 
 # --------------------------------------------------------------------------- the suite
@@ -106,6 +107,28 @@ def test_cycles_needed_interpolates_between_thresholds():
     assert cycles_needed(points[1:], 2.5) is None
 
 
+def _power_trace(c, alpha, spp, key="flip"):
+    """A trace whose ``key`` falls exactly like c * spp^-alpha (log-log interpolation is then exact)."""
+    return [{"spp": n, key: c * n ** -alpha, "true_distance": 10 * c * n ** -alpha} for n in spp]
+
+
+def test_equal_flip_spp_is_where_the_flip_trace_crosses_the_uniform_runs_flip_at_their_oracle():
+    spp = [8, 16, 32, 64, 128]
+    # The uniform run's true distance 10 n^-0.5 crosses 2.5 at n = 16, where its FLIP n^-0.5 is 0.25.
+    fixed = {"trace": _power_trace(1.0, 0.5, spp), "final_spp": 128, "oracle_interpolated": 16.0}
+    assert _crossing(fixed["trace"], 2.5) == pytest.approx(16.0)
+    target = _flip_target([fixed])
+    assert target == pytest.approx(0.25)
+    # A run twice as efficient (its FLIP at n is the uniform one's at 2n) needs half the spp.
+    faster = {"trace": _power_trace(2 ** -0.5, 0.5, spp), "final_spp": 128}
+    assert _crossing(faster["trace"], target, key="flip") == pytest.approx(8.0)
+    assert _flip_spp([faster], target) == (pytest.approx(8.0), 0)
+    # A trace ending above the target counts at its end, and is said to.
+    short = {"trace": _power_trace(1.0, 0.5, [8, 12]), "final_spp": 12}
+    assert _flip_spp([short, fixed], target) == (pytest.approx(14.0), 1)
+    assert _flip_spp([fixed], None) == (None, 0)
+
+
 # --------------------------------------------------------------------------- the study
 
 
@@ -130,6 +153,9 @@ def test_the_reduced_study_reports_its_rows(study):
             assert r["stop_over_oracle"] == pytest.approx(r["stop_spp"] / r["oracle_spp"])
         assert r["false_stop"] == (r["converged"] and not r["stop_true"] < study.grid.threshold)
         assert r["stop_flip"] is None or 0 <= r["stop_flip"] <= 1
+        assert all(0 <= t["flip"] <= 1 for t in r["trace"])  # the judge after every pass
+        if r["stop_pass"] is not None:
+            assert r["trace"][r["stop_pass"]]["flip"] == pytest.approx(r["stop_flip"])
         if r["method"] == "fixed":
             assert r["stop_spp"] == 16 and not r["converged"]
         if r["method"] == "cycles-sweep":
@@ -138,6 +164,9 @@ def test_the_reduced_study_reports_its_rows(study):
         points = [(r["cycles_threshold"], r["stop_true"]) for r in rows
                   if r["scene"] == sc["scene"] and r["method"].startswith("cycles")]
         assert sc["cycles_needed_threshold"] == cycles_needed(points, study.grid.threshold)
+        fixed = [r for r in rows if r["scene"] == sc["scene"] and r["method"] == "fixed"]
+        assert sc["flip_target"] == _flip_target(fixed)
+        assert sc["uniform_flip_spp"] == _flip_spp(fixed, sc["flip_target"])[0]
     out = study.out_dir
     with open(out / "report.csv") as f:
         table = list(csv.DictReader(f))
@@ -148,7 +177,7 @@ def test_the_reduced_study_reports_its_rows(study):
         assert int(t["false_stops"]) == sum(r["false_stop"] for r in group)
         assert float(t["stop_spp_median"]) == pytest.approx(np.median([r["stop_spp"] for r in group]))
     text = (out / "report.md").read_text()
-    assert "monitor experiment scenes" in text
+    assert "monitor experiment scenes" in text and "## At equal FLIP" in text
     for sc in s["scenes"]:
         assert f"| {sc['scene']} | {sc['monitor_false_stops']} ({sc['monitor_runs']}) |" in text
     assert {f"{k}-{n}.png" for k in ("distance", "stops") for n in ("sky", "textures")} <= {p.name for p in out.iterdir()}

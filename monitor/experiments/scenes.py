@@ -28,7 +28,9 @@ distance is below the threshold) are both behind it (``cycles-sweep``: its first
 spp, wall time (render plus the method's own work, not the study's truth), the
 true distance of the full map (every pixel a centre) against the reference, FLIP-LDR
 (:func:`monitor.experiments.judge.flip`) and whether the stop is false (converged
-with a true distance not below the threshold). Runs are rows of ``runs.jsonl``
+with a true distance not below the threshold). With the judge, every pass also records its
+FLIP-LDR, so that :func:`summarise` can give the samples each method needs at *equal FLIP*
+(the uniform trace's FLIP where its true distance crosses the threshold). Runs are rows of ``runs.jsonl``
 (:func:`monitor.experiments.sweep.sweep`: local processes or Ray, resumable).
 
 Pictures per scene: the true distance against spp of every run (:func:`plot_scene`) and, for
@@ -68,7 +70,7 @@ METHODS = ("monitor-adaptive", "monitor-uniform", "cycles", "cycles-sweep", "fix
 #: Noise thresholds of the ``cycles-sweep`` runs, above Cycles' default: where the scene's needed one lies.
 CYCLES_SWEEP = (0.16, 0.08, 0.04, 0.02)
 #: Part of every spec: raised when a run's results change meaning.
-STUDY_VERSION = 2
+STUDY_VERSION = 3
 #: Lowest rung of the Cycles ladder: below it the run gives up on the threshold.
 LADDER_FLOOR = 1e-4
 
@@ -88,7 +90,7 @@ class Grid:
     fixed_spp: int = 64
     cycles_threshold: float = 0.01
     viewing: str = options.VIEWINGS[0]
-    judge: bool = True  #: FLIP at the stop (needs flip-evaluator)
+    judge: bool = True  #: FLIP after every pass (needs flip-evaluator)
 
     def __post_init__(self):
         bad = [m for m in self.methods if m not in METHODS]
@@ -238,6 +240,8 @@ def run_one(spec: dict, references: dict) -> dict:
     threshold, max_spp = float(spec["threshold"]), float(spec["max_spp"])
     trace, ladder, stop, oracle, wall = [], [], None, None, 0.0
     truth_seconds = 0.0
+    if spec["judge"]:
+        from .judge import flip as flip_score
     for record, decision in loop:
         wall += record["render_seconds"] + record["monitor_seconds"]
         t0 = time.perf_counter()
@@ -245,22 +249,18 @@ def run_one(spec: dict, references: dict) -> dict:
         image = renderer.image()
         truth = Comparison(reference, image, **view)
         g = truth.global_distance(n=spec["true_n"], seed=true_seed(k))
+        flip = None if not spec["judge"] else flip_score(
+            reference, image, mode="LDR", ppd=renderer.width / renderer.fov_x, exposure=viewing.exposure).mean
         trace.append({"pass_index": k, "spp": spp, "samples": record["samples"], "wall": wall,
                       "stop": record["stop"], "reason": record["reason"], "distance": record.get("distance"),
                       "stderr": record.get("stderr"), "scale": record.get("scale"),
                       "rate_exponent": record.get("rate_exponent"),
-                      "true_distance": number(g.mean), "threshold": record.get("threshold")})
+                      "true_distance": number(g.mean), "flip": number(flip), "threshold": record.get("threshold")})
         if decision.stop and method.startswith("cycles"):
             ladder.append({"threshold": record["threshold"], "spp": spp, "true_distance": number(g.mean),
                            "reason": record["reason"]})
         if stop is None and decision.stop:
             full = truth.full_map()
-            flip = None
-            if spec["judge"]:
-                from .judge import flip as flip_score
-
-                flip = flip_score(reference, image, mode="LDR", ppd=renderer.width / renderer.fov_x,
-                                  exposure=viewing.exposure).mean
             stop = {"stop_pass": k, "stop_spp": spp, "stop_wall": wall, "stop_reason": record["reason"],
                     "stop_true": number(full.mean), "stop_true_global": number(g.mean),
                     "stop_p95": number(full.percentiles["p95"]), "stop_flip": number(flip)}
@@ -294,15 +294,16 @@ def run_one(spec: dict, references: dict) -> dict:
     }
 
 
-def _crossing(trace, threshold) -> float | None:
-    """spp where the true distance first falls below ``threshold``, interpolated in log-log between passes."""
+def _crossing(trace, threshold, key: str = "true_distance") -> float | None:
+    """spp where ``key`` (the true distance, or ``flip``) first falls below ``threshold``, log-log between passes."""
+    if threshold is None:
+        return None
     for i, t in enumerate(trace):
-        d = t["true_distance"]
+        d = t.get(key)
         if d is not None and d < threshold:
             if i == 0:
                 return float(t["spp"])
-            s0, d0 = trace[i - 1]["spp"], trace[i - 1]["true_distance"]
-            return _loglog(s0, d0, t["spp"], d, threshold)
+            return _loglog(trace[i - 1]["spp"], trace[i - 1].get(key), t["spp"], d, threshold)
     return None
 
 
@@ -347,16 +348,35 @@ def _median(values):
     return float(np.median(v)) if v else None
 
 
-def _equal_time(fixed_row, wall) -> float | None:
-    """True distance of the uniform (fixed) trace at ``wall`` seconds, log-log interpolated between passes."""
-    if fixed_row is None or wall is None:
+def _value_at(row, x, at: str = "wall", key: str = "true_distance") -> float | None:
+    """``key`` of ``row``'s trace where ``at`` (wall seconds, or spp) is ``x``, log interpolated between passes."""
+    if row is None or x is None:
         return None
-    t = fixed_row["trace"]
+    t = [p for p in row["trace"] if p.get(key) is not None]
+    if not t:
+        return None
     for a, b in zip(t, t[1:]):
-        if a["wall"] <= wall <= b["wall"]:
-            w = (wall - a["wall"]) / max(b["wall"] - a["wall"], 1e-12)
-            return float(math.exp((1 - w) * math.log(a["true_distance"]) + w * math.log(b["true_distance"])))
-    return None if wall > t[-1]["wall"] else t[0]["true_distance"]
+        if a[at] <= x <= b[at]:
+            w = (x - a[at]) / max(b[at] - a[at], 1e-12)
+            return float(math.exp((1 - w) * math.log(a[key]) + w * math.log(b[key])))
+    return None if x > t[-1][at] else t[0][key]
+
+
+def _flip_target(fixed_rows) -> float | None:
+    """The scene's FLIP to reach: the uniform (fixed) traces' FLIP at their oracle spp, median over seeds."""
+    return _median([_value_at(r, r["oracle_interpolated"], at="spp", key="flip") for r in fixed_rows])
+
+
+def _flip_spp(rows, target) -> tuple[float | None, int]:
+    """Median spp at which ``rows``' FLIP falls below ``target``, and how many traces end before it does.
+
+    A trace that ends first counts at its last spp: the median is then a lower bound.
+    """
+    if target is None or not rows:
+        return None, 0
+    spp = [_crossing(r["trace"], target, key="flip") for r in rows]
+    beyond = sum(s is None for s in spp)
+    return _median([s if s is not None else float(r["final_spp"]) for s, r in zip(spp, rows)]), beyond
 
 
 def summarise(rows, threshold: float = options.THRESHOLD) -> dict:
@@ -388,8 +408,9 @@ def summarise(rows, threshold: float = options.THRESHOLD) -> dict:
         cell = {m: {r["seed"]: r for r in by.get((scene, m), [])} for m in METHODS}
         oracle = {m: _median([r["oracle_interpolated"] for r in cell[m].values()]) for m in METHODS}
         uniform = oracle["fixed"] if oracle["fixed"] is not None else oracle["monitor-uniform"]
-        equal_time = [_equal_time(cell["fixed"].get(s), r["stop_wall"])
-                      for s, r in cell["monitor-adaptive"].items()]
+        equal_time = [_value_at(cell["fixed"].get(s), r["stop_wall"]) for s, r in cell["monitor-adaptive"].items()]
+        target = _flip_target(list(cell["fixed"].values()))
+        at_flip = {m: _flip_spp(list(cell[m].values()), target) for m in ("monitor-adaptive", "fixed", "cycles")}
         mon = [r for m in ("monitor-adaptive", "monitor-uniform") for r in cell[m].values()]
         points: dict = {}
         for r in rows:
@@ -407,6 +428,12 @@ def summarise(rows, threshold: float = options.THRESHOLD) -> dict:
             "cycles_oracle_spp": oracle["cycles"],
             "adaptive_over_uniform": _ratio(oracle["monitor-adaptive"], uniform),
             "adaptive_over_cycles": _ratio(oracle["monitor-adaptive"], oracle["cycles"]),
+            "flip_target": target,
+            "adaptive_flip_spp": at_flip["monitor-adaptive"][0], "uniform_flip_spp": at_flip["fixed"][0],
+            "cycles_flip_spp": at_flip["cycles"][0],
+            "flip_beyond_trace": {m: n for m, (_, n) in at_flip.items() if n},
+            "adaptive_over_uniform_at_equal_flip": _ratio(at_flip["monitor-adaptive"][0], at_flip["fixed"][0]),
+            "adaptive_over_cycles_at_equal_flip": _ratio(at_flip["monitor-adaptive"][0], at_flip["cycles"][0]),
             "cycles_false_stops": sum(r["false_stop"] for r in cell["cycles"].values()),
             "cycles_true_at_stop": _median([r["stop_true"] for r in cell["cycles"].values()]),
             "cycles_needed_threshold": _median(needed),
@@ -474,6 +501,21 @@ def scene_lines(summary) -> list[str]:
           s["adaptive_true_at_stop"]) for s in summary["scenes"]])
 
 
+def flip_lines(summary) -> list[str]:
+    """The Markdown table of the samples each method needs at equal FLIP, one line per scene."""
+    def spp(s, key, method):
+        n = s["flip_beyond_trace"].get(method, 0)
+        return fmt(s[key]) + (f" ({n} beyond)" if n else "")
+
+    return markdown_table(
+        ("scene", "FLIP-LDR target", "spp at it: adaptive", "uniform", "Cycles",
+         "adaptive / uniform at equal FLIP", "adaptive / Cycles at equal FLIP"),
+        [(s["scene"], fmt(s["flip_target"]), spp(s, "adaptive_flip_spp", "monitor-adaptive"),
+          spp(s, "uniform_flip_spp", "fixed"), spp(s, "cycles_flip_spp", "cycles"),
+          s["adaptive_over_uniform_at_equal_flip"], s["adaptive_over_cycles_at_equal_flip"])
+         for s in summary["scenes"]])
+
+
 def markdown(study) -> str:
     g, s = study.grid, study.summary
     lines = [
@@ -494,6 +536,12 @@ def markdown(study) -> str:
         f"{max(CYCLES_SWEEP):g} means at least that). Equal time: uniform sampling for the "
         "adaptive monitor's wall time at its stop.", "",
         *scene_lines(s), "",
+        "## At equal FLIP", "",
+        "The FLIP-LDR target of a scene: the fixed runs' FLIP (their uniform trace) where their true "
+        "distance crosses the threshold, median over seeds; then the spp at which each method's FLIP "
+        "first falls below it (log-log between passes; medians over seeds). A trace that ends first "
+        "(n beyond) counts at its last spp, so such a median is a lower bound.", "",
+        *(flip_lines(s) if g.judge else ["No FLIP: the study ran with --no-judge."]), "",
         "## Per scene and method", "",
         *markdown_table(
             ("scene", "method", "runs", "converged", "false stops", "spp at stop", "wall s at stop",
