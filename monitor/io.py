@@ -50,6 +50,7 @@ __all__ = [
     "ExrImage",
     "SHAPE_ID_CHANNELS",
     "atomic_path",
+    "write_npz",
     "read_exr",
     "read_ids",
     "write_exr",
@@ -215,6 +216,17 @@ def atomic_path(path):
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
+
+
+def write_npz(path, arrays: dict) -> Path:
+    """``arrays`` (name: array) as an uncompressed ``.npz`` at ``path``, flushed to disk and moved in atomically."""
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:  # a file object: np.savez would append ".npz" to a name
+            np.savez(f, **arrays)
+            f.flush()
+            os.fsync(f.fileno())
+    return path
 
 
 def write_text(path, text: str) -> Path:

@@ -42,7 +42,8 @@ CASES = {
                 "MONITOR_NB_MAX_SPP": "48", "MONITOR_NB_SPP_REFERENCE": "96", "MONITOR_NB_FIXED_SPP": "16",
                 "MONITOR_NB_WORKERS": "1"},
         "figures": 3,
-        "files": ["scene_suite/report.md", "scene_suite/distance-sky.png", "scene_suite/runs.jsonl"],
+        "files": ["scene_suite/report.md", "scene_suite/distance-sky.png", "scene_suite/stops-textures.png",
+                  "scene_suite/runs.jsonl", "cache/monitor/references"],
         "sized": None,
     },
     "stopping_study.ipynb": {
@@ -95,6 +96,7 @@ def test_notebook_runs(name, tmp_path, monkeypatch):
     for variable, value in case["env"].items():
         monkeypatch.setenv(variable, value)
     monkeypatch.setenv("MONITOR_NB_OUT", str(tmp_path))
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))  # the scene suite's reference cache
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])]))
     monkeypatch.setenv("JUPYTER_PATH", str(_kernelspec(tmp_path / "jupyter")))
     nb = nbformat.read(NOTEBOOKS / name, as_version=4)

@@ -6,6 +6,7 @@ import csv
 import json
 import math
 import xml.etree.ElementTree as ET
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -140,7 +141,16 @@ def study(tmp_path_factory):
     out = tmp_path_factory.mktemp("scenes-study")
     grid = Grid(scenes=("sky", "textures"), seeds=(0,), resolution=24, max_spp=48, reference_spp=96,
                 fixed_spp=16)
-    return run(out, grid, workers=1)
+    return run(out, grid, workers=1, references=out / "references")
+
+
+def test_the_reference_cache_is_the_users_and_honours_xdg_cache_home(monkeypatch, tmp_path):
+    from monitor.experiments.scenes import reference_cache
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    assert reference_cache() == tmp_path / "monitor" / "references"
+    monkeypatch.delenv("XDG_CACHE_HOME")
+    assert reference_cache() == Path.home() / ".cache" / "monitor" / "references"
 
 
 def test_the_reduced_study_reports_its_rows(study):
@@ -153,7 +163,9 @@ def test_the_reduced_study_reports_its_rows(study):
             assert r["stop_over_oracle"] == pytest.approx(r["stop_spp"] / r["oracle_spp"])
         assert r["false_stop"] == (r["converged"] and not r["stop_true"] < study.grid.threshold)
         assert r["stop_flip"] is None or 0 <= r["stop_flip"] <= 1
-        assert all(0 <= t["flip"] <= 1 for t in r["trace"])  # the judge after every pass
+        measured = r["trace"] if r["method"] != "cycles-sweep" else r["trace"][-1:]  # the sweep: at its end
+        assert all(0 <= t["flip"] <= 1 and t["true_distance"] > 0 for t in measured)  # the judge after every pass
+        assert all(t["flip"] is None and t["true_distance"] is None for t in r["trace"] if t not in measured)
         if r["stop_pass"] is not None:
             assert r["trace"][r["stop_pass"]]["flip"] == pytest.approx(r["stop_flip"])
         if r["method"] == "fixed":
@@ -184,10 +196,27 @@ def test_the_reduced_study_reports_its_rows(study):
     assert len(list((out / "references").glob("*.exr"))) == 2
 
 
+def test_the_first_seeds_pictured_runs_keep_their_stopped_images(study):
+    from monitor.experiments.scenes import PICTURED
+    from monitor.experiments.sweep import read_arrays
+
+    n = study.grid.resolution
+    for r in study.rows:
+        kept = read_arrays(study.out_dir, r["run_id"])
+        assert (kept is not None) == (r["method"] in PICTURED and r["seed"] == study.grid.seeds[0])
+        if kept is None:
+            continue
+        assert kept["image"].shape == (n, n, 3) and kept["count"].shape == kept["distance"].shape == (n, n)
+        at = r["trace"][r["stop_pass"] if r["stop_pass"] is not None else -1]
+        assert float(kept["count"].mean()) == pytest.approx(at["spp"])
+        if r["stop_pass"] is not None:
+            assert float(np.nanmean(kept["distance"])) == pytest.approx(r["stop_true"], rel=1e-5)
+
+
 def test_the_study_resumes_without_rendering_again(study):
     from monitor.experiments.scenes import run
 
-    again = run(study.out_dir, study.grid, workers=1)
+    again = run(study.out_dir, study.grid, workers=1, references=study.out_dir / "references")
     assert [r["run_id"] for r in again.rows] == [r["run_id"] for r in study.rows]
     assert again.seconds < study.seconds
 

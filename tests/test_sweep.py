@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from monitor.experiments.sweep import ROWS, SweepError, append_row, read_rows, run_id, sweep
+from monitor.experiments.sweep import ROWS, SweepError, append_row, read_arrays, read_rows, run_id, sweep
 
 pytestmark = pytest.mark.slow  # whole renders and process pools
 
@@ -22,6 +22,13 @@ SMALL = ["--resolution", "32", "--max-spp", "32", "--pass-spp", "4", "--referenc
 def square(spec, shared):
     """A sweep task: picklable by reference (spawned workers import this module)."""
     return {"x": spec["x"], "value": spec["x"] ** 2 + shared, "pid": os.getpid()}
+
+
+def with_image(spec, shared):
+    """A sweep task returning arrays beside its row."""
+    import numpy as np
+
+    return {"x": spec["x"], "arrays": {"image": np.full((2, 3), spec["x"], dtype=np.float32)}}
 
 
 def refuse(spec, shared):
@@ -59,6 +66,22 @@ def test_local_processes_write_each_run_once_and_a_rerun_skips_them(tmp_path):
     again = sweep(refuse, specs, tmp_path, workers=2, progress=lambda d, t, r: seen.append((d, t, r)))
     assert again == rows[:6] and seen == [(6, 6, {})]
     assert _lines(tmp_path / ROWS) == lines
+
+
+def test_arrays_a_run_returns_are_kept_beside_its_row_not_in_it(tmp_path):
+    specs = [{"x": x} for x in range(3)]
+    rows = sweep(with_image, specs, tmp_path, workers=1)
+    assert all("arrays" not in r for r in rows) and all("arrays" not in json.loads(line) for line in _lines(tmp_path / ROWS))
+    for spec, r in zip(specs, rows):
+        kept = read_arrays(tmp_path, r["run_id"])
+        assert kept["image"].shape == (2, 3) and (kept["image"] == spec["x"]).all()
+    assert read_arrays(tmp_path, "0" * 16) is None
+    with pytest.raises(SweepError, match="under 'arrays', not a dict of arrays"):
+        sweep(bad_arrays, [{"x": 9}], tmp_path, workers=1)
+
+
+def bad_arrays(spec, shared):
+    return {"x": spec["x"], "arrays": [1, 2]}
 
 
 def test_a_truncated_last_line_is_ignored_and_redone(tmp_path):

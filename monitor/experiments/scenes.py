@@ -17,7 +17,7 @@ The methods:
 - ``cycles-sweep``: one Cycles-style render (to its end: every pixel converged, or max samples)
   at each threshold of :data:`CYCLES_SWEEP`; with the ``cycles`` run's stop they give the
   threshold the scene would have needed (log-log where the true distance at the render's end
-  crosses the stopping threshold);
+  crosses the stopping threshold); only that end is read, so only there is the truth measured;
 - ``fixed``: uniform passes with :class:`monitor.baselines.FixedSpp` (``fixed_spp``, what a user
   sets by hand); its trace, timed without any monitor, also gives uniform sampling at
   *equal time* (the true distance at the wall time of the adaptive monitor's stop).
@@ -35,10 +35,11 @@ FLIP-LDR, so that :func:`summarise` can give the samples each method needs at *e
 
 Pictures per scene: the true distance against spp of every run (:func:`plot_scene`) and, for
 the first seed, each method's stopped image beside its true distance and spp maps
-(:func:`plot_stops`, which renders those runs again to their stop: about a minute a scene at 128²).
+(:func:`plot_stops`, from the images those runs kept at their stop, in ``out/arrays``).
 
 References are rendered once per scene (seed :data:`~.stopping.REFERENCE_SEED`, no run uses it) and
-cached in ``out/references`` under the scene file's SHA-256, resolution and spp.
+cached in :func:`reference_cache` (every study shares them) under the scene file's SHA-256, the
+Mitsuba variant, the resolution and the spp.
 """
 
 from __future__ import annotations
@@ -46,6 +47,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -59,7 +61,7 @@ from .sweep import ROWS, sweep
 from .tables import csv_text, fmt, markdown_table
 
 __all__ = ["METHODS", "SCENES_DIR", "STUDY_VERSION", "SUITE", "Grid", "cycles_needed", "describe",
-           "reference_images", "run", "run_one", "summarise"]
+           "reference_cache", "reference_images", "run", "run_one", "summarise"]
 
 #: The repository's scene folder.
 SCENES_DIR = Path(__file__).resolve().parents[2] / "scenes"
@@ -70,7 +72,7 @@ METHODS = ("monitor-adaptive", "monitor-uniform", "cycles", "cycles-sweep", "fix
 #: Noise thresholds of the ``cycles-sweep`` runs, above Cycles' default: where the scene's needed one lies.
 CYCLES_SWEEP = (0.16, 0.08, 0.04, 0.02)
 #: Part of every spec: raised when a run's results change meaning.
-STUDY_VERSION = 3
+STUDY_VERSION = 4
 #: Lowest rung of the Cycles ladder: below it the run gives up on the threshold.
 LADDER_FLOOR = 1e-4
 
@@ -116,7 +118,8 @@ class Grid:
             for s in self.scenes:
                 for m in self.methods:
                     spec = {"study": "scenes", "version": STUDY_VERSION, **base, "scene": s, "method": m,
-                            "seed": seed, "reference_sha256": shas[s], "true_n": options.GLOBAL_N}
+                            "seed": seed, "reference_sha256": shas[s], "true_n": options.GLOBAL_N,
+                            "picture": seed == self.seeds[0] and m in PICTURED}
                     thresholds = CYCLES_SWEEP if m == "cycles-sweep" else (self.cycles_threshold,)
                     out += [{**spec, "cycles_threshold": t} for t in thresholds]
         return out
@@ -146,20 +149,31 @@ def scene_path(name: str) -> Path:
 # --------------------------------------------------------------------------- references
 
 
-def reference_images(out_dir, grid: Grid, *, progress=None) -> dict:
-    """``{scene: (rgb, path)}``: each scene's reference, rendered once and cached under its file's SHA-256."""
+def reference_cache() -> Path:
+    """The folder of cached references: ``$XDG_CACHE_HOME/monitor/references`` (``~/.cache`` without it)."""
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "monitor" / "references"
+
+
+def reference_images(folder, grid: Grid, *, progress=None) -> dict:
+    """``{scene: (rgb, path)}``: each scene's reference, rendered once and cached in ``folder``.
+
+    A file's name holds the scene file's SHA-256, the Mitsuba variant, the resolution and the
+    spp, so an edited scene or another setting renders a new one.
+    """
+    from monitor.backend import variant
     from monitor.io import read_exr, write_exr
     from monitor.render import ProgressiveRenderer
     from monitor.render.scene import scene_digest
 
     from .stopping.grid import REFERENCE_SEED
 
-    folder = Path(out_dir) / "references"
+    folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     out = {}
     for i, name in enumerate(grid.scenes):
         path = scene_path(name)
-        cached = folder / f"{path.stem}-{scene_digest(path)[:16]}-{grid.resolution}px-{grid.reference_spp}spp.exr"
+        cached = folder / (f"{path.stem}-{scene_digest(path)[:16]}-{variant()}-{grid.resolution}px-"
+                           f"{grid.reference_spp}spp.exr")
         if cached.exists():
             out[name] = (read_exr(cached).rgb, cached)
             continue
@@ -242,37 +256,44 @@ def run_one(spec: dict, references: dict) -> dict:
     truth_seconds = 0.0
     if spec["judge"]:
         from .judge import flip as flip_score
+    picture = None
     for record, decision in loop:
         wall += record["render_seconds"] + record["monitor_seconds"]
         t0 = time.perf_counter()
         k, spp = len(trace), record["spp"]
-        image = renderer.image()
-        truth = Comparison(reference, image, **view)
-        g = truth.global_distance(n=spec["true_n"], seed=true_seed(k))
-        flip = None if not spec["judge"] else flip_score(
-            reference, image, mode="LDR", ppd=renderer.width / renderer.fov_x, exposure=viewing.exposure).mean
+        ends = spp >= max_spp or (method.startswith("cycles") and record["reason"] == "max_spp")
+        # The sweep's render ends at its first stop, and only its end is read: the truth there alone.
+        g = flip = None
+        if method != "cycles-sweep" or decision.stop or ends:
+            image = renderer.image()
+            truth = Comparison(reference, image, **view)
+            g = truth.global_distance(n=spec["true_n"], seed=true_seed(k)).mean
+            flip = None if not spec["judge"] else flip_score(
+                reference, image, mode="LDR", ppd=renderer.width / renderer.fov_x, exposure=viewing.exposure).mean
         trace.append({"pass_index": k, "spp": spp, "samples": record["samples"], "wall": wall,
                       "stop": record["stop"], "reason": record["reason"], "distance": record.get("distance"),
                       "stderr": record.get("stderr"), "scale": record.get("scale"),
                       "rate_exponent": record.get("rate_exponent"),
-                      "true_distance": number(g.mean), "flip": number(flip), "threshold": record.get("threshold")})
+                      "true_distance": number(g), "flip": number(flip), "threshold": record.get("threshold")})
         if decision.stop and method.startswith("cycles"):
-            ladder.append({"threshold": record["threshold"], "spp": spp, "true_distance": number(g.mean),
+            ladder.append({"threshold": record["threshold"], "spp": spp, "true_distance": number(g),
                            "reason": record["reason"]})
         if stop is None and decision.stop:
             full = truth.full_map()
             stop = {"stop_pass": k, "stop_spp": spp, "stop_wall": wall, "stop_reason": record["reason"],
-                    "stop_true": number(full.mean), "stop_true_global": number(g.mean),
+                    "stop_true": number(full.mean), "stop_true_global": number(g),
                     "stop_p95": number(full.percentiles["p95"]), "stop_flip": number(flip)}
-        if oracle is None and g.mean < threshold:
+            if spec.get("picture"):
+                picture = _picture(image, renderer, full, viewing.exposure)
+        if oracle is None and g is not None and g < threshold:
             oracle = {"oracle_pass": k, "oracle_spp": spp, "oracle_wall": wall}
         truth_seconds += time.perf_counter() - t0
         done = stop is not None and oracle is not None
         # Cycles' max samples ends its render (each pixel's own count); the others go on to their oracle.
-        if method == "cycles-sweep" and stop is not None:  # its render ends at its first stop
+        if ends or done or (method == "cycles-sweep" and stop is not None):
             break
-        if spp >= max_spp or done or (method.startswith("cycles") and record["reason"] == "max_spp"):
-            break
+    if spec.get("picture") and picture is None:  # no stop: the picture of its last pass
+        picture = _picture(image, renderer, truth.full_map(), viewing.exposure)
     oracle = oracle or {"oracle_pass": None, "oracle_spp": None, "oracle_wall": None}
     stop = stop or {"stop_pass": None, "stop_spp": None, "stop_wall": None, "stop_reason": "trace ended",
                     "stop_true": None, "stop_true_global": None, "stop_p95": None, "stop_flip": None}
@@ -290,8 +311,14 @@ def run_one(spec: dict, references: dict) -> dict:
 
         "ladder": ladder, "final_spp": trace[-1]["spp"], "passes": len(trace),
         "seconds": {"method": wall, "truth": truth_seconds, "total": time.perf_counter() - t_start},
-        "trace": trace,
+        "trace": trace, **({} if picture is None else {"arrays": picture}),
     }
+
+
+def _picture(image, renderer, full, exposure: float) -> dict:
+    """What :func:`plot_stops` shows of a run: its image, samples per pixel and true distance map, now."""
+    return {"image": np.asarray(image, dtype=np.float32), "count": np.asarray(renderer.count, dtype=np.float32),
+            "distance": np.asarray(full.map, dtype=np.float32), "exposure": np.float64(exposure)}
 
 
 def _crossing(trace, threshold, key: str = "true_distance") -> float | None:
@@ -571,34 +598,28 @@ def markdown(study) -> str:
 PICTURED = ("monitor-adaptive", "monitor-uniform", "cycles", "fixed")
 
 
-def plot_stops(rows, reference, path, threshold) -> str | None:
+def plot_stops(rows, out_dir, path, threshold) -> str | None:
     """One seed's stopped images of one scene, a row per method: the image, its true distance map, its spp.
 
-    ``rows``: that scene's runs of one seed. Each run is rendered again, deterministically,
-    to the pass of its first stop (its last pass where it has none). None without a run to show.
+    ``rows``: that scene's runs of one seed; each pictured run (:data:`PICTURED`) kept its image at
+    its first stop, or at its last pass where it has none, in ``out_dir/arrays`` (:func:`_picture`).
+    None without a run to show.
     """
     from monitor.display import plot_summary, tonemap
-    from monitor.distance import Comparison
+
+    from .sweep import read_arrays
 
     panels = []
     for method in PICTURED:
         row = next((r for r in rows if r["method"] == method), None)
-        if row is None:
+        kept = None if row is None else read_arrays(out_dir, row["run_id"])
+        if kept is None:
             continue
-        spec = {k: row[k] for k in ("scene", "method", "seed", "resolution", "threshold", "pass_spp", "max_spp",
-                                    "viewing", "fixed_spp", "cycles_threshold")}
-        last = row["stop_pass"] if row["stop_pass"] is not None else row["passes"] - 1
-        _, renderer, _, _, loop, view = _start(spec)
-        for k, _ in enumerate(loop):
-            if k >= last:
-                break
-        image, count = renderer.image(), renderer.count
-        full = Comparison(np.asarray(reference, dtype=np.float32), image, **view).full_map()
-        stopped = f"{row['stop_reason']} at {float(count.mean()):.4g} spp" if row["stop_pass"] is not None else \
-            f"no stop, {float(count.mean()):.4g} spp"
-        panels += [(f"{method}: {stopped}", tonemap(image, exposure=view["viewing"].exposure), "image"),
-                   (f"true distance, mean {full.mean:.2f}", full.map, "distance"),
-                   ("samples per pixel", count.astype(np.float32), "count")]
+        spp = float(kept["count"].mean())
+        stopped = f"{row['stop_reason']} at {spp:.4g} spp" if row["stop_pass"] is not None else f"no stop, {spp:.4g} spp"
+        panels += [(f"{method}: {stopped}", tonemap(kept["image"], exposure=float(kept["exposure"])), "image"),
+                   (f"true distance, mean {float(np.nanmean(kept['distance'])):.2f}", kept["distance"], "distance"),
+                   ("samples per pixel", kept["count"], "count")]
     if not panels:
         return None
     return str(plot_summary(path, panels, thresholds=(threshold, options.ACCEPTABLE), columns=3,
@@ -649,8 +670,11 @@ def write_reports(out: Path, study, text: str) -> list[str]:
 
 
 def run(out_dir, grid: Grid | None = None, *, workers: int | None = None, ray: str | None = None,
-        progress=None):
-    """Run (or resume) the study in ``out_dir`` and write its report and figures."""
+        references=None, progress=None):
+    """Run (or resume) the study in ``out_dir`` and write its report and figures.
+
+    ``references``: the folder of cached references (default :func:`reference_cache`).
+    """
     from .stopping import Study
     from .stopping.runs import digest
 
@@ -658,7 +682,7 @@ def run(out_dir, grid: Grid | None = None, *, workers: int | None = None, ray: s
     grid = grid or Grid()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    refs = reference_images(out, grid, progress=progress)
+    refs = reference_images(reference_cache() if references is None else references, grid, progress=progress)
     shared = {name: rgb for name, (rgb, _) in refs.items()}
     specs = grid.specs({name: digest(rgb) for name, rgb in shared.items()})
     rows = sweep(run_one, specs, out, shared=shared, workers=workers, ray=ray, progress=progress)
@@ -670,7 +694,7 @@ def run(out_dir, grid: Grid | None = None, *, workers: int | None = None, ray: s
         files.append(plot_scene([r for r in rows if r["scene"] == scene], out / f"distance-{scene}.png",
                                 grid.threshold))
         first = [r for r in rows if r["scene"] == scene and r["seed"] == grid.seeds[0]]
-        files.append(plot_stops(first, shared[scene], out / f"stops-{scene}.png", grid.threshold))
+        files.append(plot_stops(first, out, out / f"stops-{scene}.png", grid.threshold))
     files = [f for f in files if f is not None]
     text = markdown(study)
     files += write_reports(out, dataclasses.replace(study, files=files), text)

@@ -26,7 +26,10 @@ def add_scenes(subparsers) -> None:
             "run again to resume."
         ),
     )
-    p.add_argument("--out", required=True, metavar="DIR", help="folder for references, runs.jsonl and reports")
+    p.add_argument("--out", required=True, metavar="DIR", help="folder for runs.jsonl, the kept images and reports")
+    p.add_argument("--references", metavar="DIR",
+                   help="folder of cached references, shared by studies (default: ~/.cache/monitor/references, "
+                        "or under $XDG_CACHE_HOME)")
     p.add_argument("--scenes", nargs="+", default=list(SUITE), metavar="NAME",
                    help="scene names in scenes/ or scene files (default: the suite)")
     p.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS), help="methods (default: all)")
@@ -43,7 +46,7 @@ def add_scenes(subparsers) -> None:
                        help=f"{what} (default: %(default)s)")
     p.add_argument("--viewing", choices=("display", "emitter"), default=d["viewing"].default,
                    help="how monitor and truth see the image (default: %(default)s)")
-    p.add_argument("--no-judge", action="store_true", help="skip FLIP at the stop")
+    p.add_argument("--no-judge", action="store_true", help="skip FLIP after every pass")
     p.add_argument("--workers", type=positive_int, metavar="K", help="local worker processes (default: the CPUs)")
     p.add_argument("--ray", metavar="ADDRESS",
                    help="run on Ray: a cluster address, 'auto' or 'local'; needs pip install 'monitor[ray]'")
@@ -71,7 +74,7 @@ def run_scenes(args) -> int:
 
     if args.ray is not None:
         import_ray()
-    study = run(args.out, scenes_grid(args), workers=args.workers, ray=args.ray,
+    study = run(args.out, scenes_grid(args), workers=args.workers, ray=args.ray, references=args.references,
                 progress=None if args.quiet else run_lines(describe))
     if args.json:
         print(json.dumps(study.to_dict(), allow_nan=False))

@@ -6,7 +6,10 @@ spec), to ``runs.jsonl``. Only the calling process writes that file, one
 complete line per ``os.write`` on a file opened ``O_APPEND``, as results
 arrive; so a sweep killed at any point leaves every finished run on disk and at
 most a truncated last line, which :func:`read_rows` drops (and :func:`sweep`
-cuts off, atomically) so that its run is done again. An advisory lock
+cuts off, atomically) so that its run is done again. A task may also return
+arrays (images) under the row's key ``"arrays"``: they are written to
+``arrays/<run id>.npz`` (:func:`read_arrays`) before the row, so a row on disk
+always has its arrays. An advisory lock
 (``runs.jsonl.lock``, released by the kernel when a sweep dies) keeps a second
 sweep from writing the same file at the same time. Started again on the same
 file, :func:`sweep` skips the runs already there: an interrupted sweep resumes
@@ -41,10 +44,13 @@ from typing import Callable
 
 from monitor.jsonsafe import jsonable
 
-__all__ = ["ROWS", "SweepError", "append_row", "read_rows", "import_ray", "run_id", "sweep"]
+__all__ = ["ARRAYS", "ROWS", "SweepError", "append_row", "read_arrays", "read_rows", "import_ray", "run_id",
+           "sweep"]
 
 #: The results file in the sweep's folder.
 ROWS = "runs.jsonl"
+#: The folder, beside it, of the arrays runs return (one ``<run id>.npz`` each).
+ARRAYS = "arrays"
 #: Hex digits of a run id (64 bits: no collision in any grid a person runs).
 ID_DIGITS = 16
 
@@ -121,6 +127,28 @@ def append_row(path, row: dict) -> None:
         os.fsync(fd)
     finally:
         os.close(fd)
+
+
+def _write_arrays(folder: Path, key: str, arrays) -> None:
+    """``arrays`` (name: array) as ``folder/<key>.npz``, atomically."""
+    import numpy as np
+
+    from monitor.io import write_npz
+
+    if not isinstance(arrays, dict):
+        raise SweepError(f"run {key} returned {type(arrays).__name__} under 'arrays', not a dict of arrays")
+    write_npz(folder / f"{key}.npz", {name: np.asarray(a) for name, a in arrays.items()})
+
+
+def read_arrays(out_dir, key: str) -> dict | None:
+    """The arrays run ``key`` returned (``{name: array}``), or None when it returned none."""
+    import numpy as np
+
+    path = Path(out_dir) / ARRAYS / f"{key}.npz"
+    if not path.exists():
+        return None
+    with np.load(path) as f:
+        return {name: f[name] for name in f.files}
 
 
 # --------------------------------------------------------------------------- executors
@@ -229,7 +257,8 @@ def sweep(
     ----------
     task
         A module-level function (it is pickled by reference) returning a
-        JSON-able dict; the sweep adds ``run_id`` to it.
+        JSON-able dict, and optionally arrays under its key ``"arrays"``
+        (:func:`read_arrays`); the sweep adds ``run_id`` to it.
     specs
         Run specs, JSON-able dicts; duplicates run once.
     out_dir
@@ -306,6 +335,8 @@ def _sweep(task, specs, unique, path, shared, workers, ray, gpus, progress):
                 if not isinstance(result, dict):
                     raise SweepError(f"the task returned {type(result).__name__} for run {key}, not a dict")
                 row = {"run_id": key, **result}
+                if "arrays" in row:
+                    _write_arrays(path.parent / ARRAYS, key, row.pop("arrays"))
                 append_row(path, row)
                 rows[key] = _as_read(row)
                 done += 1

@@ -13,13 +13,12 @@ one, never a mix.
 from __future__ import annotations
 
 import json
-import os
 import zipfile
 from pathlib import Path
 
 import numpy as np
 
-from ..io import atomic_path
+from ..io import write_npz
 
 __all__ = ["CHECKPOINT_FORMAT", "CheckpointError", "save_checkpoint", "load_checkpoint", "flatten", "unflatten"]
 
@@ -87,13 +86,7 @@ def save_checkpoint(path, renderer, extra: dict | None = None) -> Path:
     arrays.update(stored)
     arrays["extra"] = np.frombuffer(extra_json.encode(), dtype=np.uint8)
     arrays["format"] = np.array(CHECKPOINT_FORMAT)
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        with open(tmp, "wb") as f:  # a file object: np.savez would append ".npz" to a name
-            np.savez(f, **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-    return path
+    return write_npz(path, arrays)
 
 
 def load_checkpoint(path) -> tuple[dict, dict]:
