@@ -533,28 +533,13 @@ def add_demo(subparsers) -> None:
     p.set_defaults(run=run_render, scene=None, resume=None)
 
 
-def _check_out(args) -> None:
-    """Refuse an --out that holds a render, with the fix this subcommand has (demo has no --resume)."""
-    from monitor.loop import CHECKPOINT
-
-    if args.resume or args.force or not (Path(args.out) / CHECKPOINT).exists():
-        return
-    if args.command == "demo":
-        raise CommandError(f"{args.out} already holds a demo render; pass --force to replace it, "
-                           "or choose another --out")
-    raise CommandError(f"{args.out} already holds a render; pass --resume {args.out} to continue it, "
-                       "--force to replace it, or choose another --out")
-
-
 def run_render(args) -> int:
     from dataclasses import asdict
 
-    from monitor.loop import RenderSettings, render_until_converged
-
     from monitor.display import preload
+    from monitor.loop import RenderExists, RenderSettings, render_until_converged
 
     progress = None if args.quiet else pass_line(args.threshold)
-    _check_out(args)
     preload()  # the pictures' matplotlib import runs beside the passes, not after the stop
     if args.resume:
         changes = _resume_changes(args)
@@ -575,7 +560,13 @@ def run_render(args) -> int:
             exposure=0.0 if args.exposure is None else args.exposure, white_luminance=args.white_luminance,
             checkpoint_every=args.checkpoint_every, rate=args.rate,
         )
-        result = render_until_converged(settings, out_dir=args.out, overwrite=args.force, progress=progress)
+        try:
+            result = render_until_converged(settings, out_dir=args.out, overwrite=args.force, progress=progress)
+        except RenderExists:
+            if args.command != "demo":
+                raise
+            raise CommandError(f"{args.out} already holds a demo render; pass --force to replace it, "  # no --resume
+                               "or choose another --out") from None
     final = result.final
     if args.json:
         print(json.dumps({"final": final, "settings": asdict(result.settings), "outputs": result.outputs},

@@ -153,6 +153,10 @@ class OutputBusy(ValueError):
     """Another render holds the output folder's lock."""
 
 
+class RenderExists(ValueError):
+    """The output folder already holds a render (its checkpoint), and neither resume nor overwrite was asked."""
+
+
 @dataclass
 class RenderResult:
     """The finished render: its settings, one record per pass, the final decision and files."""
@@ -284,8 +288,8 @@ def render_until_converged(
             start = _resumed(ckpt, kwargs)
         else:
             if ckpt.exists() and not overwrite:
-                raise ValueError(f"{out} already holds a render; pass --resume to continue it, --force to replace "
-                                 "it, or choose another --out")
+                raise RenderExists(f"{out} already holds a render; pass --resume {out} to continue it, --force to "
+                                   "replace it, or choose another --out")
             start = RenderStart(settings, *build(settings)[:2], sources=source_digests(settings))
         # a replaced render's checkpoint goes at the first pass: a resume must not find it after a kill
         return _run(start, out, progress, resumed=resume, replacing=not resume and ckpt.exists())

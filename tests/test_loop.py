@@ -222,6 +222,17 @@ def test_checkpoints_follow_the_cadence(tmp_path, monkeypatch):
     assert state["pass_index"] == 4 and extra["records"][-1]["stop"]
 
 
+def test_a_folder_holding_a_render_is_refused_naming_resume_and_force(short_render):
+    from monitor.loop import RenderExists
+
+    out = short_render[1]
+    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    with pytest.raises(RenderExists, match=rf"{out} already holds a render; pass --resume {out} to continue it, "
+                                           "--force to replace it"):
+        render_until_converged(out_dir=out, **SHORT)
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
+
+
 def test_a_replaced_render_loses_its_checkpoint_at_the_first_pass(short_render, tmp_path):
     import shutil
 

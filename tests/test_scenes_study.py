@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from monitor.baselines import CyclesAdaptive, FixedSpp, _dilate, cycles_error, cycles_min_samples
-from monitor.experiments.scenes import (SCENES_DIR, SUITE, Grid, _crossing, _flip_spp, _flip_target, _label,
+from monitor.experiments.scenes import (SCENES_DIR, SUITE, Grid, _crossing, _equal_distance, _flip_spp,
+                                        _flip_target, _label,
                                         cycles_needed, scene_path, summarise)
 
 
@@ -118,7 +119,7 @@ def test_equal_flip_spp_is_where_the_flip_trace_crosses_the_uniform_runs_flip_at
     # The uniform run's true distance 10 n^-0.5 crosses 2.5 at n = 16, where its FLIP n^-0.5 is 0.25.
     fixed = {"trace": _power_trace(1.0, 0.5, spp), "final_spp": 128, "oracle_interpolated": 16.0}
     assert _crossing(fixed["trace"], 2.5) == pytest.approx(16.0)
-    target = _flip_target([fixed])
+    target = _flip_target([fixed], 2.5)
     assert target == pytest.approx(0.25)
     # A run twice as efficient (its FLIP at n is the uniform one's at 2n) needs half the spp.
     faster = {"trace": _power_trace(2 ** -0.5, 0.5, spp), "final_spp": 128}
@@ -128,6 +129,18 @@ def test_equal_flip_spp_is_where_the_flip_trace_crosses_the_uniform_runs_flip_at
     short = {"trace": _power_trace(1.0, 0.5, [8, 12]), "final_spp": 12}
     assert _flip_spp([short, fixed], target) == (pytest.approx(14.0), 1)
     assert _flip_spp([fixed], None) == (None, 0)
+
+
+def test_where_uniform_never_reaches_the_threshold_the_methods_are_compared_where_it_is_at_half_its_spp():
+    spp = [8, 16, 32, 64, 128]
+    fixed = {"trace": _power_trace(1.0, 0.5, spp, key="x"), "final_spp": 128}  # true 10 n^-0.5: 0.88 at 128
+    faster = {"trace": _power_trace(2 ** -0.5, 0.5, spp, key="x"), "final_spp": 128}
+    cell = {"fixed": {0: fixed}, "monitor-adaptive": {0: faster}, "monitor-uniform": {}, "cycles": {}}
+    level, at = _equal_distance(cell, 2.5)  # reached: the threshold itself
+    assert level == 2.5 and at["fixed"] == pytest.approx(16.0) and at["monitor-adaptive"] == pytest.approx(8.0)
+    level, at = _equal_distance(cell, 0.5)  # not reached in 128 spp: where uniform is at 64
+    assert level == pytest.approx(10 / 8) and at["fixed"] == pytest.approx(64.0)
+    assert at["monitor-adaptive"] == pytest.approx(32.0) and at["cycles"] is None
 
 
 # --------------------------------------------------------------------------- the study
@@ -172,12 +185,13 @@ def test_the_reduced_study_reports_its_rows(study):
             assert r["stop_spp"] == 16 and not r["converged"]
         if r["method"] == "cycles-sweep":
             assert r["passes"] == r["stop_pass"] + 1  # its render ends at its stop
+            assert r["oracle_spp"] is None and r["oracle_interpolated"] is None  # the truth at its end only
     for sc in s["scenes"]:
         points = [(r["cycles_threshold"], r["stop_true"]) for r in rows
                   if r["scene"] == sc["scene"] and r["method"].startswith("cycles")]
         assert sc["cycles_needed_threshold"] == cycles_needed(points, study.grid.threshold)
         fixed = [r for r in rows if r["scene"] == sc["scene"] and r["method"] == "fixed"]
-        assert sc["flip_target"] == _flip_target(fixed)
+        assert sc["flip_target"] == _flip_target(fixed, sc["equal_distance"])
         assert sc["uniform_flip_spp"] == _flip_spp(fixed, sc["flip_target"])[0]
     out = study.out_dir
     with open(out / "report.csv") as f:

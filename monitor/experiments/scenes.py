@@ -17,7 +17,8 @@ The methods:
 - ``cycles-sweep``: one Cycles-style render (to its end: every pixel converged, or max samples)
   at each threshold of :data:`CYCLES_SWEEP`; with the ``cycles`` run's stop they give the
   threshold the scene would have needed (log-log where the true distance at the render's end
-  crosses the stopping threshold); only that end is read, so only there is the truth measured;
+  crosses the stopping threshold); only that end is read, so only there is the truth measured
+  (and the sweep has no oracle);
 - ``fixed``: uniform passes with :class:`monitor.baselines.FixedSpp` (``fixed_spp``, what a user
   sets by hand); its trace, timed without any monitor, also gives uniform sampling at
   *equal time* (the true distance at the wall time of the adaptive monitor's stop).
@@ -285,7 +286,7 @@ def run_one(spec: dict, references: dict) -> dict:
                     "stop_p95": number(full.percentiles["p95"]), "stop_flip": number(flip)}
             if spec.get("picture"):
                 picture = _picture(image, renderer, full, viewing.exposure)
-        if oracle is None and g is not None and g < threshold:
+        if oracle is None and g is not None and g < threshold and method != "cycles-sweep":  # the sweep: unmeasured
             oracle = {"oracle_pass": k, "oracle_spp": spp, "oracle_wall": wall}
         truth_seconds += time.perf_counter() - t0
         done = stop is not None and oracle is not None
@@ -307,7 +308,7 @@ def run_one(spec: dict, references: dict) -> dict:
         "false_stop": bool(converged and not (stop["stop_true"] is not None and stop["stop_true"] < threshold)),
         "stop_over_oracle": None if oracle["oracle_spp"] is None or stop["stop_spp"] is None
         else stop["stop_spp"] / oracle["oracle_spp"],
-        "oracle_interpolated": _crossing(trace, threshold),
+        "oracle_interpolated": None if method == "cycles-sweep" else _crossing(trace, threshold),
 
         "ladder": ladder, "final_spp": trace[-1]["spp"], "passes": len(trace),
         "seconds": {"method": wall, "truth": truth_seconds, "total": time.perf_counter() - t_start},
@@ -389,9 +390,29 @@ def _value_at(row, x, at: str = "wall", key: str = "true_distance") -> float | N
     return None if x > t[-1][at] else t[0][key]
 
 
-def _flip_target(fixed_rows) -> float | None:
-    """The scene's FLIP to reach: the uniform (fixed) traces' FLIP at their oracle spp, median over seeds."""
-    return _median([_value_at(r, r["oracle_interpolated"], at="spp", key="flip") for r in fixed_rows])
+def _flip_target(fixed_rows, level: float) -> float | None:
+    """The scene's FLIP to reach: the uniform (fixed) traces' FLIP where their true distance crosses ``level``."""
+    return _median([_value_at(r, _crossing(r["trace"], level), at="spp", key="flip") for r in fixed_rows])
+
+
+#: The spp at which each method's samples are compared: those that reach equal true distance.
+COMPARED = ("monitor-adaptive", "monitor-uniform", "cycles", "fixed")
+
+
+def _equal_distance(cell, threshold) -> tuple[float | None, dict]:
+    """The true distance the methods are compared at, and each one's median spp to reach it.
+
+    The threshold; on a scene where no uniform (fixed) trace reaches it, the distance those
+    traces reach at half their last spp, so that the allocations are still compared there.
+    """
+    def spp_at(level):
+        return {m: _median([_crossing(r["trace"], level) for r in cell[m].values()]) for m in COMPARED}
+
+    spp = spp_at(threshold)
+    if spp["fixed"] is not None or not cell["fixed"]:
+        return threshold, spp
+    level = _median([_value_at(r, r["final_spp"] / 2, at="spp") for r in cell["fixed"].values()])
+    return (None, spp) if level is None else (level, spp_at(level))
 
 
 def _flip_spp(rows, target) -> tuple[float | None, int]:
@@ -433,10 +454,10 @@ def summarise(rows, threshold: float = options.THRESHOLD) -> dict:
     scenes_table = []
     for scene in dict.fromkeys(r["scene"] for r in rows):
         cell = {m: {r["seed"]: r for r in by.get((scene, m), [])} for m in METHODS}
-        oracle = {m: _median([r["oracle_interpolated"] for r in cell[m].values()]) for m in METHODS}
+        level, oracle = _equal_distance(cell, threshold)
         uniform = oracle["fixed"] if oracle["fixed"] is not None else oracle["monitor-uniform"]
         equal_time = [_value_at(cell["fixed"].get(s), r["stop_wall"]) for s, r in cell["monitor-adaptive"].items()]
-        target = _flip_target(list(cell["fixed"].values()))
+        target = None if level is None else _flip_target(list(cell["fixed"].values()), level)
         at_flip = {m: _flip_spp(list(cell[m].values()), target) for m in ("monitor-adaptive", "fixed", "cycles")}
         mon = [r for m in ("monitor-adaptive", "monitor-uniform") for r in cell[m].values()]
         points: dict = {}
@@ -451,6 +472,7 @@ def summarise(rows, threshold: float = options.THRESHOLD) -> dict:
             "monitor_good_stop_rate": None if not conv else 1 - sum(r["false_stop"] for r in conv) / len(conv),
             "adaptive_stop_over_oracle": _median([r["stop_over_oracle"] for r in cell["monitor-adaptive"].values()]),
             "uniform_stop_over_oracle": _median([r["stop_over_oracle"] for r in cell["monitor-uniform"].values()]),
+            "equal_distance": level,
             "adaptive_oracle_spp": oracle["monitor-adaptive"], "uniform_oracle_spp": uniform,
             "cycles_oracle_spp": oracle["cycles"],
             "adaptive_over_uniform": _ratio(oracle["monitor-adaptive"], uniform),
@@ -516,12 +538,13 @@ def scene_lines(summary) -> list[str]:
     """The Markdown table of the suite, one line per scene."""
     return markdown_table(
         ("scene", "monitor false stops (runs)", "spp at stop / oracle, adaptive (uniform)",
-         "oracle spp: adaptive, uniform, Cycles", "adaptive / uniform", "adaptive / Cycles",
+         "equal true distance: spp of adaptive, uniform, Cycles", "adaptive / uniform", "adaptive / Cycles",
          "Cycles 0.01: true at stop (false stops)", "Cycles threshold needed",
          "fixed: true at fixed spp", "uniform at equal time: true", "adaptive: true at stop"),
         [(s["scene"], f"{s['monitor_false_stops']} ({s['monitor_runs']})",
           f"{fmt(s['adaptive_stop_over_oracle'])} ({fmt(s['uniform_stop_over_oracle'])})",
-          f"{fmt(s['adaptive_oracle_spp'])}, {fmt(s['uniform_oracle_spp'])}, {fmt(s['cycles_oracle_spp'])}",
+          f"{fmt(s['equal_distance'])}: {fmt(s['adaptive_oracle_spp'])}, {fmt(s['uniform_oracle_spp'])}, "
+          f"{fmt(s['cycles_oracle_spp'])}",
           s["adaptive_over_uniform"], s["adaptive_over_cycles"],
           f"{fmt(s['cycles_true_at_stop'])} ({s['cycles_false_stops']})",
           fmt(s["cycles_needed_threshold"], 2), s["fixed_true_at_stop"], s["uniform_true_at_equal_time"],
@@ -556,8 +579,10 @@ def markdown(study) -> str:
         "## Per scene", "",
         "False stop: a converged stop whose true distance (full map against the reference) is not below "
         "the threshold. Oracle spp: where the true global distance first falls below the threshold "
-        "(log-log interpolated; medians over seeds): the samples each method needs to reach the "
-        "threshold's true distance. Uniform: the fixed-spp runs' uniform trace. Cycles threshold "
+        "(log-log interpolated; medians over seeds). Equal true distance: the threshold, or on a scene "
+        "where no uniform trace reaches it, the true distance they reach at half their last spp (the "
+        "column's first number); then the samples each method needs to reach it, likewise. "
+        "Uniform: the fixed-spp runs' uniform trace. Cycles threshold "
         "needed: the noise threshold whose render ends at the threshold's true distance (log-log between "
         f"the Cycles-style runs at {', '.join(f'{t:g}' for t in CYCLES_SWEEP)} and {g.cycles_threshold:g}; "
         f"{max(CYCLES_SWEEP):g} means at least that). Equal time: uniform sampling for the "
