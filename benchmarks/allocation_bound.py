@@ -4,7 +4,7 @@
 
 ``--scene``: the bundled Cornell box by default, or a scene of ``scenes/`` by name
 (``caustics``) or path; ``--reference``: a cached high-spp EXR of it (the scene
-study's ``OUT/references/``) instead of rendering one. The viewing is the
+study's cache, ``~/.cache/monitor/references/``) instead of rendering one. The viewing is the
 tool's default, the display (white 1, channels clipped at 1); ``--viewing
 emitter`` for the scene's brightest emitter, unclipped.
 
