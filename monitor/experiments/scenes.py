@@ -70,6 +70,8 @@ SCENES_DIR = Path(__file__).resolve().parents[2] / "scenes"
 SUITE = ("caustics", "textures", "dark-corners", "sky", "indirect", "glossy")
 #: The stop rules compared.
 METHODS = ("monitor-adaptive", "monitor-uniform", "cycles", "cycles-sweep", "fixed")
+#: The methods whose truth is measured after every pass (the sweep's only at its end, the one pass read).
+TRACED = tuple(m for m in METHODS if m != "cycles-sweep")
 #: Noise thresholds of the ``cycles-sweep`` runs, above Cycles' default: where the scene's needed one lies.
 CYCLES_SWEEP = (0.16, 0.08, 0.04, 0.02)
 #: Part of every spec: raised when a run's results change meaning.
@@ -257,15 +259,14 @@ def run_one(spec: dict, references: dict) -> dict:
     truth_seconds = 0.0
     if spec["judge"]:
         from .judge import flip as flip_score
-    picture = None
+    picture, traced = None, method in TRACED
     for record, decision in loop:
         wall += record["render_seconds"] + record["monitor_seconds"]
         t0 = time.perf_counter()
         k, spp = len(trace), record["spp"]
         ends = spp >= max_spp or (method.startswith("cycles") and record["reason"] == "max_spp")
-        # The sweep's render ends at its first stop, and only its end is read: the truth there alone.
         g = flip = None
-        if method != "cycles-sweep" or decision.stop or ends:
+        if traced or decision.stop or ends:
             image = renderer.image()
             truth = Comparison(reference, image, **view)
             g = truth.global_distance(n=spec["true_n"], seed=true_seed(k)).mean
@@ -286,12 +287,12 @@ def run_one(spec: dict, references: dict) -> dict:
                     "stop_p95": number(full.percentiles["p95"]), "stop_flip": number(flip)}
             if spec.get("picture"):
                 picture = _picture(image, renderer, full, viewing.exposure)
-        if oracle is None and g is not None and g < threshold and method != "cycles-sweep":  # the sweep: unmeasured
+        if oracle is None and traced and g < threshold:
             oracle = {"oracle_pass": k, "oracle_spp": spp, "oracle_wall": wall}
         truth_seconds += time.perf_counter() - t0
         done = stop is not None and oracle is not None
         # Cycles' max samples ends its render (each pixel's own count); the others go on to their oracle.
-        if ends or done or (method == "cycles-sweep" and stop is not None):
+        if ends or done or (not traced and stop is not None):  # the sweep's render ends at its first stop
             break
     if spec.get("picture") and picture is None:  # no stop: the picture of its last pass
         picture = _picture(image, renderer, truth.full_map(), viewing.exposure)
@@ -308,7 +309,7 @@ def run_one(spec: dict, references: dict) -> dict:
         "false_stop": bool(converged and not (stop["stop_true"] is not None and stop["stop_true"] < threshold)),
         "stop_over_oracle": None if oracle["oracle_spp"] is None or stop["stop_spp"] is None
         else stop["stop_spp"] / oracle["oracle_spp"],
-        "oracle_interpolated": None if method == "cycles-sweep" else _crossing(trace, threshold),
+        "oracle_interpolated": _crossing(trace, threshold) if traced else None,
 
         "ladder": ladder, "final_spp": trace[-1]["spp"], "passes": len(trace),
         "seconds": {"method": wall, "truth": truth_seconds, "total": time.perf_counter() - t_start},
@@ -395,10 +396,6 @@ def _flip_target(fixed_rows, level: float) -> float | None:
     return _median([_value_at(r, _crossing(r["trace"], level), at="spp", key="flip") for r in fixed_rows])
 
 
-#: The spp at which each method's samples are compared: those that reach equal true distance.
-COMPARED = ("monitor-adaptive", "monitor-uniform", "cycles", "fixed")
-
-
 def _equal_distance(cell, threshold) -> tuple[float | None, dict]:
     """The true distance the methods are compared at, and each one's median spp to reach it.
 
@@ -406,7 +403,7 @@ def _equal_distance(cell, threshold) -> tuple[float | None, dict]:
     traces reach at half their last spp, so that the allocations are still compared there.
     """
     def spp_at(level):
-        return {m: _median([_crossing(r["trace"], level) for r in cell[m].values()]) for m in COMPARED}
+        return {m: _median([_crossing(r["trace"], level) for r in cell[m].values()]) for m in TRACED}
 
     spp = spp_at(threshold)
     if spp["fixed"] is not None or not cell["fixed"]:
@@ -620,7 +617,7 @@ def markdown(study) -> str:
 
 
 #: The methods :func:`plot_stops` shows, one row each.
-PICTURED = ("monitor-adaptive", "monitor-uniform", "cycles", "fixed")
+PICTURED = TRACED
 
 
 def plot_stops(rows, out_dir, path, threshold) -> str | None:
@@ -661,7 +658,7 @@ def plot_scene(rows, path, threshold) -> str:
     if sweep_ends:  # renders that end at their stop: their ends only
         ax.scatter([r["stop_spp"] for r in sweep_ends], [r["stop_true_global"] for r in sweep_ends], marker="*",
                    color="k", s=30, label=f"Cycles-style at {', '.join(f'{t:g}' for t in CYCLES_SWEEP)} (ends)")
-    for c, method in enumerate(m for m in METHODS if m != "cycles-sweep"):
+    for c, method in enumerate(TRACED):
         group = [r for r in rows if r["method"] == method]
         for i, r in enumerate(group):
             t = [x for x in r["trace"] if x["true_distance"] is not None]

@@ -131,13 +131,11 @@ def append_row(path, row: dict) -> None:
 
 def _write_arrays(folder: Path, key: str, arrays) -> None:
     """``arrays`` (name: array) as ``folder/<key>.npz``, atomically."""
-    import numpy as np
-
     from monitor.io import write_npz
 
     if not isinstance(arrays, dict):
         raise SweepError(f"run {key} returned {type(arrays).__name__} under 'arrays', not a dict of arrays")
-    write_npz(folder / f"{key}.npz", {name: np.asarray(a) for name, a in arrays.items()})
+    write_npz(folder / f"{key}.npz", arrays)
 
 
 def read_arrays(out_dir, key: str) -> dict | None:
