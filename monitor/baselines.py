@@ -1,6 +1,9 @@
-"""Stopping rules a renderer's user would pick instead of the monitor: fixed spp and Cycles-style adaptive sampling.
+"""The stopping rule a renderer's user would pick instead of the monitor: Cycles-style adaptive sampling.
 
-Each is a small object that :func:`monitor.loop.passes` calls after every pass
+(The other, a fixed spp, is ``--max-spp`` with uniform passes; the scene study reads it off its
+uniform monitor runs, :func:`monitor.experiments.scenes.fixed_rows`.)
+
+It is a small object that :func:`monitor.loop.passes` calls after every pass
 in the monitor's place: ``update(sum, count, half=..., elapsed=...)`` returns a
 :class:`BaselineDecision` with ``stop`` and the next pass's per-pixel integer
 budget (``None``: ``pass_spp`` everywhere), the budget machinery the monitor's
@@ -36,8 +39,8 @@ import numpy as np
 
 from .validation import check_number
 
-__all__ = ["ADAPTIVE_STEP", "CYCLES_THRESHOLD", "BaselineDecision", "CyclesAdaptive", "FixedSpp",
-           "cycles_error", "cycles_min_samples"]
+__all__ = ["ADAPTIVE_STEP", "CYCLES_THRESHOLD", "BaselineDecision", "CyclesAdaptive", "cycles_error",
+           "cycles_min_samples"]
 
 #: Cycles' default noise threshold (Render > Sampling > Noise Threshold).
 CYCLES_THRESHOLD = 0.01
@@ -64,21 +67,6 @@ class BaselineDecision:
         return {"stop": self.stop, "reason": self.reason, "spp": self.spp, "pass_index": self.pass_index,
                 "threshold": self.threshold, "active": self.active, "distance": None, "stderr": None,
                 "raw_distance": None}
-
-
-class FixedSpp:
-    """Stop at ``spp`` samples per pixel, uniform passes: what a user sets by hand."""
-
-    def __init__(self, spp: int, *, pass_spp: int):
-        self.spp = check_number("spp", spp, low=0, low_inclusive=False, integer=True)
-        self.pass_spp = check_number("pass_spp", pass_spp, low=0, low_inclusive=False, integer=True)
-        self.pass_index = 0
-
-    def update(self, accum_sum, count, *, half=None, elapsed=None, copy=True) -> BaselineDecision:
-        spp = float(np.mean(count))
-        k, self.pass_index = self.pass_index, self.pass_index + 1
-        stop = spp >= self.spp
-        return BaselineDecision(stop, "max_spp" if stop else "running", spp, k)
 
 
 def cycles_min_samples(threshold: float) -> int:

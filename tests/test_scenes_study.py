@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from monitor.baselines import CyclesAdaptive, FixedSpp, _dilate, cycles_error, cycles_min_samples
+from monitor.baselines import CyclesAdaptive, _dilate, cycles_error, cycles_min_samples
 from monitor.experiments.scenes import (SCENES_DIR, SUITE, Grid, _crossing, _equal_distance, _flip_spp,
                                         _flip_target, _label,
                                         cycles_needed, scene_path, summarise)
@@ -95,12 +95,6 @@ def test_cycles_samples_only_unconverged_pixels_and_their_neighbours():
     assert d.next_budget.sum() == 9 * 4 and (d.next_budget[2:5, 2:5] == 4).all()
 
 
-def test_fixed_spp_stops_at_its_spp():
-    f = FixedSpp(16, pass_spp=4)
-    decisions = [f.update(None, np.full((2, 2), 4 * (k + 1)), half=None) for k in range(4)]
-    assert [d.stop for d in decisions] == [False, False, False, True] and decisions[-1].reason == "max_spp"
-
-
 def test_cycles_needed_interpolates_between_thresholds():
     points = [(0.02, 2.0), (0.04, 5.0), (0.08, None)]
     t = cycles_needed(points, 2.5)
@@ -181,8 +175,14 @@ def test_the_reduced_study_reports_its_rows(study):
         assert all(t["flip"] is None and t["true_distance"] is None for t in r["trace"] if t not in measured)
         if r["stop_pass"] is not None:
             assert r["trace"][r["stop_pass"]]["flip"] == pytest.approx(r["stop_flip"])
-        if r["method"] == "fixed":
-            assert r["stop_spp"] == 16 and not r["converged"]
+        if r["method"] == "fixed":  # read off the uniform run: its pass at 16 spp, its render seconds
+            assert r["stop_spp"] == 16 and not r["converged"] and r["stop_reason"] == "max_spp"
+            source = next(u for u in rows if u["run_id"] == r["derived_from"])
+            assert (source["method"], source["scene"], source["seed"]) == ("monitor-uniform", r["scene"], r["seed"])
+            assert [t["true_distance"] for t in r["trace"]] == [t["true_distance"] for t in source["trace"]]
+            assert [t["wall"] for t in r["trace"]] == [t["render_wall"] for t in source["trace"]]
+            assert r["stop_wall"] == r["trace"][r["stop_pass"]]["wall"] < source["trace"][r["stop_pass"]]["wall"]
+            assert "policy" not in r and "fixed" not in r
         if r["method"] == "cycles-sweep":
             assert r["passes"] == r["stop_pass"] + 1  # its render ends at its stop
             assert r["oracle_spp"] is None and r["oracle_interpolated"] is None  # the truth at its end only
@@ -211,12 +211,11 @@ def test_the_reduced_study_reports_its_rows(study):
 
 
 def test_the_first_seeds_pictured_runs_keep_their_stopped_images(study):
-    from monitor.experiments.scenes import PICTURED
-    from monitor.experiments.sweep import read_arrays
+    from monitor.experiments.scenes import PICTURED, kept_picture
 
     n = study.grid.resolution
     for r in study.rows:
-        kept = read_arrays(study.out_dir, r["run_id"])
+        kept = kept_picture(study.out_dir, r)
         assert (kept is not None) == (r["method"] in PICTURED and r["seed"] == study.grid.seeds[0])
         if kept is None:
             continue
@@ -225,6 +224,24 @@ def test_the_first_seeds_pictured_runs_keep_their_stopped_images(study):
         assert float(kept["count"].mean()) == pytest.approx(at["spp"])
         if r["stop_pass"] is not None:
             assert float(np.nanmean(kept["distance"])) == pytest.approx(r["stop_true"], rel=1e-5)
+
+
+def test_a_render_stopped_by_hand_makes_the_fixed_rows_image(study):
+    """The premise of fixed_rows: uniform passes of one seed are the uniform monitor run's, image for image."""
+    from monitor.experiments.scenes import kept_picture, scene_path
+    from monitor.render import ProgressiveRenderer
+
+    g = study.grid
+    row = next(r for r in study.rows if r["method"] == "fixed" and r["seed"] == g.seeds[0])
+    r = ProgressiveRenderer(str(scene_path(row["scene"])), seed=row["seed"], resolution=g.resolution)
+    while float(np.mean(r.count)) < g.fixed_spp:
+        r.render_pass(g.pass_spp)
+    np.testing.assert_array_equal(r.image(), kept_picture(study.out_dir, row)["image"])
+
+
+def test_the_fixed_method_needs_the_uniform_runs_it_is_read_off():
+    with pytest.raises(ValueError, match="read off the monitor-uniform runs.*add monitor-uniform to --methods"):
+        Grid(methods=("monitor-adaptive", "fixed"))
 
 
 def test_the_study_resumes_without_rendering_again(study):

@@ -19,12 +19,16 @@ The methods:
   threshold the scene would have needed (log-log where the true distance at the render's end
   crosses the stopping threshold); only that end is read, so only there is the truth measured
   (and the sweep has no oracle);
-- ``fixed``: uniform passes with :class:`monitor.baselines.FixedSpp` (``fixed_spp``, what a user
-  sets by hand); its trace, timed without any monitor, also gives uniform sampling at
-  *equal time* (the true distance at the wall time of the adaptive monitor's stop).
+- ``fixed``: uniform passes stopped at ``fixed_spp`` (what a user sets by hand), timed without any
+  monitor, which also gives uniform sampling at *equal time* (the true distance at the wall time
+  of the adaptive monitor's stop). Under the same seed those passes are the ``monitor-uniform``
+  run's, image for image (uniform allocation: the monitor decides only when to stop), so the
+  fixed rows are read off those runs (:func:`fixed_rows`: their pass at ``fixed_spp``, their
+  render seconds alone), not rendered a second time.
 
 A run goes on until its first stop and its oracle (the first pass whose true
-distance is below the threshold) are both behind it (``cycles-sweep``: its first stop); or to
+distance is below the threshold) are both behind it (``cycles-sweep``: its first stop;
+``monitor-uniform``: ``fixed_spp`` too); or to
 ``max_spp`` (for Cycles-style runs, Cycles' max samples: every pixel's own count). At the first stop it records
 spp, wall time (render plus the method's own work, not the study's truth), the
 true distance of the full map (every pixel a centre) against the reference, FLIP-LDR
@@ -62,7 +66,7 @@ from .sweep import ROWS, sweep
 from .tables import csv_text, fmt, markdown_table
 
 __all__ = ["METHODS", "SCENES_DIR", "STUDY_VERSION", "SUITE", "Grid", "cycles_needed", "describe",
-           "reference_cache", "reference_images", "run", "run_one", "summarise"]
+           "fixed_rows", "kept_picture", "reference_cache", "reference_images", "run", "run_one", "summarise"]
 
 #: The repository's scene folder.
 SCENES_DIR = Path(__file__).resolve().parents[2] / "scenes"
@@ -72,10 +76,12 @@ SUITE = ("caustics", "textures", "dark-corners", "sky", "indirect", "glossy")
 METHODS = ("monitor-adaptive", "monitor-uniform", "cycles", "cycles-sweep", "fixed")
 #: The methods whose truth is measured after every pass (the sweep's only at its end, the one pass read).
 TRACED = tuple(m for m in METHODS if m != "cycles-sweep")
+#: The methods read off another's runs rather than rendered: ``fixed`` off ``monitor-uniform`` (:func:`fixed_rows`).
+DERIVED = {"fixed": "monitor-uniform"}
 #: Noise thresholds of the ``cycles-sweep`` runs, above Cycles' default: where the scene's needed one lies.
 CYCLES_SWEEP = (0.16, 0.08, 0.04, 0.02)
 #: Part of every spec: raised when a run's results change meaning.
-STUDY_VERSION = 4
+STUDY_VERSION = 5
 #: Lowest rung of the Cycles ladder: below it the run gives up on the threshold.
 LADDER_FLOOR = 1e-4
 
@@ -101,6 +107,10 @@ class Grid:
         bad = [m for m in self.methods if m not in METHODS]
         if not self.methods or bad:
             raise ValueError(f"methods must be one or more of {', '.join(METHODS)}, got {list(self.methods)}")
+        for m, source in DERIVED.items():
+            if m in self.methods and source not in self.methods:
+                raise ValueError(f"the {m} method is read off the {source} runs (the same images); "
+                                 f"add {source} to --methods")
         object.__setattr__(self, "methods", tuple(dict.fromkeys(self.methods)))
         object.__setattr__(self, "scenes", tuple(dict.fromkeys(self.scenes)))
         for s in self.scenes:
@@ -119,7 +129,7 @@ class Grid:
         out = []
         for seed in self.seeds:  # a seed at a time
             for s in self.scenes:
-                for m in self.methods:
+                for m in (m for m in self.methods if m not in DERIVED):
                     spec = {"study": "scenes", "version": STUDY_VERSION, **base, "scene": s, "method": m,
                             "seed": seed, "reference_sha256": shas[s], "true_n": options.GLOBAL_N,
                             "picture": seed == self.seeds[0] and m in PICTURED}
@@ -196,13 +206,11 @@ def reference_images(folder, grid: Grid, *, progress=None) -> dict:
 
 def _stopper(spec, renderer, settings):
     """The method's stop rule in the monitor's place (None: the monitor ``build`` made)."""
-    from monitor.baselines import CyclesAdaptive, FixedSpp
+    from monitor.baselines import CyclesAdaptive
 
     if spec["method"] in ("cycles", "cycles-sweep"):
         return CyclesAdaptive(renderer.shape, threshold=spec["cycles_threshold"], pass_spp=spec["pass_spp"],
                               max_spp=spec["max_spp"], exposure=settings.viewing_of(renderer).exposure)
-    if spec["method"] == "fixed":
-        return FixedSpp(spec["fixed_spp"], pass_spp=spec["pass_spp"])
     return None
 
 
@@ -255,17 +263,21 @@ def run_one(spec: dict, references: dict) -> dict:
     settings, renderer, monitor, stopper, loop, view = _start(spec)
     viewing = view["viewing"]
     threshold, max_spp = float(spec["threshold"]), float(spec["max_spp"])
-    trace, ladder, stop, oracle, wall = [], [], None, None, 0.0
+    trace, ladder, stop, oracle, wall, render_wall = [], [], None, None, 0.0, 0.0
     truth_seconds = 0.0
     if spec["judge"]:
         from .judge import flip as flip_score
-    picture, traced = None, method in TRACED
+    picture, traced = {}, method in TRACED
+    # The fixed-spp baseline is this run's pass at fixed_spp (fixed_rows); other runs have none to find.
+    keeps_fixed, fixed = method == DERIVED["fixed"], None
     for record, decision in loop:
         wall += record["render_seconds"] + record["monitor_seconds"]
+        render_wall += record["render_seconds"]
         t0 = time.perf_counter()
         k, spp = len(trace), record["spp"]
         ends = spp >= max_spp or (method.startswith("cycles") and record["reason"] == "max_spp")
         g = flip = None
+        at_fixed = keeps_fixed and fixed is None and spp >= spec["fixed_spp"]
         if traced or decision.stop or ends:
             image = renderer.image()
             truth = Comparison(reference, image, **view)
@@ -273,6 +285,7 @@ def run_one(spec: dict, references: dict) -> dict:
             flip = None if not spec["judge"] else flip_score(
                 reference, image, mode="LDR", ppd=renderer.width / renderer.fov_x, exposure=viewing.exposure).mean
         trace.append({"pass_index": k, "spp": spp, "samples": record["samples"], "wall": wall,
+                      "render_wall": render_wall,
                       "stop": record["stop"], "reason": record["reason"], "distance": record.get("distance"),
                       "stderr": record.get("stderr"), "scale": record.get("scale"),
                       "rate_exponent": record.get("rate_exponent"),
@@ -280,22 +293,25 @@ def run_one(spec: dict, references: dict) -> dict:
         if decision.stop and method.startswith("cycles"):
             ladder.append({"threshold": record["threshold"], "spp": spp, "true_distance": number(g),
                            "reason": record["reason"]})
-        if stop is None and decision.stop:
-            full = truth.full_map()
-            stop = {"stop_pass": k, "stop_spp": spp, "stop_wall": wall, "stop_reason": record["reason"],
-                    "stop_true": number(full.mean), "stop_true_global": number(g),
-                    "stop_p95": number(full.percentiles["p95"]), "stop_flip": number(flip)}
+        first_stop = stop is None and decision.stop
+        full = truth.full_map() if first_stop or at_fixed else None
+        if first_stop:
+            stop = _stopped(trace[-1], record["reason"], full, wall)
             if spec.get("picture"):
-                picture = _picture(image, renderer, full, viewing.exposure)
+                picture.update(_picture(image, renderer, full, viewing.exposure))
+        if at_fixed:  # what a render stopped here by hand has, its wall the render's alone
+            fixed = _stopped(trace[-1], "max_spp", full, render_wall)
+            if spec.get("picture"):
+                picture.update(_picture(image, renderer, full, viewing.exposure, prefix="fixed_"))
         if oracle is None and traced and g < threshold:
             oracle = {"oracle_pass": k, "oracle_spp": spp, "oracle_wall": wall}
         truth_seconds += time.perf_counter() - t0
-        done = stop is not None and oracle is not None
+        done = stop is not None and oracle is not None and (fixed is not None or not keeps_fixed)
         # Cycles' max samples ends its render (each pixel's own count); the others go on to their oracle.
         if ends or done or (not traced and stop is not None):  # the sweep's render ends at its first stop
             break
-    if spec.get("picture") and picture is None:  # no stop: the picture of its last pass
-        picture = _picture(image, renderer, truth.full_map(), viewing.exposure)
+    if spec.get("picture") and "image" not in picture:  # no stop: the picture of its last pass
+        picture.update(_picture(image, renderer, truth.full_map(), viewing.exposure))
     oracle = oracle or {"oracle_pass": None, "oracle_spp": None, "oracle_wall": None}
     stop = stop or {"stop_pass": None, "stop_spp": None, "stop_wall": None, "stop_reason": "trace ended",
                     "stop_true": None, "stop_true_global": None, "stop_p95": None, "stop_flip": None}
@@ -313,14 +329,68 @@ def run_one(spec: dict, references: dict) -> dict:
 
         "ladder": ladder, "final_spp": trace[-1]["spp"], "passes": len(trace),
         "seconds": {"method": wall, "truth": truth_seconds, "total": time.perf_counter() - t_start},
-        "trace": trace, **({} if picture is None else {"arrays": picture}),
+        "trace": trace, **({"fixed": fixed} if keeps_fixed else {}),
+        **({"arrays": picture} if picture else {}),
     }
 
 
-def _picture(image, renderer, full, exposure: float) -> dict:
+def _stopped(at: dict, reason: str, full, wall: float) -> dict:
+    """The fields of a stop at trace entry ``at``: where, why, and its truth (``full``: the full map)."""
+    return {"stop_pass": at["pass_index"], "stop_spp": at["spp"], "stop_wall": wall, "stop_reason": reason,
+            "stop_true": number(full.mean), "stop_true_global": at["true_distance"],
+            "stop_p95": number(full.percentiles["p95"]), "stop_flip": at["flip"]}
+
+
+def _picture(image, renderer, full, exposure: float, prefix: str = "") -> dict:
     """What :func:`plot_stops` shows of a run: its image, samples per pixel and true distance map, now."""
-    return {"image": np.asarray(image, dtype=np.float32), "count": np.asarray(renderer.count, dtype=np.float32),
-            "distance": np.asarray(full.map, dtype=np.float32), "exposure": np.float64(exposure)}
+    return {f"{prefix}{k}": v for k, v in {
+        "image": np.asarray(image, dtype=np.float32), "count": np.asarray(renderer.count, dtype=np.float32),
+        "distance": np.asarray(full.map, dtype=np.float32), "exposure": np.float64(exposure)}.items()}
+
+
+def fixed_rows(rows) -> list[dict]:
+    """``rows`` with, after each ``monitor-uniform`` run, the ``fixed`` row read off it.
+
+    Same scene, seed and uniform passes: a render stopped by hand at ``fixed_spp`` makes that
+    run's images pass for pass, so its row is the run's pass at ``fixed_spp`` (recorded under
+    ``"fixed"``) and its trace, timed by the render seconds alone (no monitor to pay for). Its
+    pictures are the run's arrays prefixed ``fixed_`` (:func:`kept_picture`).
+    """
+    out = []
+    for r in rows:
+        out.append(r)
+        f = r.get("fixed") if r["method"] == DERIVED["fixed"] else None
+        if f is None:  # another method, or fixed_spp beyond the run's end
+            continue
+        trace = [{**t, "wall": t["render_wall"]} for t in r["trace"]]
+        oracle_pass = r["oracle_pass"]
+        spec = {k: v for k, v in r.items() if k not in _RUN_ONLY}
+        out.append({
+            **spec, "method": "fixed", "run_id": f"{r['run_id']}.fixed", "derived_from": r["run_id"], **f,
+            "oracle_wall": None if oracle_pass is None else trace[oracle_pass]["wall"],
+            "converged": False, "false_stop": False,
+            "stop_over_oracle": _ratio(f["stop_spp"], r["oracle_spp"]),
+            "ladder": [], "seconds": {"method": trace[-1]["wall"]}, "trace": trace})
+    return out
+
+
+#: A uniform monitor run's fields that are not its fixed row's: its stop, its rule, its own record.
+_RUN_ONLY = ("fixed", "stop_pass", "stop_spp", "stop_wall", "stop_reason", "stop_true", "stop_true_global",
+             "stop_p95", "stop_flip", "converged", "false_stop", "stop_over_oracle", "policy", "lag", "scale",
+             "patience", "confidence", "allocation", "seconds", "trace", "ladder")
+
+
+def kept_picture(out_dir, row) -> dict | None:
+    """The picture run ``row`` kept (:func:`_picture`), or None; a fixed row's is its source run's, prefixed."""
+    from .sweep import read_arrays
+
+    source = row.get("derived_from")
+    kept = read_arrays(out_dir, source or row["run_id"])
+    if kept is None:
+        return None
+    prefix = "fixed_" if source else ""
+    picture = {k[len(prefix):]: v for k, v in kept.items() if k.startswith(prefix)}
+    return picture if "image" in picture else None
 
 
 def _crossing(trace, threshold, key: str = "true_distance") -> float | None:
@@ -392,7 +462,7 @@ def _value_at(row, x, at: str = "wall", key: str = "true_distance") -> float | N
 
 
 def _flip_target(fixed_rows, level: float) -> float | None:
-    """The scene's FLIP to reach: the uniform (fixed) traces' FLIP where their true distance crosses ``level``."""
+    """The scene's FLIP to reach: the fixed rows' (uniform) FLIP where their true distance crosses ``level``."""
     return _median([_value_at(r, _crossing(r["trace"], level), at="spp", key="flip") for r in fixed_rows])
 
 
@@ -579,14 +649,15 @@ def markdown(study) -> str:
         "(log-log interpolated; medians over seeds). Equal true distance: the threshold, or on a scene "
         "where no uniform trace reaches it, the true distance they reach at half their last spp (the "
         "column's first number); then the samples each method needs to reach it, likewise. "
-        "Uniform: the fixed-spp runs' uniform trace. Cycles threshold "
+        "Uniform: the fixed rows' trace (the monitor-uniform runs' passes, timed by their render "
+        "seconds alone). Cycles threshold "
         "needed: the noise threshold whose render ends at the threshold's true distance (log-log between "
         f"the Cycles-style runs at {', '.join(f'{t:g}' for t in CYCLES_SWEEP)} and {g.cycles_threshold:g}; "
         f"{max(CYCLES_SWEEP):g} means at least that). Equal time: uniform sampling for the "
         "adaptive monitor's wall time at its stop.", "",
         *scene_lines(s), "",
         "## At equal FLIP", "",
-        "The FLIP-LDR target of a scene: the fixed runs' FLIP (their uniform trace) where their true "
+        "The FLIP-LDR target of a scene: the fixed rows' FLIP (their uniform trace) where their true "
         "distance crosses the threshold, median over seeds; then the spp at which each method's FLIP "
         "first falls below it (log-log between passes; medians over seeds). A trace that ends first "
         "(n beyond) counts at its last spp, so such a median is a lower bound.", "",
@@ -629,12 +700,10 @@ def plot_stops(rows, out_dir, path, threshold) -> str | None:
     """
     from monitor.display import plot_summary, tonemap
 
-    from .sweep import read_arrays
-
     panels = []
     for method in PICTURED:
         row = next((r for r in rows if r["method"] == method), None)
-        kept = None if row is None else read_arrays(out_dir, row["run_id"])
+        kept = None if row is None else kept_picture(out_dir, row)
         if kept is None:
             continue
         spp = float(kept["count"].mean())
@@ -708,6 +777,8 @@ def run(out_dir, grid: Grid | None = None, *, workers: int | None = None, ray: s
     shared = {name: rgb for name, (rgb, _) in refs.items()}
     specs = grid.specs({name: digest(rgb) for name, rgb in shared.items()})
     rows = sweep(run_one, specs, out, shared=shared, workers=workers, ray=ray, progress=progress)
+    if "fixed" in grid.methods:
+        rows = fixed_rows(rows)
     # The stopping study's record of a study; its reference here is one EXR per scene.
     study = Study(out_dir=out, grid=grid, reference={n: str(p) for n, (_, p) in refs.items()}, rows=rows,
                   summary=summarise(rows, grid.threshold), seconds=time.perf_counter() - t0)
