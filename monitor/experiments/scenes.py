@@ -731,11 +731,13 @@ def plot_scene(rows, path, threshold) -> str:
         group = [r for r in rows if r["method"] == method]
         for i, r in enumerate(group):
             t = [x for x in r["trace"] if x["true_distance"] is not None]
-            ax.plot([x["spp"] for x in t], [x["true_distance"] for x in t], color=f"C{c}", lw=0.9, alpha=0.6,
-                    label=method if i == 0 else None)
+            if method not in DERIVED:  # a derived row's trace is its source run's, drawn already
+                ax.plot([x["spp"] for x in t], [x["true_distance"] for x in t], color=f"C{c}", lw=0.9, alpha=0.6,
+                        label=method if i == 0 else None)
             if r["stop_spp"] is not None:
+                label = f"{method} (stops on the {DERIVED[method]} traces)" if method in DERIVED and i == 0 else None
                 ax.plot(r["stop_spp"], r["stop_true_global"] or np.nan, "x" if r["false_stop"] else "v",
-                        color=f"C{c}", ms=7)
+                        color=f"C{c}", ms=7, label=label, ls="none")
     ax.axhline(threshold, color="0.3", ls="--", lw=1.0, label=f"threshold {threshold:g}")
     ax.set_xscale("log")
     ax.set_yscale("log")
