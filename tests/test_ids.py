@@ -156,3 +156,30 @@ def test_face_labels_match_surface_normals(scene, face_ids_names):
     top = np.argwhere(fids == fnames.index("small-box/+y"))
     front = np.argwhere(fids == fnames.index("small-box/+z"))
     assert top[:, 0].mean() < front[:, 0].mean()
+
+
+def test_an_instance_is_one_object_with_its_own_id():
+    """Two instances of a shapegroup (a sphere and a cube): each instance is one id, the floor another."""
+    mi.set_variant(mi.variant())
+    group = {"type": "shapegroup",
+             "ball": {"type": "sphere", "radius": 0.4},
+             "block": {"type": "cube", "to_world": mi.ScalarTransform4f().translate([0.9, 0, 0]).scale(0.3)}}
+    scene = mi.load_dict({
+        "type": "scene",
+        "sensor": {"type": "perspective", "fov": 40,
+                   "to_world": mi.ScalarTransform4f().look_at(origin=[0, 1, 6], target=[0, 0.5, 0], up=[0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": 48, "height": 32}},
+        "floor": {"type": "rectangle", "to_world": mi.ScalarTransform4f().rotate([1, 0, 0], -90).scale(5)},
+        "group": group,
+        "left": {"type": "instance", "shapegroup": {"type": "ref", "id": "group"},
+                 "to_world": mi.ScalarTransform4f().translate([-1, 0.5, 0])},
+        "right": {"type": "instance", "shapegroup": {"type": "ref", "id": "group"},
+                  "to_world": mi.ScalarTransform4f().translate([0.5, 0.5, 0])},
+    }, optimize=False)
+    ids, names = shape_ids(scene)
+    assert names == [s.id() or f"shape{i}" for i, s in enumerate(scene.shapes())] + [BACKGROUND]
+    left, right = names.index("left"), names.index("right")
+    row = ids[16]  # through both instances' spheres and cubes
+    assert set(np.unique(ids)) == set(range(len(names)))
+    assert (np.flatnonzero(row == left).max() < np.flatnonzero(row == right).min())
+    assert (row == left).sum() > 8 and (row == right).sum() > 8

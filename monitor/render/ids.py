@@ -14,6 +14,8 @@ Id layout (``names[i]`` is the name of id ``i``):
   ``-y``, ...) when those are distinct within the shape, else ``f0``, ``f1``, ....
   Single-face shapes (rectangles, spheres) and curved meshes (more than
   :data:`MAX_FACES` planar faces) keep one id.
+- An instance (``shapegroup`` and ``instance``) is one object: a hit on any of its shapes gets
+  the instance's id, as listed in ``scene.shapes()``.
 - Rays that hit nothing get the last id, ``len(names) - 1``, named ``"background"``.
   A centre ray that slips through the crack where two shapes meet is retried with the
   tiny offsets of :data:`SEAM_NUDGES` first (the id of a surface, not of the void).
@@ -115,7 +117,9 @@ def _trace(scene, sensor, x, y, size):
     position = mi.Point2f((x / width).astype(np.float32), (y / height).astype(np.float32))
     ray, _ = sensor.sample_ray(sensor.shutter_open(), 0.5, position, mi.Point2f(0.5, 0.5))
     hit = scene.ray_intersect_preliminary(ray, coherent=False)
-    registry = dr.reinterpret_array(mi.UInt32, hit.shape)
+    # A hit through an instance names the instance (one of scene.shapes()): the instance is the object.
+    instance = dr.reinterpret_array(mi.UInt32, hit.instance)
+    registry = dr.select(instance != 0, instance, dr.reinterpret_array(mi.UInt32, hit.shape))
     valid = hit.is_valid()
     dr.eval(registry, hit.prim_index, valid)
     return (
@@ -179,10 +183,8 @@ def shape_ids(scene, *, face_ids: bool = False, sensor=None) -> tuple[np.ndarray
     lookup[shape_registry] = np.arange(len(shapes))
     index = np.where(valid, lookup[registry], len(shapes))
     if (index < 0).any():
-        raise SceneError(
-            "a pixel-centre ray hit a shape that is not in scene.shapes() (instanced shapes "
-            "are not supported by the shape-ID buffer); flatten the instances"
-        )
+        raise SceneError("a pixel-centre ray hit a shape that is not in scene.shapes(); give the scene "
+                         "its shapes directly or as instances of a shapegroup")
 
     background = len(names) - 1
     ids = np.full(index.shape, background, dtype=np.int64)
