@@ -103,6 +103,16 @@ def test_integrators_the_loop_cannot_drive_get_one_line(tmp_path, integrator):
     assert "\n" not in str(info.value)
 
 
+def test_an_aov_integrator_renders_its_nested_integrators_radiance_or_is_refused(scene_file):
+    aov = {"type": "aov", "aovs": "dd.y:depth"}
+    with pytest.raises(SceneError, match=r"aov has no integrator nested in it.*or use 'path'") as info:
+        ProgressiveRenderer(scene_file, integrator=aov)
+    assert "\n" not in str(info.value)
+    r = ProgressiveRenderer(scene_file, integrator={**aov, "inner": {"type": "path"}})
+    r.render_pass(1)
+    assert np.isfinite(r.image()).all() and r.image().mean() > 0
+
+
 @pytest.mark.parametrize("integrator", ["direct", "volpath"])
 def test_other_sampling_integrators_render(tmp_path, integrator):
     r = ProgressiveRenderer(write_scene(tmp_path, integrator=integrator))

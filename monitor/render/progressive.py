@@ -117,6 +117,10 @@ def _make_integrator(scene, integrator, max_depth):
             f"integrator {_class_name(chosen)} cannot be driven pass by pass (it is not a primal "
             "sampling integrator); use 'path' or 'volpath' in the scene, or pass --max-depth N for a path tracer"
         )
+    # aov returns its nested integrators' radiance (their channels "<name>.R", ...); alone, none: a black image
+    if _class_name(chosen) == "AOVIntegrator" and not any(n.endswith(".R") for n in chosen.aov_names()):
+        raise SceneError("integrator aov has no integrator nested in it, so it renders no radiance; nest one "
+                         "(<integrator type=\"aov\"> ... <integrator type=\"path\"/></integrator>) or use 'path'")
     return chosen
 
 
