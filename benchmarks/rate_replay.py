@@ -1,11 +1,12 @@
 """Replay a scene study's monitor traces under other settings of the rate calibration (docs/stopping.md).
 
-    python benchmarks/rate_replay.py OUT/runs.jsonl [--spans 4 8 2] [--minimums 0.1 0.25 0.3]
+    python benchmarks/rate_replay.py OUT/runs.jsonl [--spans 4 8 2] [--minimums 0.1 0.25 0.3] [--patience 1 2]
 
 Each monitor run's trace holds, per pass, the estimate and the multiplier it used
 (``scale``); the estimate over its multiplier is what was measured. The replay fits
 the exponent as :mod:`monitor.stopping.rate` does, over the updates since
-``spp / span``, takes it in [minimum, 0.5], applies the stop rule and reports per
+``spp / span``, takes it in [minimum, 0.5], applies the stop rule (its patience the run's, or
+each of ``--patience``) and reports per
 scene the false stops and the median spp at stop over the oracle spp. A replayed
 stop past the end of a trace (which ends at the later of the recorded stop and the
 oracle) counts as a stop at 512 spp there.
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import itertools
 import json
 import math
 import sys
@@ -34,9 +36,9 @@ def factor(points, spp, span, minimum) -> float:
     return max(DEFAULT_SCALE, 1.0 / math.sqrt(2.0 ** (2.0 * a) - 1.0))
 
 
-def replay(row, span, minimum):
+def replay(row, span, minimum, patience=None):
     """``(spp, true distance)`` at the replayed converged stop, or None past the trace."""
-    rule = StopRule(threshold=row["threshold"], patience=row["patience"], confidence=row["confidence"])
+    rule = StopRule(threshold=row["threshold"], patience=patience or row["patience"], confidence=row["confidence"])
     streak, points = 0, []
     for t in row["trace"]:
         if t["distance"] is None:
@@ -57,6 +59,7 @@ def main() -> int:
     ap.add_argument("runs", help="a scene study's runs.jsonl")
     ap.add_argument("--spans", type=float, nargs="+", default=[4.0])
     ap.add_argument("--minimums", type=float, nargs="+", default=[0.1])
+    ap.add_argument("--patience", type=int, nargs="+", default=[None], help="default: each run's own")
     args = ap.parse_args()
     with open(args.runs) as f:
         rows = [json.loads(line) for line in f]
@@ -64,22 +67,22 @@ def main() -> int:
     for r in rows:
         if r["method"].startswith("monitor") and r.get("oracle_spp"):
             by[r["scene"]].append(r)
-    for span in args.spans:
-        for minimum in args.minimums:
-            cells = []
-            for scene, group in by.items():
-                false, ratios, beyond = 0, [], 0
-                for r in group:
-                    oracle = r.get("oracle_interpolated") or r["oracle_spp"]
-                    got = replay(r, span, minimum)
-                    if got is None:
-                        beyond += 1
-                        ratios.append(r["max_spp"] / oracle)
-                        continue
-                    false += got[1] >= r["threshold"]
-                    ratios.append(got[0] / oracle)
-                cells.append(f"{scene} {false}/{len(group)} false, {np.median(ratios):.2f} ({beyond} past)")
-            print(f"span {span:g}, alpha >= {minimum:g}: " + "; ".join(cells))
+    for span, minimum, patience in itertools.product(args.spans, args.minimums, args.patience):
+        cells = []
+        for scene, group in by.items():
+            false, ratios, beyond = 0, [], 0
+            for r in group:
+                oracle = r.get("oracle_interpolated") or r["oracle_spp"]
+                got = replay(r, span, minimum, patience)
+                if got is None:
+                    beyond += 1
+                    ratios.append(r["max_spp"] / oracle)
+                    continue
+                false += got[1] >= r["threshold"]
+                ratios.append(got[0] / oracle)
+            cells.append(f"{scene} {false}/{len(group)} false, {np.median(ratios):.2f} ({beyond} past)")
+        rule = "" if patience is None else f", patience {patience}"
+        print(f"span {span:g}, alpha >= {minimum:g}{rule}: " + "; ".join(cells))
     return 0
 
 
