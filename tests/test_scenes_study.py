@@ -242,6 +242,8 @@ def test_a_render_stopped_by_hand_makes_the_fixed_rows_image(study):
 def test_the_fixed_method_needs_the_uniform_runs_it_is_read_off():
     with pytest.raises(ValueError, match="read off the monitor-uniform runs.*add monitor-uniform to --methods"):
         Grid(methods=("monitor-adaptive", "fixed"))
+    with pytest.raises(ValueError, match=r"fixed_spp \(1024\) must lie in \(0, max_spp = 512\]"):
+        Grid(fixed_spp=1024)
 
 
 def test_the_study_resumes_without_rendering_again(study):

@@ -118,6 +118,9 @@ class Grid:
         if self.reference_spp <= self.max_spp:
             raise ValueError(f"reference_spp ({self.reference_spp}) must exceed max_spp ({self.max_spp}); "
                              "raise --reference-spp or lower --max-spp")
+        if "fixed" in self.methods and not 0 < self.fixed_spp <= self.max_spp:
+            raise ValueError(f"fixed_spp ({self.fixed_spp}) must lie in (0, max_spp = {self.max_spp}]; "
+                             "lower --fixed-spp or raise --max-spp")
         if not 8 <= self.resolution:
             raise ValueError(f"resolution must be at least 8 pixels, got {self.resolution}")
         if not (self.threshold > 0 and self.cycles_threshold > 0):
