@@ -326,8 +326,7 @@ def run_one(spec: dict, references: dict) -> dict:
     return {
         **spec, **rule, **stop, **oracle, "converged": converged,
         "false_stop": bool(converged and not (stop["stop_true"] is not None and stop["stop_true"] < threshold)),
-        "stop_over_oracle": None if oracle["oracle_spp"] is None or stop["stop_spp"] is None
-        else stop["stop_spp"] / oracle["oracle_spp"],
+        "stop_over_oracle": _ratio(stop["stop_spp"], oracle["oracle_spp"]),
         "oracle_interpolated": _crossing(trace, threshold) if traced else None,
 
         "ladder": ladder, "final_spp": trace[-1]["spp"], "passes": len(trace),
@@ -362,12 +361,12 @@ def fixed_rows(rows) -> list[dict]:
     out = []
     for r in rows:
         out.append(r)
-        f = r.get("fixed") if r["method"] == DERIVED["fixed"] else None
+        f = r.get("fixed")
         if f is None:  # another method, or fixed_spp beyond the run's end
             continue
         trace = [{**t, "wall": t["render_wall"]} for t in r["trace"]]
         oracle_pass = r["oracle_pass"]
-        spec = {k: v for k, v in r.items() if k not in _RUN_ONLY}
+        spec = {k: v for k, v in r.items() if k not in _RUN_ONLY}  # the rest is the fixed row's own, below
         out.append({
             **spec, "method": "fixed", "run_id": f"{r['run_id']}.fixed", "derived_from": r["run_id"], **f,
             "oracle_wall": None if oracle_pass is None else trace[oracle_pass]["wall"],
@@ -377,10 +376,8 @@ def fixed_rows(rows) -> list[dict]:
     return out
 
 
-#: A uniform monitor run's fields that are not its fixed row's: its stop, its rule, its own record.
-_RUN_ONLY = ("fixed", "stop_pass", "stop_spp", "stop_wall", "stop_reason", "stop_true", "stop_true_global",
-             "stop_p95", "stop_flip", "converged", "false_stop", "stop_over_oracle", "policy", "lag", "scale",
-             "patience", "confidence", "allocation", "seconds", "trace", "ladder")
+#: A uniform monitor run's fields its fixed row has no counterpart of: its fixed record and its rule (``run_one``).
+_RUN_ONLY = ("fixed", "policy", "lag", "scale", "patience", "confidence", "allocation")
 
 
 def kept_picture(out_dir, row) -> dict | None:
@@ -733,8 +730,8 @@ def plot_scene(rows, path, threshold) -> str:
     for c, method in enumerate(TRACED):
         group = [r for r in rows if r["method"] == method]
         for i, r in enumerate(group):
-            t = [x for x in r["trace"] if x["true_distance"] is not None]
             if method not in DERIVED:  # a derived row's trace is its source run's, drawn already
+                t = [x for x in r["trace"] if x["true_distance"] is not None]
                 ax.plot([x["spp"] for x in t], [x["true_distance"] for x in t], color=f"C{c}", lw=0.9, alpha=0.6,
                         label=method if i == 0 else None)
             if r["stop_spp"] is not None:
