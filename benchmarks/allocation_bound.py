@@ -126,7 +126,7 @@ def main() -> int:
         cmp = Comparison(ref, test, **opts)
         _, yb1, yb2 = cmp.dist(everywhere, with_background=True)
         dE += per_pixel_delta_e(ref, test, yb1.reshape(H, W_), yb2.reshape(H, W_), viewing) / args.pilots
-        G_pilot.append(cmp.global_distance(n=2000, seed=k).mean)
+        G_pilot.append(cmp.global_distance(n=2000, seed=k, sampling="uniform").mean)
     Wq = target_weights(cmp, ids)
     c = Wq * dE
     bound = float(np.mean(c ** (2 / 3)) ** 3 / np.mean(c) ** 2)
@@ -145,7 +145,7 @@ def main() -> int:
                 r.render_pass(4 if name == "uniform" else stochastic_round(4 * share, rng_round))
                 cmp = Comparison(ref, r.image(), **opts)
                 spp.append(float(r.count.mean()))
-                dist.append(cmp.global_distance(n=2000, seed=len(spp)).mean)
+                dist.append(cmp.global_distance(n=2000, seed=len(spp), sampling="uniform").mean)
             out[name].append(crossing(spp, dist))
     med = {k: float(np.nanmedian(v)) for k, v in out.items()}
     result = {

@@ -32,7 +32,7 @@ import numpy as np
 
 from . import colour, kernels, llab
 from .field import VisualField
-from .options import CHROMAS, POOLS, SAMPLINGS, SURROUNDS
+from .options import CHROMAS, MONITOR_SAMPLING, POOLS, SAMPLINGS, SURROUNDS
 from .quadtree import adaptive_map as _quadtree_map
 from .results import Result
 from .validation import check_choice
@@ -314,7 +314,7 @@ class Comparison:
             with_counts=with_counts, layout=layout,
         )
 
-    def draw_centres(self, n: int, *, seed: int = 0, sampling: str = "uniform") -> np.ndarray:
+    def draw_centres(self, n: int, *, seed: int = 0, sampling: str = MONITOR_SAMPLING) -> np.ndarray:
         """The flat indices of the pixels :meth:`global_distance` evaluates (same arguments)."""
         if int(n) < 1:
             raise ValueError(f"n must be a positive number of sampled pixels, got {n}")
@@ -344,14 +344,15 @@ class Comparison:
             percentiles=_percentiles(m), undefined=int((~finite).sum()),
         )
 
-    def global_distance(self, *, n: int = 2000, seed: int = 0, sampling: str = "uniform") -> GlobalDistance:
+    def global_distance(self, *, n: int = 2000, seed: int = 0, sampling: str = MONITOR_SAMPLING) -> GlobalDistance:
         """Section V-D: mean of dist over ``n`` random pixels (seeded).
 
-        ``sampling="uniform"`` (the paper) draws pixels uniformly with
-        replacement. ``"stratified"`` draws one pixel in each cell of a jittered
-        grid of about ``n`` equal cells: still unbiased, with a smaller error
-        where the map is spatially smooth; its standard error is the
-        conservative collapsed-strata estimate from pairs of neighbouring cells.
+        ``sampling="stratified"`` (the default, as in the command line and the
+        convergence monitor) draws one pixel in each cell of a jittered grid of
+        about ``n`` equal cells: unbiased, with a smaller error where the map is
+        spatially smooth; its standard error is the conservative collapsed-strata
+        estimate from pairs of neighbouring cells. ``"uniform"`` (the paper's)
+        draws pixels uniformly with replacement.
         """
         t0 = time.perf_counter()
         centres = self.draw_centres(n, seed=seed, sampling=sampling)

@@ -48,8 +48,8 @@ VIEWINGS = ("display", "emitter", "white")
 LUMINANCE = 6.83e5
 #: Percentiles of the pooled distance that are reported.
 PERCENTILES = (50, 90, 95, 99)
-#: How the convergence monitor draws its centres in a render, and the command line's
-#: draw everywhere (``--sampling uniform`` is the paper's).
+#: How the Monte Carlo centres are drawn by default everywhere: the convergence monitor,
+#: the command line and :meth:`monitor.Comparison.global_distance` (``uniform`` is the paper's).
 MONITOR_SAMPLING = "stratified"
 #: Samples per pixel of one pass.
 PASS_SPP = 4

@@ -190,7 +190,7 @@ def test_monte_carlo_error_at_2000_is_reported(report):
     row = rep.row("diff", "mc", "mean")
     c = _comparison(rep, "mc", "diff", "mean")
     full = c.full_map().mean
-    runs = [c.global_distance(n=2000, seed=s) for s in range(3)]
+    runs = [c.global_distance(n=2000, seed=s, sampling="uniform") for s in range(3)]
     rel = (runs[0].mean - full) / full
     assert row["mc2000"] == pytest.approx(runs[0].mean, rel=1e-6)
     assert row["rel_err_2000"] == pytest.approx(rel, rel=1e-5)

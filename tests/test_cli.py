@@ -75,8 +75,9 @@ def test_json_output_parses_and_matches_the_python_api(files, capsys):
 
     ref, test, ids = _pair()
     kw = dict(ids=ids, fov_x=FOV, white_luminance=1.0)
-    # the CLI draws stratified by default, as render does; the API's default stays the paper's uniform
-    g = global_distance(ref, test, n=2000, seed=0, sampling="stratified", **kw)
+    # one default draw (stratified) in the CLI and the API
+    g = global_distance(ref, test, n=2000, seed=0, **kw)
+    assert g.params["sampling"] == "stratified"
     assert summary["mean"] == pytest.approx(g.mean, rel=1e-12)
     assert summary["stderr"] == pytest.approx(g.stderr, rel=1e-12)
     assert (summary["n"], summary["seed"], summary["invalid"]) == (g.n, 0, 0)  # stratified: one per pixel at most
@@ -86,7 +87,7 @@ def test_json_output_parses_and_matches_the_python_api(files, capsys):
     # The CLI's steps on one pair: the Table I table its global distance makes serves the
     # adaptive map too (a fresh pair's table path and LLAB path agree to float32 rounding only).
     cmp = Comparison(ref, test, **kw)
-    cmp.global_distance(n=2000, seed=0, sampling="stratified")
+    cmp.global_distance(n=2000, seed=0)
     cmp.full_map()
     a = cmp.adaptive_map(seed=0)
     assert summary["adaptive_leaves"] == len(a.leaves)

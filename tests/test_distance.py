@@ -201,7 +201,9 @@ def test_global_distance_is_seeded_and_close_to_full_mean():
 def test_functional_api_and_params():
     a, b, ids = segmented_pair()
     g = global_distance(a, b, ids=ids, fov_x=20.0, white_luminance=1.0, n=100, seed=3)
-    assert g.n == 100 and g.params["colour_space"] == "srgb-linear"
+    # the default draw is stratified: one centre per cell of a grid of about n cells
+    assert g.params["sampling"] == "stratified" and g.params["n"] == g.n == g.centres.size
+    assert abs(g.n - 100) <= 10 and g.params["colour_space"] == "srgb-linear"
     d = g.to_dict()
     assert "centres" not in d and d["mean"] == g.mean
 
@@ -268,8 +270,8 @@ def test_stratified_sampling_is_unbiased_and_tighter():
     ref, test = read_exr(data / "cornell-1024spp.exr"), read_exr(data / "cornell-16spp.exr")
     cmp = Comparison(ref.rgb, test.rgb, ids=ref.shape_ids, fov_x=ref.fov_x, white_luminance=ref.white_luminance)
     full = cmp.full_map().mean
-    uni = np.array([cmp.global_distance(n=400, seed=s).mean for s in range(40)])
-    strat = [cmp.global_distance(n=400, seed=s, sampling="stratified") for s in range(40)]
+    uni = np.array([cmp.global_distance(n=400, seed=s, sampling="uniform").mean for s in range(40)])
+    strat = [cmp.global_distance(n=400, seed=s) for s in range(40)]  # the default draw
     sm = np.array([g.mean for g in strat])
     assert abs(sm.mean() - full) < 3 * sm.std() / np.sqrt(len(sm)) + 1e-3
     assert sm.std() < uni.std()
@@ -358,7 +360,7 @@ def test_paper_claim_on_the_bundled_pair():
     ref, test = read_exr(data / "cornell-1024spp.exr"), read_exr(data / "cornell-16spp.exr")
     cmp = Comparison(ref.rgb, test.rgb, ids=ref.shape_ids, fov_x=ref.fov_x, white_luminance=ref.white_luminance)
     full = cmp.full_map().mean
-    uni = [cmp.global_distance(n=2000, seed=s) for s in range(100)]
+    uni = [cmp.global_distance(n=2000, seed=s, sampling="uniform") for s in range(100)]
     covered = np.mean([abs(g.mean - full) <= 1.96 * g.stderr for g in uni])
     assert 0.88 <= covered <= 0.99
     strat = np.array([cmp.global_distance(n=2000, seed=s, sampling="stratified").mean for s in range(100)])

@@ -139,7 +139,7 @@ def test_judge_llab_is_the_global_distance(jit_backend, noise_ladder):
     pairs, ids = noise_ladder
     result = judge(pairs[:2], ids=ids, fov_x=30.0, white_luminance=1.0, n=300, seed=4, modes=("LDR",))
     for (_, ref, test), judged in zip(pairs, result.pairs):
-        g = Comparison(ref, test, ids=ids, fov_x=30.0, white_luminance=1.0).global_distance(n=300, seed=4)
+        g = Comparison(ref, test, ids=ids, fov_x=30.0, white_luminance=1.0).global_distance(n=300, seed=4, sampling="uniform")
         assert judged.llab == g.mean and judged.llab_stderr == g.stderr
     assert set(result.pairs[0].flip) == {"LDR"}
 

@@ -226,7 +226,8 @@ def _analyse(reference, test, pool: str, view: dict, seed: int, n_seeds: int, pr
     row = {"pool": pool, "full_mean": full.mean, "full_p95": full.percentiles["p95"],
            "full_undefined": full.undefined, "seconds_full": full.seconds}
     for n in SAMPLE_SIZES:
-        runs = [c.global_distance(n=n, seed=seed + s) for s in range(n_seeds)]
+        # Section V-D's draws, uniform with replacement
+        runs = [c.global_distance(n=n, seed=seed + s, sampling="uniform") for s in range(n_seeds)]
         errors = np.array([(g.mean - full.mean) / full.mean for g in runs])
         row.update({
             f"mc{n}": runs[0].mean, f"mc{n}_stderr": runs[0].stderr,

@@ -2,7 +2,7 @@
 
 The same image pairs are scored twice: by the LLAB global distance of
 :class:`monitor.distance.Comparison` (paper Section V-D, mean pooling, Monte Carlo over
-``n`` pixels) and by the mean FLIP error (Andersson et al. 2020; HDR-FLIP 2021) of the
+``n`` pixels drawn uniformly, the paper's draw) and by the mean FLIP error (Andersson et al. 2020; HDR-FLIP 2021) of the
 PyPI package ``flip-evaluator``. The two metrics have different scales, so what is
 compared is the *order* they put the pairs in: Spearman's rank correlation.
 
@@ -269,7 +269,7 @@ def judge(
     judged = []
     for i, (label, reference, test) in enumerate(pairs):
         g = Comparison(reference, test, ids=ids, fov_x=fov_x, viewing=viewing,
-                       white_luminance=white_luminance).global_distance(n=n, seed=seed)
+                       white_luminance=white_luminance).global_distance(n=n, seed=seed, sampling="uniform")
         scores = {m: flip(reference, test, mode=m, ppd=ppd, exposure=exposure) for m in modes}
         judged.append(JudgedPair(
             label=str(label), llab=g.mean, llab_stderr=g.stderr,

@@ -284,7 +284,7 @@ def run_one(spec: dict, references: dict) -> dict:
         if traced or decision.stop or ends:
             image = renderer.image()
             truth = Comparison(reference, image, **view)
-            g = truth.global_distance(n=spec["true_n"], seed=true_seed(k)).mean
+            g = truth.global_distance(n=spec["true_n"], seed=true_seed(k), sampling="uniform").mean
             flip = None if not spec["judge"] else flip_score(
                 reference, image, mode="LDR", ppd=renderer.width / renderer.fov_x, exposure=viewing.exposure).mean
         trace.append({"pass_index": k, "spp": spp, "samples": record["samples"], "wall": wall,

@@ -13,7 +13,7 @@ import numpy as np
 from .. import llab
 from ..allocation import Allocator
 from ..distance import Comparison, PreparedImage, prepare_image, shape_labels, stratified_centres
-from ..options import CONFIDENCE, DEFAULT_SCALE, GLOBAL_N, PATIENCE, POLICIES, SAMPLINGS, THRESHOLD
+from ..options import CONFIDENCE, DEFAULT_SCALE, GLOBAL_N, MONITOR_SAMPLING, PATIENCE, POLICIES, SAMPLINGS, THRESHOLD
 from ..validation import check_choice, check_number
 from ..viewing import Viewing
 from . import policies, sequential
@@ -203,7 +203,7 @@ class ConvergenceMonitor:
         colour_space: str = "srgb-linear", viewing: Viewing | None = None, white_luminance: float | None = None,
         luminance: float = llab.L_PAPER, pool: str = "mean", surround: str = "smooth",
         chroma: str = "luo1996", allocation: Allocator | None = None, pass_spp: float | None = None,
-        sequential: bool = True, sampling: str = "stratified", rate: bool = True,
+        sequential: bool = True, sampling: str = MONITOR_SAMPLING, rate: bool = True,
     ):
         check_choice(policy, POLICIES, "policy")
         if (policy == "reference") != (reference is not None):
@@ -439,7 +439,7 @@ class ConvergenceMonitor:
         kernel sums in the same launch), or None (1); ``scale`` multiplies it.
         """
         seed = self._seed("global")
-        drawn = cmp.draw_centres(self.n, seed=seed) if self.sampling == "uniform" else None
+        drawn = cmp.draw_centres(self.n, seed=seed, sampling="uniform") if self.sampling == "uniform" else None
         centres = np.empty(0, dtype=np.int64)
         values = np.empty(0, dtype=np.float32)
         f = np.empty(0)

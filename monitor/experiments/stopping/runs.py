@@ -152,9 +152,9 @@ def run_one(spec: dict, reference: np.ndarray) -> dict:
         k = record["pass_index"]
         image = renderer.image()
         truth = Comparison(reference, image, **view)
-        g = truth.global_distance(n=spec["true_n"], seed=true_seed(k))
+        g = truth.global_distance(n=spec["true_n"], seed=true_seed(k), sampling="uniform")
         lag1 = None if previous is None else Comparison(previous[1], image, **view).global_distance(
-            n=spec["true_n"], seed=true_seed(k)).mean
+            n=spec["true_n"], seed=true_seed(k), sampling="uniform").mean
         trace.append({
             "pass_index": k, "spp": record["spp"], "spp_before": None if previous is None else previous[0],
             "samples": record["samples"], "stop": record["stop"], "reason": record["reason"],
