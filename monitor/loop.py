@@ -230,8 +230,8 @@ def build(settings: RenderSettings):
         check_size(renderer.width, renderer.height, settings.pass_spp)
     if settings.ppd is None and renderer.fov_x is None:
         raise ValueError(
-            f"the scene's sensor ({type(renderer.sensor).__name__}) has no field of view (an orthographic "
-            "camera?); give the viewing distance as pixels per degree with --ppd N"
+            f"the scene's sensor ({renderer.sensor.class_name() or type(renderer.sensor).__name__}) has no "
+            "field of view; give the viewing distance as pixels per degree with --ppd N"
         )
     reference = _load_reference(settings, renderer)
     allocator = Allocator(

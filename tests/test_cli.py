@@ -370,7 +370,7 @@ def test_render_flag_errors_name_the_fix(tmp_path, capsys):
     _error(capsys, ["compare", "a.exr", "b.exr", "--bogus"], r"unrecognized arguments: --bogus \(see 'monitor compare --help'\)$")
     ortho = _scene(tmp_path, sensor="orthographic")
     _error(capsys, ["render", ortho, "--out", str(tmp_path / "o"), *FAST],
-           r"sensor \(\w+\) has no field of view .*--ppd N")
+           r"sensor \(OrthographicCamera\) has no field of view; .*--ppd N")
     boxed = _render(capsys, ["render", filtered, "--box-filter", "--out", str(tmp_path / "b"), *FAST])
     assert boxed["settings"]["box_filter"] is True
 

@@ -332,9 +332,26 @@ def test_bad_integrators_and_films(scene):
         ProgressiveRenderer(scene, integrator={"type": "prb"})
     with pytest.raises(ValueError, match="integrator .* did not load"):
         ProgressiveRenderer(scene, integrator={"type": "nosuchintegrator"})
-    cropped = _cornell_dict(crop_width=16, crop_height=16)
-    with pytest.raises(SceneError, match="crop window"):
-        ProgressiveRenderer(cropped)
+
+
+def test_a_crop_window_renders_that_part_of_the_film():
+    """As mi.render does: the image is the crop, its rays those of the film's pixels there."""
+    ensure_variant()
+    full = ProgressiveRenderer(_cornell_dict(), seed=0)
+    crop = ProgressiveRenderer(_cornell_dict(crop_offset_x=8, crop_offset_y=4, crop_width=16, crop_height=12), seed=1)
+    assert crop.shape == (12, 16) and crop.shape_names == full.shape_names
+    np.testing.assert_array_equal(crop.ids, full.ids[4:16, 8:24])
+    # the crop's share of the aperture: the same pixels per degree
+    assert crop.fov_x == pytest.approx(full.fov_x / 2) and crop.fov_y == pytest.approx(full.fov_y * 12 / 32)
+    full.render_spp(64)
+    crop.render_spp(64)
+    window = full.image()[4:16, 8:24]
+    error = np.abs(crop.image() - window).mean()
+    # a window one pixel off in x or y is further from the crop than the right one
+    for dy, dx in ((0, 1), (1, 0), (0, -1), (-1, 0)):
+        assert error < np.abs(crop.image() - full.image()[4 + dy:16 + dy, 8 + dx:24 + dx]).mean()
+    with pytest.raises(SceneError, match=r"crop window \(crop_width, crop_height\); drop --resolution"):
+        load_scene(_cornell_dict(crop_width=16, crop_height=16), resolution=24)
 
 
 def test_state_mismatch(scene):

@@ -199,16 +199,16 @@ class ProgressiveRenderer:
         self.ppd = None if ppd is None else float(ppd)
         self.sensor = self.scene.sensors()[0]
         film = self.sensor.film()
-        if tuple(film.crop_size()) != tuple(film.size()) or any(film.crop_offset()):
-            raise SceneError(
-                f"the film has a crop window ({tuple(film.crop_size())} at "
-                f"{tuple(film.crop_offset())} of {tuple(film.size())}); remove the crop"
-            )
-        self.width, self.height = (int(v) for v in film.size())
+        # A crop window renders that part of the film, as mi.render does: the image is the crop
+        # (the sensor maps [0, 1]^2 onto the window).
+        self.width, self.height = (int(v) for v in film.crop_size())
+        film_width, film_height = (int(v) for v in film.size())
         self.integrator = _make_integrator(self.scene, integrator, max_depth)
         self.ids, self.shape_names = shape_ids(self.scene, face_ids=face_ids, sensor=self.sensor)
         try:
-            self.fov_x, self.fov_y = camera_fov(self.sensor)
+            fov_x, fov_y = camera_fov(self.sensor)
+            # the crop's share of the aperture: the pixels per degree stay the film's (equation 1)
+            self.fov_x, self.fov_y = fov_x * self.width / film_width, fov_y * self.height / film_height
         except SceneError:  # an orthographic sensor: the metric needs pixels per degree instead
             self.fov_x = self.fov_y = None
         try:

@@ -203,6 +203,10 @@ def _set_film_size(state, size: tuple[int, int], what: str) -> None:
     if not films:
         raise SceneError(f"{what} has a sensor without a film; add an hdrfilm to set the resolution")
     for node in films:
+        crop = [k for k in ("crop_offset_x", "crop_offset_y", "crop_width", "crop_height") if k in node.props]
+        if crop:  # a crop window is in the film's pixels: resizing the film would move it
+            raise SceneError(f"{what} has a film with a crop window ({', '.join(crop)}); drop --resolution "
+                             "to render the crop, or remove the crop to resize the film")
         node.props["width"], node.props["height"] = size
 
 
@@ -284,7 +288,7 @@ def _sensor(scene_or_sensor):
 
 
 def camera_fov(scene) -> tuple[float, float]:
-    """Horizontal and vertical field of view of the scene's (first) sensor, in degrees.
+    """Horizontal and vertical field of view of the scene's (first) sensor over its whole film, in degrees.
 
     The horizontal aperture is the sensor's ``x_fov``; the vertical one follows from the
     film aspect, ``tan(fov_y / 2) = tan(fov_x / 2) * H / W`` (a pinhole with square
@@ -308,7 +312,7 @@ def camera_fov(scene) -> tuple[float, float]:
     params = mi.traverse(sensor)
     if "x_fov" not in params.keys():
         raise SceneError(
-            f"sensor {type(sensor).__name__} has no field of view (no 'x_fov' parameter); "
+            f"sensor {sensor.class_name() or type(sensor).__name__} has no field of view (no 'x_fov' parameter); "
             "use a perspective sensor or give the metric pixels per degree"
         )
     fov_x = float(np.asarray(params["x_fov"]).ravel()[0])
