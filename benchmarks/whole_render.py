@@ -8,7 +8,8 @@ bundled Cornell box to its stop (defaults: policy previous, adaptive sampling,
 the tree's default viewing), then a process that loads the same scene file, calls
 ``mi.render`` at the spp the render stopped at and writes the EXR. Both wall
 times, and their CPU times (user + system, steadier on a shared machine), include
-Python's start, imports, scene loading and writing the result.
+Python's start, imports, scene loading and writing the result; the median ratio
+comes with a 95 % interval (order statistics: needs 6 repeats or more).
 The second form renders four passes at each size (the monitor then holds
 its first snapshots and allocation map) and times writing the render's
 checkpoint (size on disk, seconds per write, fsync included).
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import resource
 import statistics
@@ -50,6 +52,15 @@ def timed(cmd) -> tuple[float, float]:
     return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
+def median_interval(values, level: float = 0.95) -> list[float]:
+    """A distribution-free interval for the median (order statistics, binomial ranks): the VM's
+    speed drifts by 10-20 % between neighbouring runs, so one run's ratio says little."""
+    x, n = sorted(values), len(values)
+    cdf = [sum(math.comb(n, i) for i in range(k + 1)) / 2**n for k in range(n)]
+    k = max([j for j in range(n // 2) if cdf[j] <= (1 - level) / 2], default=None)
+    return [float("nan")] * 2 if k is None else [x[k], x[n - 1 - k]]  # ranks k+1 and n-k, 1-based
+
+
 def whole_render(resolution: int, repeats: int, extra: list[str]) -> dict:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -71,6 +82,7 @@ def whole_render(resolution: int, repeats: int, extra: list[str]) -> dict:
     for key, a, b in (("ratio", "monitor_s", "mi_render_s"), ("cpu_ratio", "monitor_cpu_s", "mi_render_cpu_s")):
         ratios = [r[a] / r[b] for r in rows]
         out[f"{key}_median"], out[f"{key}_range"] = statistics.median(ratios), [min(ratios), max(ratios)]
+        out[f"{key}_median_95"] = median_interval(ratios)
     out.update(monitor_s_median=statistics.median(r["monitor_s"] for r in rows),
                mi_render_s_median=statistics.median(r["mi_render_s"] for r in rows))
     return out
