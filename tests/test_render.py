@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import math
 from pathlib import Path
 
@@ -332,6 +333,21 @@ def test_bad_integrators_and_films(scene):
         ProgressiveRenderer(scene, integrator={"type": "prb"})
     with pytest.raises(ValueError, match="integrator .* did not load"):
         ProgressiveRenderer(scene, integrator={"type": "nosuchintegrator"})
+
+
+def test_a_plugin_the_rgb_variant_cannot_evaluate_is_one_line_error():
+    ensure_variant()
+    d = _cornell_dict()
+    d["light"]["emitter"]["radiance"] = {"type": "blackbody", "temperature": 5000.0}
+    r = ProgressiveRenderer(d)  # it loads: only evaluating it fails
+    with pytest.raises(SceneError, match=r"render the pass in \w+_rgb: \[BlackBodySpectrum\] Not implemented "
+                                         r"for non-spectral modes; .* give that plugin RGB values"):
+        r.render_pass(1)
+    with pytest.raises(SceneError, match=r"emitter 'light'.*BlackBodySpectrum"):
+        white_luminance(r.scene)
+    # While it lives, the scene's emitters are in Dr.Jit's registry, in every later render's calls.
+    del r
+    gc.collect()
 
 
 def test_a_crop_window_renders_that_part_of_the_film():

@@ -35,7 +35,7 @@ from typing import Callable
 import numpy as np
 
 from .ids import shape_ids
-from .scene import SceneError, camera_fov, ensure_variant, load_scene, white_luminance
+from .scene import SceneError, camera_fov, ensure_variant, load_scene, mitsuba_errors, white_luminance
 
 __all__ = ["MAX_WAVEFRONT", "PASS_SAMPLES", "PassRecord", "ProgressiveRenderer", "pass_seed"]
 
@@ -338,7 +338,8 @@ class ProgressiveRenderer:
                 f"Mitsuba's wavefront limit of 2**32 = {MAX_WAVEFRONT}; render fewer samples per pass"
             )
         if total > 0:
-            pass_sum, pass_count = self._trace(uniform, flat, total)
+            with mitsuba_errors("to render the pass"):
+                pass_sum, pass_count = self._trace(uniform, flat, total)
             if self.pass_index % 2 == 0:
                 self.sum_even += pass_sum
                 self.count_even += pass_count

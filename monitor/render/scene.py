@@ -138,6 +138,23 @@ def _mitsuba_message(error: Exception) -> str:
     return " ".join(text.split())
 
 
+@contextlib.contextmanager
+def mitsuba_errors(doing: str):
+    """Mitsuba's RuntimeErrors while ``doing`` as one-line SceneErrors.
+
+    A scene can load and still fail where a plugin is first evaluated: a blackbody
+    spectrum, for one, loads in an RGB variant and cannot be evaluated there.
+    """
+    import mitsuba as mi
+
+    try:
+        yield
+    except RuntimeError as e:
+        message = _mitsuba_message(e)
+        hint = "; the monitor renders Mitsuba's RGB variants: give that plugin RGB values" if "spectral" in message else ""
+        raise SceneError(f"Mitsuba failed {doing} in {mi.variant()}: {message}{hint}") from e
+
+
 def _parse(scene, config):
     """``(parser state, description)`` of a path or dict scene."""
     import mitsuba as mi
@@ -387,7 +404,9 @@ def white_luminance(scene) -> float:
         if mi.has_flag(emitter.flags(), delta):
             continue
         infinite = mi.has_flag(emitter.flags(), mi.EmitterFlags.Infinite)
-        y = luminance(_environment_rgb(emitter) if infinite else emitter_rgb(emitter, uv))
+        shape = emitter.get_shape()  # an area light is named by its shape
+        with mitsuba_errors(f"to evaluate emitter {(shape.id() if shape else '') or emitter.id()!r}"):
+            y = luminance(_environment_rgb(emitter) if infinite else emitter_rgb(emitter, uv))
         y = y[np.isfinite(y)]
         if y.size:
             best = max(best, float(y.max()))
