@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 import math
 
-__all__ = ["lag", "non_negative_float", "non_negative_int", "positive_float", "positive_int", "resolution"]
+__all__ = ["lag", "non_negative_float", "non_negative_int", "positive_float", "positive_int", "resolution",
+           "scene_parameter"]
 
 
 def _number_type(kind, *, zero: bool = False):
@@ -39,6 +40,16 @@ def lag(text):
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected 'half' or a positive number of passes, got {text!r}")
     return value
+
+
+def scene_parameter(text):
+    """A scene file's parameter ``NAME=VALUE`` (``mitsuba -D``), as ``(name, value)``."""
+    from monitor.render.scene import SceneError, parse_parameter
+
+    try:
+        return parse_parameter(text)
+    except SceneError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def resolution(text):

@@ -30,7 +30,9 @@ import time
 from pathlib import Path
 
 from monitor import options
-from monitor.argtypes import non_negative_float, non_negative_int, positive_float, positive_int, resolution
+from monitor.argtypes import (
+    non_negative_float, non_negative_int, positive_float, positive_int, resolution, scene_parameter,
+)
 from monitor.backend import BackendError
 from monitor.jsonsafe import jsonable, number
 from monitor.progress import ProgressBar, pass_line
@@ -519,6 +521,8 @@ def add_render(subparsers) -> None:
         description="Progressive Mitsuba render that stops when the LLAB distance says it is done.",
     )
     p.add_argument("scene", nargs="?", help="Mitsuba scene file (default: the bundled Cornell box)")
+    p.add_argument("-D", "--define", type=scene_parameter, action="append", default=[], metavar="NAME=VALUE",
+                   help="a value for the scene file's $NAME, as mitsuba -D does (repeat for more)")
     _render_options(p)
     p.add_argument("--out", metavar="DIR", default="out/render", help="output folder (default: %(default)s)")
     p.add_argument("--resume", metavar="DIR", help="continue the render checkpointed in DIR")
@@ -550,7 +554,8 @@ def run_render(args) -> int:
                                         **{k: getattr(args, k) for k in changes})
     else:
         settings = RenderSettings(
-            scene=args.scene, resolution=args.resolution, box_filter=args.box_filter, ppd=args.ppd,
+            scene=args.scene, parameters=tuple(getattr(args, "define", ())), resolution=args.resolution,
+            box_filter=args.box_filter, ppd=args.ppd,
             policy=args.policy, reference=args.reference,
             threshold=args.threshold, patience=args.patience, pass_spp=args.pass_spp,
             min_spp=args.min_spp, max_spp=args.max_spp, time_budget=args.time_budget,

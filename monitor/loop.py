@@ -40,6 +40,7 @@ import numpy as np
 
 from . import options
 from .render.checkpoint import CheckpointError
+from .render.scene import parse_parameter
 from .validation import check_choice
 from .viewing import Viewing
 
@@ -57,6 +58,8 @@ class RenderSettings:
     """Everything that decides a perceptual render; stored in its checkpoint and log."""
 
     scene: str | None = None  #: scene file; None is the bundled Cornell box
+    #: ``(name, value)`` pairs for the scene file's ``$name`` parameters (``mitsuba -D``)
+    parameters: tuple[tuple[str, str], ...] = ()
     #: film size ``(width, height)``; None keeps the scene film's own (an int is a square film)
     resolution: tuple[int, int] | None = None
     policy: str = options.POLICIES[0]
@@ -100,6 +103,9 @@ class RenderSettings:
             raise ValueError("give a reference image (--reference FILE) exactly when the policy is 'reference'")
         if int(self.pass_spp) < 1:
             raise ValueError(f"pass_spp must be a positive number of samples per pixel, got {self.pass_spp}")
+        # a dict, or the JSON lists of a checkpoint, as sorted (name, value) pairs: one spelling per render
+        pairs = self.parameters.items() if isinstance(self.parameters, dict) else self.parameters
+        object.__setattr__(self, "parameters", tuple(sorted(parse_parameter(f"{k}={v}") for k, v in pairs)))
         if self.resolution is not None:
             # an int (older settings, the stopping study) is a square film; a JSON list a pair
             size = self.resolution
@@ -224,7 +230,7 @@ def build(settings: RenderSettings):
     renderer = ProgressiveRenderer(
         settings.scene, seed=settings.seed, resolution=settings.resolution,
         face_ids=settings.face_ids, max_depth=settings.max_depth, box_filter=settings.box_filter,
-        ppd=settings.ppd,
+        ppd=settings.ppd, parameters=dict(settings.parameters),
     )
     if settings.resolution is None:  # the film's own size, known only now
         check_size(renderer.width, renderer.height, settings.pass_spp)

@@ -3,6 +3,7 @@
 import csv
 import json
 import re
+from pathlib import Path
 
 import numpy as np
 import OpenEXR
@@ -333,6 +334,28 @@ def _render(capsys, argv):
     capsys.readouterr()
     assert main(argv) == 0, capsys.readouterr().err
     return json.loads(capsys.readouterr().out)
+
+
+def test_scene_parameters_fill_the_files_names_as_mitsuba_d_does(tmp_path, capsys):
+    from monitor.io import read_exr
+
+    pytest.importorskip("mitsuba")
+    path = tmp_path / "lit.xml"
+    path.write_text(Path(_scene(tmp_path)).read_text().replace('"4"/></emitter>', '"$light"/></emitter>'))
+    _error(capsys, ["render", str(path), "--out", str(tmp_path / "none"), *FAST],
+           r"undefined parameter: \$light; give it a value with -D light=VALUE$")
+    _error(capsys, ["render", str(path), "-D", "light", "--out", str(tmp_path / "x")],
+           r"a scene parameter is NAME=VALUE \(e.g. spp=64\), got 'light' \(see 'monitor render --help'\)")
+    dim = _render(capsys, ["render", str(path), "-D", "light=1", "--out", str(tmp_path / "dim"), *FAST])
+    bright = _render(capsys, ["render", str(path), "--define", "light=4", "--out", str(tmp_path / "bright"), *FAST])
+    assert dim["settings"]["parameters"] == [["light", "1"]]
+    ratio = read_exr(tmp_path / "bright" / "render.exr").rgb.mean() / read_exr(tmp_path / "dim" / "render.exr").rgb.mean()
+    assert ratio == pytest.approx(4, rel=1e-4)  # the same samples, four times the light
+    # a resume keeps the render's values and refuses others
+    _error(capsys, ["render", "--resume", str(tmp_path / "dim"), "-D", "light=2"],
+           r"--define cannot change mid-render")
+    resumed = _render(capsys, ["render", "--resume", str(tmp_path / "dim"), "--max-spp", "12", "--quiet", "--json"])
+    assert resumed["settings"]["parameters"] == [["light", "1"]] and resumed["final"]["spp"] == 12
 
 
 def test_render_keeps_the_films_size_or_takes_w_x_h(tmp_path, capsys):

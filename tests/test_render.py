@@ -366,6 +366,8 @@ def test_a_crop_window_renders_that_part_of_the_film():
     # a window one pixel off in x or y is further from the crop than the right one
     for dy, dx in ((0, 1), (1, 0), (0, -1), (-1, 0)):
         assert error < np.abs(crop.image() - full.image()[4 + dy:16 + dy, 8 + dx:24 + dx]).mean()
+    with pytest.raises(SceneError, match=r"scene parameters \(light\) fill a scene file's \$names; a dict has none"):
+        load_scene(_cornell_dict(), parameters={"light": 2})
     with pytest.raises(SceneError, match=r"crop window \(crop_width, crop_height\); drop --resolution"):
         load_scene(_cornell_dict(crop_width=16, crop_height=16), resolution=24)
 

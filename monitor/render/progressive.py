@@ -153,6 +153,8 @@ class ProgressiveRenderer:
     ppd : float, optional
         Pixels per degree the metric sees the render at instead of the camera's field of
         view (needed for an orthographic sensor); recorded in :meth:`exr_attributes`.
+    parameters : dict, optional
+        Values of a scene file's ``$name`` parameters (:func:`monitor.render.load_scene`).
 
     Attributes
     ----------
@@ -190,12 +192,13 @@ class ProgressiveRenderer:
         integrator: dict | None = None,
         box_filter: bool = False,
         ppd: float | None = None,
+        parameters: dict | None = None,
     ):
         import mitsuba as mi
 
         ensure_variant()
         self.seed = _check_seed(seed)
-        self.scene = load_scene(scene, resolution=resolution, box_filter=box_filter)
+        self.scene = load_scene(scene, resolution=resolution, box_filter=box_filter, parameters=parameters)
         self.ppd = None if ppd is None else float(ppd)
         self.sensor = self.scene.sensors()[0]
         film = self.sensor.film()

@@ -31,6 +31,7 @@ __all__ = [
     "BUNDLED_SCENE",
     "SceneError",
     "ensure_variant",
+    "parse_parameter",
     "parse_resolution",
     "scene_digest",
     "load_scene",
@@ -155,8 +156,16 @@ def mitsuba_errors(doing: str):
         raise SceneError(f"Mitsuba failed {doing} in {mi.variant()}: {message}{hint}") from e
 
 
-def _parse(scene, config):
-    """``(parser state, description)`` of a path or dict scene."""
+def parse_parameter(text: str) -> tuple[str, str]:
+    """``"NAME=VALUE"`` (a scene file's ``$NAME``, as ``mitsuba -D``) as ``(name, value)``."""
+    name, sep, value = str(text).partition("=")
+    if not sep or not re.fullmatch(r"[A-Za-z_]\w*", name):
+        raise SceneError(f"a scene parameter is NAME=VALUE (e.g. spp=64), got {text!r}")
+    return name, value
+
+
+def _parse(scene, config, parameters: dict):
+    """``(parser state, description)`` of a path or dict scene; ``parameters`` fill a file's ``$name``."""
     import mitsuba as mi
 
     path = None
@@ -165,9 +174,12 @@ def _parse(scene, config):
         what = f"scene file {path}"
         if not path.is_file():
             raise SceneError(f"{what} does not exist; give an existing Mitsuba XML scene file")
-        parse = lambda: mi.parser.parse_file(config, str(path))  # noqa: E731
+        parse = lambda: mi.parser.parse_file(config, str(path), **parameters)  # noqa: E731
     elif isinstance(scene, dict):
         what = "scene dict"
+        if parameters:
+            raise SceneError(f"scene parameters ({', '.join(parameters)}) fill a scene file's $names; "
+                             "a dict has none: put the values in the dict")
         parse = lambda: mi.parser.parse_dict(config, scene)  # noqa: E731
     else:
         raise SceneError(
@@ -178,7 +190,10 @@ def _parse(scene, config):
         with _assets_beside(path):
             return parse(), what, path
     except RuntimeError as e:
-        raise SceneError(f"{what} did not load: {_mitsuba_message(e)}") from None
+        message = _mitsuba_message(e)
+        undefined = re.search(r"undefined parameter: \$(\w+)", message)
+        hint = f"; give it a value with -D {undefined[1]}=VALUE" if undefined else ""
+        raise SceneError(f"{what} did not load: {message}{hint}") from None
 
 
 def _check_parsed(state, what: str, box_filter: bool) -> None:
@@ -234,7 +249,7 @@ def _check_loaded(scene, what: str) -> None:
         raise SceneError(f"{what} has no emitter; add a light (e.g. an area emitter on a shape)")
 
 
-def load_scene(scene=None, *, resolution=None, box_filter: bool = False):
+def load_scene(scene=None, *, resolution=None, box_filter: bool = False, parameters: dict | None = None):
     """Load a scene for progressive rendering, one shape per object.
 
     Parameters
@@ -249,6 +264,9 @@ def load_scene(scene=None, *, resolution=None, box_filter: bool = False):
     box_filter : bool
         Render a film whose reconstruction filter is not a box with a box filter (the
         loop's own) instead of refusing it.
+    parameters : dict, optional
+        Values of a scene file's ``$name`` parameters (``mitsuba -D name=value``); they
+        override the file's defaults.
 
     Returns
     -------
@@ -266,7 +284,10 @@ def load_scene(scene=None, *, resolution=None, box_filter: bool = False):
 
     variant = ensure_variant()
     size = _resolution(resolution)
+    parameters = {str(k): str(v) for k, v in (parameters or {}).items()}
     if isinstance(scene, mi.Scene):
+        if parameters:
+            raise SceneError("scene parameters fill a scene file's $names; a loaded scene has none: pass its path")
         _check_loaded(scene, "scene")
         film = scene.sensors()[0].film()
         if size is not None and tuple(film.size()) != size:
@@ -278,7 +299,7 @@ def load_scene(scene=None, *, resolution=None, box_filter: bool = False):
 
     config = mi.parser.ParserConfig(variant)
     config.merge_meshes = False
-    state, what, path = _parse(scene, config)
+    state, what, path = _parse(scene, config, parameters)
     _check_parsed(state, what, box_filter)
     if size is not None:
         _set_film_size(state, size, what)
