@@ -523,6 +523,8 @@ def add_render(subparsers) -> None:
     p.add_argument("scene", nargs="?", help="Mitsuba scene file (default: the bundled Cornell box)")
     p.add_argument("-D", "--define", type=scene_parameter, action="append", default=[], metavar="NAME=VALUE",
                    help="a value for the scene file's $NAME, as mitsuba -D does (repeat for more)")
+    p.add_argument("--sensor", type=non_negative_int, default=0, metavar="N",
+                   help="which of the scene's sensors renders, in file order (default: %(default)s)")
     _render_options(p)
     p.add_argument("--out", metavar="DIR", default="out/render", help="output folder (default: %(default)s)")
     p.add_argument("--resume", metavar="DIR", help="continue the render checkpointed in DIR")
@@ -554,7 +556,8 @@ def run_render(args) -> int:
                                         **{k: getattr(args, k) for k in changes})
     else:
         settings = RenderSettings(
-            scene=args.scene, parameters=tuple(getattr(args, "define", ())), resolution=args.resolution,
+            scene=args.scene, parameters=tuple(getattr(args, "define", ())), sensor=getattr(args, "sensor", 0),
+            resolution=args.resolution,
             box_filter=args.box_filter, ppd=args.ppd,
             policy=args.policy, reference=args.reference,
             threshold=args.threshold, patience=args.patience, pass_spp=args.pass_spp,

@@ -60,6 +60,7 @@ class RenderSettings:
     scene: str | None = None  #: scene file; None is the bundled Cornell box
     #: ``(name, value)`` pairs for the scene file's ``$name`` parameters (``mitsuba -D``)
     parameters: tuple[tuple[str, str], ...] = ()
+    sensor: int = 0  #: which of the scene's sensors renders (``mi.render(scene, sensor=...)``)
     #: film size ``(width, height)``; None keeps the scene film's own (an int is a square film)
     resolution: tuple[int, int] | None = None
     policy: str = options.POLICIES[0]
@@ -230,7 +231,7 @@ def build(settings: RenderSettings):
     renderer = ProgressiveRenderer(
         settings.scene, seed=settings.seed, resolution=settings.resolution,
         face_ids=settings.face_ids, max_depth=settings.max_depth, box_filter=settings.box_filter,
-        ppd=settings.ppd, parameters=dict(settings.parameters),
+        ppd=settings.ppd, parameters=dict(settings.parameters), sensor=settings.sensor,
     )
     if settings.resolution is None:  # the film's own size, known only now
         check_size(renderer.width, renderer.height, settings.pass_spp)

@@ -391,6 +391,8 @@ def test_render_flag_errors_name_the_fix(tmp_path, capsys):
     _error(capsys, ["compare", "a.exr", "b.exr", "--adaptive"],
            r"--adaptive is now --quadtree\) \(see 'monitor compare --help'\)")
     _error(capsys, ["compare", "a.exr", "b.exr", "--bogus"], r"unrecognized arguments: --bogus \(see 'monitor compare --help'\)$")
+    _error(capsys, ["render", _scene(tmp_path), "--sensor", "3", "--out", str(tmp_path / "s"), *FAST],
+           r"sensor must be the index of one of the scene's 1 sensors \(0 to 0\), got 3$")
     ortho = _scene(tmp_path, sensor="orthographic")
     _error(capsys, ["render", ortho, "--out", str(tmp_path / "o"), *FAST],
            r"sensor \(OrthographicCamera\) has no field of view; .*--ppd N")
@@ -402,6 +404,8 @@ def test_orthographic_render_with_ppd_records_it_and_compare_reads_it(tmp_path, 
     from monitor.io import read_exr
 
     pytest.importorskip("mitsuba")
+    _error(capsys, ["render", _scene(tmp_path), "--sensor", "3", "--out", str(tmp_path / "s"), *FAST],
+           r"sensor must be the index of one of the scene's 1 sensors \(0 to 0\), got 3$")
     ortho = _scene(tmp_path, sensor="orthographic")
     out = tmp_path / "o"
     record = _render(capsys, ["render", ortho, "--ppd", "30", "--out", str(out), *FAST])

@@ -24,6 +24,7 @@ from monitor.render import (  # noqa: E402
     load_scene,
     pass_seed,
     save_checkpoint,
+    shape_ids,
     white_luminance,
 )
 
@@ -348,6 +349,22 @@ def test_a_plugin_the_rgb_variant_cannot_evaluate_is_one_line_error():
     # While it lives, the scene's emitters are in Dr.Jit's registry, in every later render's calls.
     del r
     gc.collect()
+
+
+def test_the_sensor_index_picks_the_camera_as_mi_render_does():
+    ensure_variant()
+    d = _cornell_dict()
+    d["sensor2"] = {**d["sensor"], "to_world": mi.ScalarTransform4f().look_at(
+        origin=[0.5, 0.5, 3.0], target=[0, 0, 0], up=[0, 1, 0])}
+    first, second = ProgressiveRenderer(d, seed=0), ProgressiveRenderer(d, seed=0, sensor=1)
+    assert second.sensor is second.scene.sensors()[1]
+    assert (first.ids != second.ids).any()  # another view of the same shapes
+    np.testing.assert_array_equal(second.ids, shape_ids(second.scene, sensor=second.scene.sensors()[1])[0])
+    second.render_spp(64)
+    theirs = np.asarray(mi.render(second.scene, sensor=1, spp=256, seed=3))
+    assert abs(second.image().mean() - theirs.mean()) < 0.03 * theirs.mean()
+    with pytest.raises(SceneError, match=r"one of the scene's 2 sensors \(0 to 1\), got 2"):
+        ProgressiveRenderer(d, sensor=2)
 
 
 def test_a_crop_window_renders_that_part_of_the_film():

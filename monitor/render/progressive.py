@@ -155,6 +155,9 @@ class ProgressiveRenderer:
         view (needed for an orthographic sensor); recorded in :meth:`exr_attributes`.
     parameters : dict, optional
         Values of a scene file's ``$name`` parameters (:func:`monitor.render.load_scene`).
+    sensor : int
+        Which of the scene's sensors renders, in ``scene.sensors()`` order (as
+        ``mi.render(scene, sensor=...)``).
 
     Attributes
     ----------
@@ -193,6 +196,7 @@ class ProgressiveRenderer:
         box_filter: bool = False,
         ppd: float | None = None,
         parameters: dict | None = None,
+        sensor: int = 0,
     ):
         import mitsuba as mi
 
@@ -200,7 +204,11 @@ class ProgressiveRenderer:
         self.seed = _check_seed(seed)
         self.scene = load_scene(scene, resolution=resolution, box_filter=box_filter, parameters=parameters)
         self.ppd = None if ppd is None else float(ppd)
-        self.sensor = self.scene.sensors()[0]
+        sensors = self.scene.sensors()
+        if not (isinstance(sensor, (int, np.integer)) and 0 <= sensor < len(sensors)):
+            raise SceneError(f"sensor must be the index of one of the scene's {len(sensors)} sensors "
+                             f"(0 to {len(sensors) - 1}), got {sensor!r}")
+        self.sensor = sensors[int(sensor)]
         film = self.sensor.film()
         # A crop window renders that part of the film, as mi.render does: the image is the crop
         # (the sensor maps [0, 1]^2 onto the window).
