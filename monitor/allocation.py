@@ -9,10 +9,18 @@ of samples per pixel for the next pass:
    and then blurred (a separable box filter of the same radius), so that the
    neighbours of a noisy region are sampled too and the quadtree's block edges
    do not show in the budget;
-2. *floor*: the weights are ``floor + (1 - floor) * map / mean(map)``; their mean
+2. *pixel noise* (when the render's half buffer is given): within the map's regions,
+   which hold no detail finer than a focus, the spread map is multiplied by the square
+   root of each pixel's noise relative to the image's (:func:`pixel_error`, Cycles'
+   per-pixel error; capped at :data:`NOISE_CAP` times the mean, dilated by a pixel), so
+   that the samples go to the pixels that are noisy, fireflies first. The first-order
+   optimum for a mean of errors that fall like ``1 / sqrt(n)`` puts samples in
+   proportion to each pixel's noise to the power 2/3; the square root stays on the safe
+   side of it, for a noise measured from a few samples;
+3. *floor*: the weights are ``floor + (1 - floor) * map / mean(map)``; their mean
    is 1, so every pixel expects at least ``floor`` times the mean budget and no
    pixel starves (the map is an estimate: a pixel it calls converged may not be);
-3. *rounding*: ``spp_per_pixel * weights`` is rounded to integers by systematic
+4. *rounding*: ``spp_per_pixel * weights`` is rounded to integers by systematic
    stochastic rounding (one seeded uniform offset on the running sum), which is
    unbiased per pixel, keeps each pixel within one sample of its real-valued
    share, and spends the total ``spp_per_pixel * H * W`` exactly when that is a
@@ -22,7 +30,10 @@ of samples per pixel for the next pass:
 
 References
 ----------
-Albin et al. 2002, Sections V-B and V-E (the maps).
+Albin et al. 2002, Sections V-B and V-E (the maps). Dammertz, Hanika, Keller and
+Lensch, "A hierarchical automatic stopping condition for Monte Carlo global
+illumination", WSCG 2010, Section 2.1, as Blender Cycles computes it
+(``intern/cycles/kernel/film/adaptive_sampling.h``): the per-pixel error.
 """
 
 from __future__ import annotations
@@ -39,6 +50,9 @@ QUADTREE_KEYS = ("alpha", "k", "min_size", "n")
 #: Draws per quadtree region for allocation maps (the display default is 64): the map is
 #: spread, floored and normalised before it sets a budget, so few draws suffice.
 ALLOCATION_N = 8
+#: A pixel's noise counts at most this many times the image's mean noise (step 2): a
+#: firefly seen in a few samples draws at most sqrt(16) = 4 times its region's share.
+NOISE_CAP = 16.0
 
 
 def _filter1d(a: np.ndarray, radius: int, axis: int, reduce: str) -> np.ndarray:
@@ -89,6 +103,39 @@ def spread_map(distance_map, radius: int) -> np.ndarray:
     for axis in (0, 1):
         m = _filter1d(m, r, axis, "mean")
     return m
+
+
+def pixel_error(accum_sum, count, sum_half, count_half, *, exposure: float = 0.0) -> np.ndarray:
+    """(H, W) per-pixel error of an accumulation from one of its halves; inf where either has no sample.
+
+    ``sum_c |I_c - A_c| / (1e-4 + n(I))`` with ``I`` the mean of all of a pixel's
+    samples, ``A`` the mean of half of them and ``n(I)`` the square root of the
+    intensity ``I_r + I_g + I_b`` below 1 and the intensity itself above (Dammertz et al.
+    2010, Section 2.1, as Cycles computes it). ``exposure``: stops of film exposure,
+    which multiply both means (the display viewing's).
+    """
+    scale = 2.0 ** float(exposure)
+    n = np.asarray(count, dtype=np.float64)[..., None]
+    m = np.asarray(count_half, dtype=np.float64)[..., None]
+    with np.errstate(invalid="ignore", divide="ignore"):  # pixels without samples: inf, NaN, dropped below
+        full = np.asarray(accum_sum, dtype=np.float64) / n * scale
+        part = np.asarray(sum_half, dtype=np.float64) / m * scale
+        difference = np.abs(full - part)
+        difference = difference[..., 0] + difference[..., 1] + difference[..., 2]  # faster than .sum(axis=-1), as exact
+        intensity = full[..., 0] + full[..., 1] + full[..., 2]
+        normalise = np.where(intensity < 1.0, np.sqrt(np.maximum(intensity, 0.0)), intensity)
+        error = difference / (1e-4 + normalise)
+    return np.where((n[..., 0] > 0) & (m[..., 0] > 0) & np.isfinite(error), error, np.inf)
+
+
+def relative_noise(error) -> np.ndarray:
+    """A :func:`pixel_error` map over its finite mean, capped at :data:`NOISE_CAP`; 1 where it is not finite."""
+    e = np.asarray(error, dtype=np.float64)
+    finite = np.isfinite(e)
+    mean = float(e[finite].mean()) if finite.any() else 0.0
+    if not mean > 0:
+        return np.ones(e.shape)
+    return np.where(finite, np.minimum(e / mean, NOISE_CAP), 1.0)
 
 
 def weights(distance_map, floor: float) -> np.ndarray:
@@ -233,9 +280,13 @@ class Allocator:
                 raise ValueError(f"distance map has shape {have} but the budget asks for {want}")
         return self.round(np.ones(want) if m is None else self.weights(m), spp_per_pixel, step=step)
 
-    def weights(self, distance_map) -> np.ndarray:
-        """The (H, W) weights (mean 1) of a distance map: spread, then floored (steps 1-2)."""
-        return weights(spread_map(distance_map, self.spread), self.floor)
+    def weights(self, distance_map, noise=None) -> np.ndarray:
+        """The (H, W) weights (mean 1) of a distance map: spread, times the square root of
+        ``noise`` (a :func:`relative_noise` map, or None), then floored (steps 1-3)."""
+        m = spread_map(distance_map, self.spread)
+        if noise is not None:
+            m = m * np.sqrt(spread_map(noise, 1))
+        return weights(m, self.floor)
 
     def round(self, w, spp_per_pixel: float, *, step: int = 0, running=None) -> np.ndarray:
         """Step 3: ``spp_per_pixel * w`` as int32 samples, seeded by ``(seed, step)``.

@@ -37,10 +37,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .allocation import pixel_error
 from .validation import check_number
 
-__all__ = ["ADAPTIVE_STEP", "CYCLES_THRESHOLD", "BaselineDecision", "CyclesAdaptive", "cycles_error",
-           "cycles_min_samples"]
+__all__ = ["ADAPTIVE_STEP", "CYCLES_THRESHOLD", "BaselineDecision", "CyclesAdaptive", "cycles_min_samples"]
 
 #: Cycles' default noise threshold (Render > Sampling > Noise Threshold).
 CYCLES_THRESHOLD = 0.01
@@ -72,21 +72,6 @@ class BaselineDecision:
 def cycles_min_samples(threshold: float) -> int:
     """Cycles' automatic minimum samples: ``max(4, ceil(16 / threshold ** 0.3))`` (64 at 0.01)."""
     return max(4, math.ceil(16.0 / float(threshold) ** 0.3))
-
-
-def cycles_error(accum_sum, count, sum_half, count_half, *, exposure: float = 0.0) -> np.ndarray:
-    """(H, W) Cycles' per-pixel error (Dammertz et al. 2010, Section 2.1); inf where a half has no sample."""
-    scale = 2.0 ** float(exposure)  # Cycles' film exposure multiplies both means
-    n = np.asarray(count, dtype=np.float64)[..., None]
-    m = np.asarray(count_half, dtype=np.float64)[..., None]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        full = np.asarray(accum_sum, dtype=np.float64) / n * scale
-        part = np.asarray(sum_half, dtype=np.float64) / m * scale
-    difference = np.abs(full - part).sum(axis=-1)
-    intensity = full.sum(axis=-1)
-    normalise = np.where(intensity < 1.0, np.sqrt(np.maximum(intensity, 0.0)), intensity)
-    error = difference / (1e-4 + normalise)
-    return np.where((n[..., 0] > 0) & (m[..., 0] > 0) & np.isfinite(error), error, np.inf)
 
 
 def _dilate(mask: np.ndarray) -> np.ndarray:
@@ -144,7 +129,7 @@ class CyclesAdaptive:
         error = None
         if self.sample >= self._next_check:
             _, _, sum_odd, count_odd = half
-            error = cycles_error(accum_sum, count, sum_odd, count_odd, exposure=self.exposure)
+            error = pixel_error(accum_sum, count, sum_odd, count_odd, exposure=self.exposure)
             # A converged pixel keeps its state (Cycles returns early on it); the rest are checked.
             self.converged |= error < THRESHOLD_FACTOR * self.threshold
             self.converged &= ~_dilate(~self.converged)

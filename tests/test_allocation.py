@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from monitor.allocation import Allocator, spread_map, stochastic_round, weights
+from monitor.allocation import NOISE_CAP, Allocator, pixel_error, relative_noise, spread_map, stochastic_round, weights
 from monitor.distance import Comparison
 
 H, W = 32, 48
@@ -79,6 +79,41 @@ def test_weights_have_mean_one_and_the_floor():
     assert w.min() >= 0.25
     np.testing.assert_allclose(w, 0.25 + 0.75 * m / m.mean())
     np.testing.assert_array_equal(weights(np.zeros((3, 3)), 0.25), np.ones((3, 3)))
+
+
+def test_relative_noise_is_the_error_over_its_mean_capped_and_neutral_where_unknown():
+    e = np.ones((16, 16))
+    e[0, 0], e[1, 1], e[2, 2] = 1000.0, np.inf, 0.0
+    v = relative_noise(e)
+    mean = e[np.isfinite(e)].mean()
+    assert v[0, 0] == NOISE_CAP and v[1, 1] == 1.0  # a firefly is capped; a pixel with no half sample counts as 1
+    assert v[3, 3] == pytest.approx(1 / mean) and v[2, 2] == 0.0
+    np.testing.assert_array_equal(relative_noise(np.zeros((2, 2))), np.ones((2, 2)))
+
+
+def test_noise_multiplies_the_spread_map_by_its_square_root_within_a_region():
+    """A flat map: the budget follows the square root of each pixel's noise (spread by a pixel)."""
+    a = Allocator(floor=0.25, spread=2)
+    noise = np.ones((H, W))
+    noise[10, 10] = 9.0  # a firefly: 3x (before the spread) the pixel noise around it
+    w = a.weights(np.full((H, W), 2.0), noise)
+    assert w.mean() == pytest.approx(1.0) and w.min() >= 0.25
+    m = np.sqrt(spread_map(noise, 1))
+    np.testing.assert_allclose(w, 0.25 + 0.75 * m / m.mean())
+    assert w[10, 10] > 1.5 * w[20, 30]
+    # no noise: the map's own weights
+    np.testing.assert_array_equal(a.weights(step_map()), weights(spread_map(step_map(), 2), 0.25))
+
+
+def test_pixel_noise_finds_a_firefly_from_the_half_buffer():
+    rng = np.random.default_rng(0)
+    n = 16
+    samples = rng.normal(0.5, 0.05, size=(H, W, n, 3)).clip(0)
+    samples[5, 7, 3] = 40.0  # one bright path in one pixel's odd half
+    full, odd = samples.sum(axis=2), samples[:, :, 1::2].sum(axis=2)
+    e = pixel_error(full, np.full((H, W), n), odd, np.full((H, W), n // 2))
+    v = relative_noise(e)
+    assert np.unravel_index(np.argmax(v), v.shape) == (5, 7) and v[5, 7] > 10 * np.median(v)
 
 
 @pytest.mark.parametrize("spp", [4, 8.0, 16])

@@ -11,7 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from monitor.baselines import CyclesAdaptive, _dilate, cycles_error, cycles_min_samples
+from monitor.allocation import pixel_error
+from monitor.baselines import CyclesAdaptive, _dilate, cycles_min_samples
 from monitor.experiments.scenes import (SCENES_DIR, SUITE, Grid, _crossing, _equal_distance, _flip_spp,
                                         _flip_target, _label,
                                         cycles_needed, scene_path, summarise)
@@ -49,11 +50,11 @@ def test_cycles_automatic_min_samples_follow_its_source():
 def test_cycles_error_is_the_half_buffer_difference_over_the_root_intensity():
     full = np.full((1, 1, 3), 0.25)  # intensity 0.75 < 1: normalised by its square root
     half = np.full((1, 1, 3), 0.3)
-    e = cycles_error(full * 8, np.array([[8]]), half * 4, np.array([[4]]))
+    e = pixel_error(full * 8, np.array([[8]]), half * 4, np.array([[4]]))
     assert e[0, 0] == pytest.approx(3 * 0.05 / (1e-4 + math.sqrt(0.75)))
-    bright = cycles_error(np.full((1, 1, 3), 2.0) * 8, np.array([[8]]), np.full((1, 1, 3), 2.2) * 4, np.array([[4]]))
+    bright = pixel_error(np.full((1, 1, 3), 2.0) * 8, np.array([[8]]), np.full((1, 1, 3), 2.2) * 4, np.array([[4]]))
     assert bright[0, 0] == pytest.approx(3 * 0.2 / (1e-4 + 6.0))  # above 1: by the intensity itself
-    assert np.isinf(cycles_error(full, np.array([[1]]), half, np.array([[0]])))[0, 0]
+    assert np.isinf(pixel_error(full, np.array([[1]]), half, np.array([[0]])))[0, 0]
 
 
 def test_the_unconverged_mask_is_dilated_to_a_three_by_three_box():

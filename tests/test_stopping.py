@@ -433,6 +433,26 @@ def test_adaptive_budgets_follow_the_noise_and_keep_the_total(world):
     assert proc.count.min() >= 8 + 11 * 2  # the floor: 0.25 x 8 spp in each of the 11 steered passes
 
 
+def test_the_half_buffers_send_the_samples_to_the_noisiest_pixels_and_the_budget_outlives_a_stop(world):
+    truth, ids = world
+    k = np.full((H, W), 4.0)
+    k[H // 4, W // 4] = 0.01  # one pixel's samples spread 20 times as wide: a firefly
+    budgets = {}
+    for halves in (True, False):
+        proc = NoiseRenderer(truth, k=k, seed=12)
+        m = make("previous", truth, ids, max_spp=48, allocation=Allocator(spread=1), pass_spp=8)
+        budget = 8
+        for _ in range(6):
+            proc.render_pass(budget)
+            d = m.update(proc.sum, proc.count, half=proc.half() if halves else None)
+            budget = d.next_budget if d.next_budget is not None else budget
+        assert d.stop and d.reason == "max_spp" and d.next_budget is not None  # should the caller go on
+        budgets[halves] = d.next_budget
+    y, x = H // 4, W // 4
+    assert budgets[True][y, x] > 2 * budgets[False][y, x]
+    assert int(budgets[True].sum()) == int(budgets[False].sum()) == 8 * H * W
+
+
 def test_allocation_map_is_made_anew_when_the_spp_has_grown_by_refresh(world):
     truth, ids = world
     proc = NoiseRenderer(truth, seed=11)

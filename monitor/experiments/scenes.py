@@ -81,7 +81,7 @@ DERIVED = {"fixed": "monitor-uniform"}
 #: Noise thresholds of the ``cycles-sweep`` runs, above Cycles' default: where the scene's needed one lies.
 CYCLES_SWEEP = (0.16, 0.08, 0.04, 0.02)
 #: Part of every spec: raised when a run's results change meaning.
-STUDY_VERSION = 5
+STUDY_VERSION = 6
 #: Lowest rung of the Cycles ladder: below it the run gives up on the threshold.
 LADDER_FLOOR = 1e-4
 
@@ -236,9 +236,7 @@ def _baseline_passes(renderer, stopper, settings):
 
 def _start(spec: dict):
     """``(settings, renderer, monitor, stopper, loop, view)`` of one run before its first pass."""
-    from monitor.loop import RenderSettings, build
-
-    from .stopping.runs import study_passes
+    from monitor.loop import RenderSettings, build, passes
 
     method = spec["method"]
     settings = RenderSettings(scene=str(scene_path(spec["scene"])), resolution=spec["resolution"],
@@ -250,7 +248,7 @@ def _start(spec: dict):
     view = {"ids": renderer.ids, "fov_x": renderer.fov_x, "fov_y": renderer.fov_y,
             "viewing": settings.viewing_of(renderer)}
     stopper = _stopper(spec, renderer, settings)
-    loop = study_passes(renderer, monitor, settings) if stopper is None else _baseline_passes(renderer, stopper, settings)
+    loop = passes(renderer, monitor, settings) if stopper is None else _baseline_passes(renderer, stopper, settings)
     return settings, renderer, monitor, stopper, loop, view
 
 

@@ -11,7 +11,7 @@ from typing import Callable
 import numpy as np
 
 from .. import llab
-from ..allocation import Allocator
+from ..allocation import Allocator, pixel_error, relative_noise
 from ..distance import Comparison, PreparedImage, prepare_image, shape_labels, stratified_centres
 from ..options import CONFIDENCE, DEFAULT_SCALE, GLOBAL_N, MONITOR_SAMPLING, PATIENCE, POLICIES, SAMPLINGS, THRESHOLD
 from ..validation import check_choice, check_number
@@ -22,7 +22,7 @@ from .rate import RATE_MIN, RATE_SPAN, decay_exponent, rate_factor
 from .rule import StopRule, default_scale
 from .sequential import SEQUENTIAL_BATCH, Spread
 
-STATE_VERSION = 6
+STATE_VERSION = 7
 #: The allocation map is made anew when the mean spp has grown by this factor since the
 #: last one: where error is visible changes slowly, and the budgets follow the map every pass.
 REFRESH = 4.0
@@ -39,7 +39,7 @@ class Decision:
     if it falls like ``spp^-rate_exponent`` (``1 / sqrt(spp)`` where none was fitted), ``centres`` the number of centres
     evaluated, at most ``n`` (sequential sampling stops early when the decision
     is clear). ``next_budget`` is the (H, W) int32
-    budget of the next pass (``None`` without an allocator or when stopping);
+    budget of the next pass, should the caller go on (``None`` without an allocator);
     ``map`` the calibrated distance map it came from (``None`` when none was made), ``map_spp``
     the mean spp it was made at. ``scale`` is the calibration multiplier the update used and
     ``rate_exponent`` the exponent of the estimate's fall it came from (``None``: not fitted).
@@ -284,7 +284,9 @@ class ConvergenceMonitor:
         ids
             (H, W) shape ids for this update (default: the constructor's).
         half
-            ``(sum_even, count_even, sum_odd, count_odd)``, required by ``split``.
+            ``(sum_even, count_even, sum_odd, count_odd)``, required by ``split``; with
+            an adaptive allocation the odd half also sends the next pass's samples to the
+            noisy pixels (:mod:`monitor.allocation`, step 2).
         elapsed
             Seconds since the render started (default: the monitor's clock).
         next_spp
@@ -317,7 +319,7 @@ class ConvergenceMonitor:
         if keep and copy:  # the caller's loop keeps accumulating into its own buffers
             s, c = np.array(s, copy=True), np.array(c, copy=True)
         measured = self._measure(s, c, half, ids, spp, keep)
-        budget = self._allocate(measured.map, c.shape, budget_spp)
+        budget = self._allocate(measured.map, c.shape, budget_spp, self._noise(s, c, half, measured.map))
         return self._commit(measured, s, c, spp, keep, elapsed, budget)
 
     def _measure(self, s, c, half, ids, spp, keep) -> Measurement:
@@ -353,13 +355,29 @@ class ConvergenceMonitor:
     def _follows_rate(self) -> bool:
         return self.rate and self.policy == "previous" and self.lag == "half"
 
-    def _allocate(self, cal_map: AllocationMap | None, shape, budget_spp) -> np.ndarray | None:
-        """The next pass's budget: ``cal_map``'s weights (uniform without one), rounded."""
+    def _noise(self, s, c, half, cal_map: AllocationMap | None):
+        """Each pixel's noise relative to the image's, from the odd passes' half buffer, for the
+        allocation (None without an allocation map or half buffers); the viewing's white is 1."""
+        if half is None or cal_map is None or cal_map.weights.shape != c.shape:
+            return None
+        if len(half) != 4:
+            raise ValueError("half must be (sum_even, count_even, sum_odd, count_odd)")
+        sum_odd, count_odd = policies.accumulation("odd half", half[2], half[3])
+        if sum_odd.shape != s.shape:
+            raise ValueError(f"half buffers must have the accumulation's shape {s.shape}, got {sum_odd.shape}")
+        white = -math.log2(self.viewing.white_luminance)
+        return relative_noise(pixel_error(s, c, sum_odd, count_odd, exposure=white))
+
+    def _allocate(self, cal_map: AllocationMap | None, shape, budget_spp, noise=None) -> np.ndarray | None:
+        """The next pass's budget: ``cal_map``'s weights (uniform without one), with each pixel's
+        ``noise`` when given (:meth:`~monitor.allocation.Allocator.weights`), rounded."""
         if self.allocation is None:
             return None
         if cal_map is None or cal_map.weights.shape != shape:
             w = np.ones(shape)
             weights, running = w, np.cumsum(w.ravel())
+        elif noise is not None:
+            weights, running = self.allocation.weights(cal_map.map, noise), None
         else:
             weights, running = cal_map.weights, cal_map.running
         return self.allocation.round(weights, float(budget_spp), step=self._seed("allocation"), running=running)
@@ -391,7 +409,7 @@ class ConvergenceMonitor:
             stop=verdict.stop, reason=verdict.reason, distance=d, stderr=measured.stderr,
             raw_distance=measured.raw, spp=spp, pass_index=self.pass_index, streak=verdict.streak,
             eta_spp=float(eta), elapsed=elapsed, centres=measured.centres, params=self.params,
-            next_budget=None if verdict.stop else budget, map=None if measured.map is None else measured.map.map,
+            next_budget=budget, map=None if measured.map is None else measured.map.map,
             map_spp=None if measured.map is None else float(measured.map.spp), scale=measured.scale,
             rate_exponent=measured.alpha,
         )

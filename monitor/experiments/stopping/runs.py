@@ -21,7 +21,7 @@ from monitor.jsonsafe import number
 
 from .grid import REFERENCE_SEED, Grid
 
-__all__ = ["describe", "digest", "reference_image", "run_one", "study_passes", "true_seed"]
+__all__ = ["describe", "digest", "reference_image", "run_one", "true_seed"]
 
 #: Tag of the per-pass seeds of the true distance's centres.
 _TRUE_TAG = 0x74727565
@@ -109,25 +109,6 @@ def _build(spec: dict, reference: np.ndarray):
     return settings, renderer, monitor
 
 
-def study_passes(renderer, monitor, settings):
-    """:func:`monitor.loop.passes`, except that an adaptive run keeps its allocation after a stop.
-
-    At a stop the monitor gives no budget (``passes`` would go on uniformly);
-    the budget then comes from the monitor's own allocator and its last map.
-    """
-    from monitor.loop import passes
-
-    budget, elapsed = None, 0.0
-    while True:
-        for record, decision in passes(renderer, monitor, settings, next_budget=budget, elapsed=elapsed):
-            yield record, decision
-            if decision.next_budget is None and decision.map is not None and monitor.allocation is not None:
-                step = int(np.random.SeedSequence([settings.seed, record["pass_index"], 2]).generate_state(1)[0])
-                budget = monitor.allocation.budget(decision.map, float(settings.pass_spp), renderer.shape, step=step)
-                elapsed = record["elapsed"]
-                break
-
-
 def run_one(spec: dict, reference: np.ndarray) -> dict:
     """Carry out one run of the study (a :func:`~monitor.experiments.sweep.sweep` task); see the module docstring.
 
@@ -136,6 +117,7 @@ def run_one(spec: dict, reference: np.ndarray) -> dict:
     identical runs) and ``trace`` (one dict per pass).
     """
     from monitor.distance import Comparison
+    from monitor.loop import passes
 
     t_start = time.perf_counter()
     settings, renderer, monitor = _build(spec, np.asarray(reference, dtype=np.float32))
@@ -145,7 +127,7 @@ def run_one(spec: dict, reference: np.ndarray) -> dict:
     trace, stop, oracle = [], None, None
     seconds = {"render": 0.0, "monitor": 0.0, "truth": 0.0}
     previous = None
-    for record, decision in study_passes(renderer, monitor, settings):
+    for record, decision in passes(renderer, monitor, settings):  # past a stop too, with its allocation
         seconds["render"] += record["render_seconds"]
         seconds["monitor"] += record["monitor_seconds"]
         t0 = time.perf_counter()
