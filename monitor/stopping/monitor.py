@@ -138,6 +138,17 @@ def _digest(a) -> str | None:
     return h.hexdigest()
 
 
+def _halves(s, half, needs: str):
+    """``half``, validated against the accumulation sum ``s``: ``(sum_even, count_even, sum_odd, count_odd)``."""
+    if half is None or len(half) != 4:
+        raise ValueError(f"{needs} needs half=(sum_even, count_even, sum_odd, count_odd)")
+    se, ce = policies.accumulation("even half", half[0], half[1])
+    so, co = policies.accumulation("odd half", half[2], half[3])
+    if se.shape != s.shape or so.shape != s.shape:
+        raise ValueError(f"half buffers must have the accumulation's shape {s.shape}, got {se.shape} and {so.shape}")
+    return se, ce, so, co
+
+
 class ConvergenceMonitor:
     """Decides after each pass of a progressive render whether it is perceptually done.
 
@@ -319,7 +330,7 @@ class ConvergenceMonitor:
         if keep and copy:  # the caller's loop keeps accumulating into its own buffers
             s, c = np.array(s, copy=True), np.array(c, copy=True)
         measured = self._measure(s, c, half, ids, spp, keep)
-        budget = self._allocate(measured.map, c.shape, budget_spp, self._noise(s, c, half, measured.map))
+        budget = self._allocate(measured.map, s, c, half, budget_spp)
         return self._commit(measured, s, c, spp, keep, elapsed, budget)
 
     def _measure(self, s, c, half, ids, spp, keep) -> Measurement:
@@ -355,29 +366,23 @@ class ConvergenceMonitor:
     def _follows_rate(self) -> bool:
         return self.rate and self.policy == "previous" and self.lag == "half"
 
-    def _noise(self, s, c, half, cal_map: AllocationMap | None):
-        """Each pixel's noise relative to the image's, from the odd passes' half buffer, for the
-        allocation (None without an allocation map or half buffers); the viewing's white is 1."""
-        if half is None or cal_map is None or cal_map.weights.shape != c.shape:
-            return None
-        if len(half) != 4:
-            raise ValueError("half must be (sum_even, count_even, sum_odd, count_odd)")
-        sum_odd, count_odd = policies.accumulation("odd half", half[2], half[3])
-        if sum_odd.shape != s.shape:
-            raise ValueError(f"half buffers must have the accumulation's shape {s.shape}, got {sum_odd.shape}")
+    def _noise(self, s, c, half):
+        """Each pixel's noise relative to the image's, from the odd passes' half buffer (the
+        viewing's white is 1), for the allocation."""
+        _, _, sum_odd, count_odd = _halves(s, half, "adaptive allocation")
         white = -math.log2(self.viewing.white_luminance)
         return relative_noise(pixel_error(s, c, sum_odd, count_odd, exposure=white))
 
-    def _allocate(self, cal_map: AllocationMap | None, shape, budget_spp, noise=None) -> np.ndarray | None:
+    def _allocate(self, cal_map: AllocationMap | None, s, c, half, budget_spp) -> np.ndarray | None:
         """The next pass's budget: ``cal_map``'s weights (uniform without one), with each pixel's
-        ``noise`` when given (:meth:`~monitor.allocation.Allocator.weights`), rounded."""
+        noise when ``half`` is given (:meth:`~monitor.allocation.Allocator.weights`), rounded."""
         if self.allocation is None:
             return None
-        if cal_map is None or cal_map.weights.shape != shape:
-            w = np.ones(shape)
+        if cal_map is None or cal_map.weights.shape != c.shape:
+            w = np.ones(c.shape)
             weights, running = w, np.cumsum(w.ravel())
-        elif noise is not None:
-            weights, running = self.allocation.weights(cal_map.map, noise), None
+        elif half is not None:
+            weights, running = self.allocation.weights(cal_map.map, self._noise(s, c, half)), None
         else:
             weights, running = cal_map.weights, cal_map.running
         return self.allocation.round(weights, float(budget_spp), step=self._seed("allocation"), running=running)
@@ -426,12 +431,7 @@ class ConvergenceMonitor:
             ref = self._reference_image or self._prepare(self.reference)
             return Pair(ref, self._prepare(s, c), None, c)
         if self.policy == "split":
-            if half is None or len(half) != 4:
-                raise ValueError("policy='split' needs half=(sum_even, count_even, sum_odd, count_odd)")
-            se, ce = policies.accumulation("even half", half[0], half[1])
-            so, co = policies.accumulation("odd half", half[2], half[3])
-            if se.shape != s.shape or so.shape != s.shape:
-                raise ValueError(f"half buffers must have the accumulation's shape {s.shape}, got {se.shape} and {so.shape}")
+            se, ce, so, co = _halves(s, half, "policy='split'")
             if not (ce.any() and co.any()):
                 return None
             return Pair(self._prepare(se, ce), self._prepare(so, co), ce, co, policies.split_factor)
