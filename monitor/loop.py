@@ -40,7 +40,7 @@ import numpy as np
 
 from . import options
 from .render.checkpoint import CheckpointError
-from .render.scene import parse_parameter
+from .render.scene import class_name, parse_parameter
 from .validation import check_choice
 from .viewing import Viewing
 
@@ -237,7 +237,7 @@ def build(settings: RenderSettings):
         check_size(renderer.width, renderer.height, settings.pass_spp)
     if settings.ppd is None and renderer.fov_x is None:
         raise ValueError(
-            f"the scene's sensor ({renderer.sensor.class_name() or type(renderer.sensor).__name__}) has no "
+            f"the scene's sensor ({class_name(renderer.sensor)}) has no "
             "field of view; give the viewing distance as pixels per degree with --ppd N"
         )
     reference = _load_reference(settings, renderer)

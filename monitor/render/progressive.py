@@ -35,7 +35,7 @@ from typing import Callable
 import numpy as np
 
 from .ids import shape_ids
-from .scene import SceneError, camera_fov, ensure_variant, load_scene, mitsuba_errors, white_luminance
+from .scene import SceneError, camera_fov, class_name, ensure_variant, load_scene, mitsuba_errors, white_luminance
 
 __all__ = ["MAX_WAVEFRONT", "PASS_SAMPLES", "PassRecord", "ProgressiveRenderer", "pass_seed"]
 
@@ -114,20 +114,14 @@ def _make_integrator(scene, integrator, max_depth):
     ad_integrator = getattr(mi, "CppADIntegrator", ())
     if not isinstance(chosen, mi.SamplingIntegrator) or isinstance(chosen, ad_integrator):
         raise SceneError(
-            f"integrator {_class_name(chosen)} cannot be driven pass by pass (it is not a primal "
+            f"integrator {class_name(chosen)} cannot be driven pass by pass (it is not a primal "
             "sampling integrator); use 'path' or 'volpath' in the scene, or pass --max-depth N for a path tracer"
         )
     # aov returns its nested integrators' radiance (their channels "<name>.R", ...); alone, none: a black image
-    if _class_name(chosen) == "AOVIntegrator" and not any(n.endswith(".R") for n in chosen.aov_names()):
+    if class_name(chosen) == "AOVIntegrator" and not any(n.endswith(".R") for n in chosen.aov_names()):
         raise SceneError("integrator aov has no integrator nested in it, so it renders no radiance; nest one "
                          "(<integrator type=\"aov\"> ... <integrator type=\"path\"/></integrator>) or use 'path'")
     return chosen
-
-
-def _class_name(obj) -> str:
-    """A Mitsuba object's own class name (Python integrators report their base class's)."""
-    name = obj.class_name()
-    return type(obj).__name__ if name in ("", "SamplingIntegrator") else name
 
 
 class ProgressiveRenderer:

@@ -139,6 +139,12 @@ def _mitsuba_message(error: Exception) -> str:
     return " ".join(text.split())
 
 
+def class_name(obj) -> str:
+    """A Mitsuba object's own class name (Python integrators report their base class's, some plugins none)."""
+    name = obj.class_name()
+    return type(obj).__name__ if name in ("", "SamplingIntegrator") else name
+
+
 @contextlib.contextmanager
 def mitsuba_errors(doing: str):
     """Mitsuba's RuntimeErrors while ``doing`` as one-line SceneErrors.
@@ -350,7 +356,7 @@ def camera_fov(scene) -> tuple[float, float]:
     params = mi.traverse(sensor)
     if "x_fov" not in params.keys():
         raise SceneError(
-            f"sensor {sensor.class_name() or type(sensor).__name__} has no field of view (no 'x_fov' parameter); "
+            f"sensor {class_name(sensor)} has no field of view (no 'x_fov' parameter); "
             "use a perspective sensor or give the metric pixels per degree"
         )
     fov_x = float(np.asarray(params["x_fov"]).ravel()[0])
