@@ -289,7 +289,7 @@ class Allocator:
         return weights(m, self.floor)
 
     def round(self, w, spp_per_pixel: float, *, step: int = 0, running=None) -> np.ndarray:
-        """Step 3: ``spp_per_pixel * w`` as int32 samples, seeded by ``(seed, step)``.
+        """Step 4: ``spp_per_pixel * w`` as int32 samples, seeded by ``(seed, step)``.
 
         With :meth:`weights`, the two halves of :meth:`budget`: a loop that keeps
         one map for several passes computes its weights once, and may keep their
