@@ -42,6 +42,7 @@ import math
 
 import numpy as np
 
+from .options import PASS_GROWTH
 from .validation import check_choice
 
 MODES = ("adaptive", "uniform")
@@ -53,6 +54,23 @@ ALLOCATION_N = 8
 #: A pixel's noise counts at most this many times the image's mean noise (step 2): a
 #: firefly seen in a few samples draws at most sqrt(16) = 4 times its region's share.
 NOISE_CAP = 16.0
+
+
+def pass_mean(spp: float, pass_spp: int, max_spp: float | None = None) -> int:
+    """The next pass's mean budget after a mean of ``spp`` samples per pixel: passes of 1, 2,
+    4, ... spp, each at most :data:`~monitor.options.PASS_GROWTH` of the spp so far, up to
+    ``pass_spp``; and not past ``max_spp`` (at least 1).
+
+    The stop lands ``patience - 1`` passes after the first update below the threshold;
+    passes that grow with the render keep that within a quarter of the spp, also where a
+    scene converges in a few passes. Powers of two keep the passes on the grid of
+    ``pass_spp`` once they reach it (when it is one).
+    """
+    share = spp * PASS_GROWTH
+    size = pass_spp if share >= pass_spp else min(pass_spp, 2 ** math.floor(math.log2(max(share, 1.0))))
+    if max_spp is not None and spp + size > max_spp:
+        size = max(1, math.floor(max_spp - spp + 1e-9))
+    return int(size)
 
 
 def _filter1d(a: np.ndarray, radius: int, axis: int, reduce: str) -> np.ndarray:

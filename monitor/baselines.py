@@ -120,7 +120,9 @@ class CyclesAdaptive:
         self.converged = np.zeros(self.shape, dtype=bool)
         self._next_check = max(self.sample + 1, self.min_samples)
 
-    def update(self, accum_sum, count, *, half, elapsed=None, copy=True) -> BaselineDecision:
+    def update(self, accum_sum, count, *, half, elapsed=None, next_spp=None, copy=True) -> BaselineDecision:
+        """The pass's decision (the monitor's ``update``; ``elapsed``, ``next_spp`` and ``copy`` are
+        not used: each unconverged pixel gets ``pass_spp`` samples a pass)."""
         if half is None:
             raise ValueError("Cycles-style sampling needs the half buffers: pass half=(sum_even, count_even, sum_odd, count_odd)")
         self.sample += self.pass_spp

@@ -478,7 +478,9 @@ def _render_options(p, *, size=None) -> None:
                    help="imperceptibility threshold in Delta E_L (default: %(default)s)")
     p.add_argument("--patience", type=positive_int, default=d.patience,
                    help="consecutive passes below the threshold before stopping (default: %(default)s)")
-    p.add_argument("--pass-spp", type=positive_int, default=d.pass_spp, help="mean spp per pass (default: %(default)s)")
+    p.add_argument("--pass-spp", type=positive_int, default=d.pass_spp,
+                   help="mean spp per pass once the render has 4 times that; the first passes are 1, 2, 4 ... spp "
+                        "(default: %(default)s)")
     p.add_argument("--min-spp", type=non_negative_float, default=d.min_spp, help="never stop below this mean spp")
     p.add_argument("--max-spp", type=positive_float, default=d.max_spp, help="stop at this mean spp (default: %(default)s)")
     p.add_argument("--time-budget", type=positive_float, metavar="SECONDS", help="stop after this wall-clock time")

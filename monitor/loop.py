@@ -39,6 +39,7 @@ from typing import Callable
 import numpy as np
 
 from . import options
+from .allocation import pass_mean
 from .render.checkpoint import CheckpointError
 from .render.scene import class_name, parse_parameter
 from .validation import check_choice
@@ -448,18 +449,22 @@ def passes(renderer, monitor, settings: RenderSettings, *, next_budget=None, ela
 
     The one place where a pass is rendered, measured and decided. The caller
     stops when it likes (:func:`render_until_converged` at the monitor's stop; the stopping
-    study later, to find the oracle spp). The next pass takes the monitor's
-    budget, or ``settings.pass_spp`` everywhere when it gives none.
+    study later, to find the oracle spp). Each pass's mean budget is
+    :func:`~monitor.allocation.pass_mean` of ``settings.pass_spp`` (passes of 1, 2, 4 ...
+    spp at first); the monitor spreads it over the pixels, or it goes to every pixel
+    when the monitor gives no budget.
     """
     t_start = time.perf_counter() - elapsed
+    mean = pass_mean(float(renderer.count.mean()), settings.pass_spp, settings.max_spp)
     while True:
-        budget = settings.pass_spp if next_budget is None else next_budget
-        rec = renderer.render_pass(budget)
+        rec = renderer.render_pass(mean if next_budget is None else next_budget)
         half = (renderer.sum_even, renderer.count_even, renderer.sum_odd, renderer.count_odd)
         total = renderer.sum, renderer.count  # the renderer's accumulation, not the monitor's work
+        mean = pass_mean(float(total[1].mean()), settings.pass_spp, settings.max_spp)
         t0 = time.perf_counter()
         # The renderer's sum and count are new arrays each call: the monitor may keep them.
-        decision = monitor.update(*total, half=half, elapsed=time.perf_counter() - t_start, copy=False)
+        decision = monitor.update(*total, half=half, elapsed=time.perf_counter() - t_start, next_spp=mean,
+                                  copy=False)
         record = {**decision.to_dict(), "render_seconds": rec.seconds, "monitor_seconds": time.perf_counter() - t0,
                   "samples": int(rec.samples), "elapsed": time.perf_counter() - t_start}
         next_budget = decision.next_budget

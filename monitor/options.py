@@ -51,8 +51,12 @@ PERCENTILES = (50, 90, 95, 99)
 #: How the Monte Carlo centres are drawn by default everywhere: the convergence monitor,
 #: the command line and :meth:`monitor.Comparison.global_distance` (``uniform`` is the paper's).
 MONITOR_SAMPLING = "stratified"
-#: Samples per pixel of one pass.
+#: Samples per pixel of one pass (at most; the first passes are smaller, PASS_GROWTH).
 PASS_SPP = 4
+#: A pass adds at most this share of the mean spp so far (and at least 1 spp): the stop
+#: rule needs PATIENCE updates below the threshold in a row, so the update grid must be
+#: fine where a scene converges in a few passes.
+PASS_GROWTH = 0.25
 #: Mean samples per pixel at which a render stops at the latest.
 MAX_SPP = 1024
 #: Film width and height of ``monitor demo`` and the experiments, in pixels (``monitor

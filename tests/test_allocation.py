@@ -217,3 +217,18 @@ def test_a_kept_running_sum_rounds_like_a_fresh_one_at_any_scale():
             kept = stochastic_round(w, np.random.default_rng([1, step]), scale=scale, running=running)
             assert kept.dtype == np.int32 and kept.shape == w.shape
             np.testing.assert_array_equal(kept, fresh)
+
+
+def test_the_first_passes_are_1_2_4_spp_each_at_most_a_quarter_of_the_spp_so_far():
+    from monitor.allocation import pass_mean
+
+    def schedule(pass_spp, until, max_spp=None):
+        spp = [0]
+        while spp[-1] < until:
+            spp.append(spp[-1] + pass_mean(spp[-1], pass_spp, max_spp))
+        return spp[1:]
+
+    assert schedule(4, 28) == [1, 2, 3, 4, 5, 6, 7, 8, 10, 12, 14, 16, 20, 24, 28]
+    assert schedule(6, 42) == [1, 2, 3, 4, 5, 6, 7, 8, 10, 12, 14, 16, 20, 24, 30, 36, 42]  # pass_spp from 24 on
+    assert schedule(1, 3) == [1, 2, 3]
+    assert schedule(4, 18, max_spp=18)[-2:] == [16, 18]  # the last pass ends at max_spp

@@ -319,7 +319,8 @@ SCENE = """<scene version="3.0.0">
 </scene>
 """
 
-FAST = ["--pass-spp", "4", "--max-spp", "8", "--samples", "64", "--quiet", "--json"]
+# the small scenes show no noise: a patience longer than any of their renders ends each at max_spp
+FAST = ["--pass-spp", "4", "--max-spp", "8", "--patience", "99", "--samples", "64", "--quiet", "--json"]
 
 
 def _scene(folder, *, sensor="perspective", rfilter=""):

@@ -69,7 +69,9 @@ def test_render_writes_outputs(short_render):
     assert exr.channels["spp"].mean() == pytest.approx(16.0)
     assert exr.fov_x == pytest.approx(39.3077, rel=1e-5) and exr.white_luminance > 0
     log = json.loads((tmp_path / "log.json").read_text())
-    assert len(log["records"]) == 4 and log["settings"]["seed"] == 1
+    # passes of 1, 2 and 4 spp, each at most a quarter of the spp so far (options.PASS_GROWTH)
+    assert [r["spp"] for r in log["records"]] == [1, 2, 3, 4, 5, 6, 7, 8, 10, 12, 14, 16]
+    assert log["settings"]["seed"] == 1
     for name in ("render.png", "distance.png", "convergence.png", "spp.png", "summary.png"):
         assert (tmp_path / name).stat().st_size > 0
 
@@ -144,7 +146,7 @@ def test_resume_from_an_older_checkpoint_renders_the_passes_since_and_ends_ident
     whole = render_until_converged(out_dir=tmp_path / "whole", checkpoint_every=0, progress=keep_an_old_one, **kw)
     assert len(load_checkpoint(tmp_path / "cut" / "checkpoint.npz")[1]["records"]) == 2
     resumed = render_until_converged(out_dir=tmp_path / "cut", resume=True)
-    assert _decisions(resumed.__dict__) == _decisions(whole.__dict__) and len(whole.records) == 6
+    assert _decisions(resumed.__dict__) == _decisions(whole.__dict__) and whole.records[-1]["spp"] == 24
     assert np.array_equal(resumed.image, whole.image)
 
 
@@ -193,7 +195,7 @@ def test_ctrl_c_is_held_until_the_pass_is_checkpointed(tmp_path):
         signal.signal(signal.SIGINT, previous)
     state, extra = load_checkpoint(tmp_path / "checkpoint.npz")
     assert state["pass_index"] == len(extra["records"]) == 2
-    assert read_exr(tmp_path / "render.exr").channels["spp"].mean() == pytest.approx(4.0)
+    assert read_exr(tmp_path / "render.exr").channels["spp"].mean() == pytest.approx(2.0)  # passes of 1 spp
     assert (tmp_path / "render.png").exists() and (tmp_path / "summary.png").exists()
 
 
@@ -217,9 +219,9 @@ def test_checkpoints_follow_the_cadence(tmp_path, monkeypatch):
     real = monitor.render.save_checkpoint
     monkeypatch.setattr(monitor.render, "save_checkpoint", lambda *a, **kw: writes.append(1) or real(*a, **kw))
     res = render_until_converged(out_dir=tmp_path, **SHORT, checkpoint_every=1000)
-    assert len(res.records) == 4 and len(writes) == 1  # at the stop only
+    assert len(writes) == 1  # at the stop only
     state, extra = load_checkpoint(tmp_path / "checkpoint.npz")
-    assert state["pass_index"] == 4 and extra["records"][-1]["stop"]
+    assert state["pass_index"] == len(res.records) and extra["records"][-1]["stop"]
 
 
 def test_a_folder_holding_a_render_is_refused_naming_resume_and_force(short_render):
@@ -279,7 +281,7 @@ def test_resume_applies_where_to_stop_and_refuses_the_rest(tmp_path, capsys):
     assert "resuming" in err and "--max-spp 24" in err
     log = json.loads((out / "log.json").read_text())
     assert log["settings"]["max_spp"] == 24 and log["records"][-1]["spp"] == pytest.approx(24.0)
-    assert len(log["records"]) == 6 and log["records"][-1]["reason"] == "max_spp"
+    assert [r["spp"] for r in log["records"]][-3:] == [16, 20, 24] and log["records"][-1]["reason"] == "max_spp"
 
 
 def test_resume_from_another_folder_and_of_an_edited_scene(tmp_path, monkeypatch):

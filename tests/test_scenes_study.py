@@ -229,6 +229,7 @@ def test_the_first_seeds_pictured_runs_keep_their_stopped_images(study):
 
 def test_a_render_stopped_by_hand_makes_the_fixed_rows_image(study):
     """The premise of fixed_rows: uniform passes of one seed are the uniform monitor run's, image for image."""
+    from monitor.allocation import pass_mean
     from monitor.experiments.scenes import kept_picture, scene_path
     from monitor.render import ProgressiveRenderer
 
@@ -236,7 +237,7 @@ def test_a_render_stopped_by_hand_makes_the_fixed_rows_image(study):
     row = next(r for r in study.rows if r["method"] == "fixed" and r["seed"] == g.seeds[0])
     r = ProgressiveRenderer(str(scene_path(row["scene"])), seed=row["seed"], resolution=g.resolution)
     while float(np.mean(r.count)) < g.fixed_spp:
-        r.render_pass(g.pass_spp)
+        r.render_pass(pass_mean(float(np.mean(r.count)), g.pass_spp))
     np.testing.assert_array_equal(r.image(), kept_picture(study.out_dir, row)["image"])
 
 

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from monitor.allocation import pass_mean
 from monitor.distance import Comparison
 from monitor.experiments import stopping
 from monitor.experiments.stopping import Grid, replay_stop
@@ -26,7 +27,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("jit_backend")]  # rende
 ROOT = Path(__file__).resolve().parents[1]
 RES, THRESHOLD, PASS, MAX = 32, 6.0, 4, 32
 GRID = dict(resolution=RES, seeds=(0, 1), max_spp=MAX, pass_spp=(PASS,), reference_spp=256,
-            thresholds=(THRESHOLD,), scale=0.8, rate=False, tail=1.25)
+            thresholds=(THRESHOLD,), scale=0.9, rate=False, tail=1.25)
 SPEC_FIELDS = {"policy", "allocation", "threshold", "pass_spp", "lag", "seed", "resolution", "max_spp",
                "patience", "scale", "n", "reference_spp", "reference_sha256"}
 RESULT_FIELDS = {"run_id", "stop_spp", "stop_reason", "stop_true", "stop_p95", "stop_full_mean", "oracle_spp",
@@ -52,8 +53,9 @@ def test_rows_have_the_settings_results_and_trace(study):
         assert SPEC_FIELDS | RESULT_FIELDS <= set(r)
         trace = r["trace"]
         assert all(TRACE_FIELDS <= set(t) for t in trace)
-        # every pass adds pass_spp on average, adaptive or not
-        assert [t["spp"] for t in trace] == [PASS * (k + 1) for k in range(len(trace))]
+        # every pass adds the loop's mean budget, adaptive or not
+        spp = [0.0] + [t["spp"] for t in trace]
+        assert all(b - a == pass_mean(a, PASS, MAX) for a, b in zip(spp, spp[1:]))
         assert r["total_samples"] == sum(t["samples"] for t in trace) == r["final_spp"] * RES * RES
         stops = [t for t in trace if t["stop"]]
         assert stops and stops[0]["spp"] == r["stop_spp"] and stops[0]["reason"] == r["stop_reason"]
@@ -74,7 +76,7 @@ def test_true_distance_matches_an_independent_render_and_metric(study):
     ref = read_exr(study.out_dir / "reference.exr").rgb
     renderer = ProgressiveRenderer(None, seed=r["seed"], resolution=RES)
     for _ in range(r["stop_pass"] + 1):
-        renderer.render_pass(PASS)
+        renderer.render_pass(pass_mean(float(renderer.count.mean()), PASS))
     full = Comparison(ref, renderer.image(), ids=renderer.ids, fov_x=renderer.fov_x, fov_y=renderer.fov_y,
                       ).full_map()  # the study judges as a display shows it, as Comparison does by default
     finite = full.map[np.isfinite(full.map)]

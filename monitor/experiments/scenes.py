@@ -81,7 +81,7 @@ DERIVED = {"fixed": "monitor-uniform"}
 #: Noise thresholds of the ``cycles-sweep`` runs, above Cycles' default: where the scene's needed one lies.
 CYCLES_SWEEP = (0.16, 0.08, 0.04, 0.02)
 #: Part of every spec: raised when a run's results change meaning.
-STUDY_VERSION = 6
+STUDY_VERSION = 7
 #: Lowest rung of the Cycles ladder: below it the run gives up on the threshold.
 LADDER_FLOOR = 1e-4
 
@@ -222,8 +222,8 @@ def _baseline_passes(renderer, stopper, settings):
     from monitor.baselines import CyclesAdaptive
     from monitor.loop import passes
 
-    while True:
-        for record, decision in passes(renderer, stopper, settings):
+    while True:  # Cycles' passes are all of pass_spp (the first too), after a reset every pixel's
+        for record, decision in passes(renderer, stopper, settings, next_budget=stopper.pass_spp):
             yield record, decision
             if decision.stop and isinstance(stopper, CyclesAdaptive) and decision.reason == "converged":
                 stopper.reset(stopper.threshold / 2)
