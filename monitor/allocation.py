@@ -168,30 +168,27 @@ def weights(distance_map, floor: float) -> np.ndarray:
     return floor + (1.0 - floor) * m / mean
 
 
-def stochastic_round(values, rng: np.random.Generator, *, scale: float = 1.0, running=None) -> np.ndarray:
+def stochastic_round(values, rng: np.random.Generator, *, scale: float = 1.0) -> np.ndarray:
     """Round non-negative reals ``scale * values`` to int32 by systematic sampling on their running sum.
 
     Each output is ``floor(v)`` or ``ceil(v)`` with expectation ``v``; the total
     is ``floor(sum + u)`` for one uniform ``u``, i.e. exactly the sum when the sum
-    is a whole number. ``running``: ``np.cumsum(values.ravel())`` when the caller
-    keeps it (weights that serve several passes), which saves the sum.
+    is a whole number.
     """
     v = np.asarray(values, dtype=np.float64)
     if v.size == 0:
         return np.zeros(v.shape, dtype=np.int32)
-    c = np.cumsum(v.ravel()) if running is None else np.asarray(running, dtype=np.float64)
-    if c.shape != (v.size,):
-        raise ValueError(f"running must be the running sum of the {v.size} values, got shape {c.shape}")
+    c = np.cumsum(v.ravel())
     scale = float(scale)
     total = float(c[-1]) * scale  # the last scaled value, as the host's product gives it
     # Float round-off must not cost or add a sample.
     last = round(total) if abs(total - round(total)) < 1e-6 * max(1.0, total) else None
-    c = np.multiply(c, scale, out=c if running is None else None)
+    c *= scale
     if last is not None:
         c[-1] = last
     if c.size > 1 and c[-1] < c[-2]:
         c = np.maximum.accumulate(c)  # (a running sum of non-negative values is already monotone)
-    c += rng.random()  # c is this call's own array by now
+    c += rng.random()
     edges = np.floor(c, out=c)
     out = np.empty(v.size, dtype=np.int32)
     out[0] = edges[0]  # floor(0 + u) = 0
@@ -306,14 +303,12 @@ class Allocator:
             m = m * np.sqrt(spread_map(noise, 1))
         return weights(m, self.floor)
 
-    def round(self, w, spp_per_pixel: float, *, step: int = 0, running=None) -> np.ndarray:
+    def round(self, w, spp_per_pixel: float, *, step: int = 0) -> np.ndarray:
         """Step 4: ``spp_per_pixel * w`` as int32 samples, seeded by ``(seed, step)``.
 
-        With :meth:`weights`, the two halves of :meth:`budget`: a loop that keeps
-        one map for several passes computes its weights once, and may keep their
-        running sum ``np.cumsum(w.ravel())`` too (``running``; same budgets).
+        With :meth:`weights`, the two halves of :meth:`budget`.
         """
-        return stochastic_round(w, self._rng(step), scale=spp_per_pixel, running=running)
+        return stochastic_round(w, self._rng(step), scale=spp_per_pixel)
 
     def _map(self, source, step):
         """``(map or None, its shape or None)``; no map is made in uniform mode."""

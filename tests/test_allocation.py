@@ -31,18 +31,6 @@ def test_stochastic_round_keeps_the_total_and_each_pixel_within_one_sample():
     assert int(b.sum()) in (3, 4)
 
 
-def test_a_kept_running_sum_gives_the_same_budgets_and_stays_intact():
-    w = Allocator().weights(step_map())
-    running = np.cumsum(w.ravel())
-    kept = running.copy()
-    a = Allocator(seed=3)
-    for step, spp in ((0, 4.0), (1, 6.5)):
-        np.testing.assert_array_equal(a.round(w, spp, step=step, running=running), a.round(w, spp, step=step))
-    np.testing.assert_array_equal(running, kept)
-    with pytest.raises(ValueError, match=r"running must be the running sum of the 1536 values, got shape \(3,\)"):
-        a.round(w, 4.0, running=np.ones(3))
-
-
 def test_stochastic_round_is_unbiased_per_pixel():
     v = np.array([0.1, 0.5, 1.25, 2.9, 0.0, 3.0])
     mean = np.mean([stochastic_round(v, np.random.default_rng(s)) for s in range(4000)], axis=0)
@@ -204,19 +192,6 @@ def test_weights_then_round_is_the_budget():
     w = alloc.weights(m)
     assert w.mean() == pytest.approx(1.0) and w.min() >= 0.3 - 1e-12
     np.testing.assert_array_equal(alloc.round(w, 4.0, step=5), alloc.budget(m, 4.0, step=5))
-
-
-def test_a_kept_running_sum_rounds_like_a_fresh_one_at_any_scale():
-    rng = np.random.default_rng(5)
-    w = rng.random((256, 300)) ** 3 + 0.05
-    w *= w.size / w.sum()  # mean 1: whole totals at whole scales (the total's fix)
-    running = np.cumsum(w.ravel())
-    for scale in (1.0, 4.0, 3.3, 0.37, 0.3701, 17.0):  # whole totals but one
-        for step in range(4):
-            fresh = stochastic_round(w, np.random.default_rng([1, step]), scale=scale)
-            kept = stochastic_round(w, np.random.default_rng([1, step]), scale=scale, running=running)
-            assert kept.dtype == np.int32 and kept.shape == w.shape
-            np.testing.assert_array_equal(kept, fresh)
 
 
 def test_the_first_passes_are_1_2_4_spp_each_at_most_a_quarter_of_the_spp_so_far():

@@ -76,12 +76,10 @@ class Decision:
 
 @dataclass(frozen=True)
 class AllocationMap:
-    """A calibrated allocation map, the mean spp it was made at, and its weights' running sum."""
+    """A calibrated allocation map and the mean spp it was made at."""
 
     spp: float
     map: np.ndarray
-    weights: np.ndarray
-    running: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -353,8 +351,7 @@ class ConvergenceMonitor:
                 if pair.factor is not None:
                     fresh *= pair.factor(policies.focus_sum(pair.count_a, cmp), policies.focus_sum(pair.count_b, cmp))
                 fresh *= scale
-                w = self.allocation.weights(fresh)
-                cal_map, new_map = AllocationMap(spp, fresh, w, np.cumsum(w.ravel())), True
+                cal_map, new_map = AllocationMap(spp, fresh), True
         return Measurement(
             distance=est.distance, stderr=est.stderr,
             raw=float(est.values[done].mean()) if done.any() else float("nan"), centres=int(est.values.size),
@@ -378,14 +375,11 @@ class ConvergenceMonitor:
         noise when ``half`` is given (:meth:`~monitor.allocation.Allocator.weights`), rounded."""
         if self.allocation is None:
             return None
-        if cal_map is None or cal_map.weights.shape != c.shape:
-            w = np.ones(c.shape)
-            weights, running = w, np.cumsum(w.ravel())
-        elif half is not None:
-            weights, running = self.allocation.weights(cal_map.map, self._noise(s, c, half)), None
+        if cal_map is None or cal_map.map.shape != c.shape:
+            weights = np.ones(c.shape)
         else:
-            weights, running = cal_map.weights, cal_map.running
-        return self.allocation.round(weights, float(budget_spp), step=self._seed("allocation"), running=running)
+            weights = self.allocation.weights(cal_map.map, None if half is None else self._noise(s, c, half))
+        return self.allocation.round(weights, float(budget_spp), step=self._seed("allocation"))
 
     def _commit(self, measured: Measurement, s, c, spp, keep, elapsed, budget) -> Decision:
         """Nothing before changed the monitor: the update's outcome is kept here, and decided."""
@@ -546,7 +540,5 @@ class ConvergenceMonitor:
         m._history = [Snapshot(float(h["spp"]), np.array(h["sum"]), np.array(h["count"]))
                       for h in state["history"]]
         if state.get("map") is not None and m.allocation is not None:
-            saved = np.array(state["map"]["map"])
-            w = m.allocation.weights(saved)
-            m._map = AllocationMap(float(state["map"]["spp"]), saved, w, np.cumsum(w.ravel()))
+            m._map = AllocationMap(float(state["map"]["spp"]), np.array(state["map"]["map"]))
         return m
