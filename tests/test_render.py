@@ -165,6 +165,22 @@ def test_loop_matches_mi_render_sample_for_sample():
     np.testing.assert_allclose(r.image(), ref, rtol=1e-5, atol=1e-5)
 
 
+def test_a_camera_inside_a_medium_sees_it_as_mi_render_does():
+    """The sensor's medium goes to the integrator (fog between the camera and the box)."""
+    ensure_variant()
+    d = _cornell_dict()
+    d["integrator"] = {"type": "volpath", "max_depth": 4}
+    d["fog"] = {"type": "homogeneous", "albedo": 0.5, "sigma_t": 2.0}
+    d["sensor"]["medium"] = {"type": "ref", "id": "fog"}
+    r = ProgressiveRenderer(d, seed=5)
+    r.render_pass(8)
+    ref = np.asarray(mi.render(r.scene, spp=8, seed=pass_seed(5, 0)))
+    np.testing.assert_allclose(r.image(), ref, rtol=1e-5, atol=1e-5)
+    clear = ProgressiveRenderer({**d, "sensor": {k: v for k, v in d["sensor"].items() if k != "medium"}}, seed=5)
+    clear.render_pass(8)
+    assert clear.image().mean() > 1.5 * r.image().mean()  # the fog dims what the camera sees
+
+
 def test_loop_matches_mi_render_within_monte_carlo_error():
     """Independent seeds at 64x64, 64 spp: per-region mean differences are noise-sized."""
     r = ProgressiveRenderer(resolution=64, seed=11)

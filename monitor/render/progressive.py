@@ -389,7 +389,8 @@ class ProgressiveRenderer:
             when, wavelength, position * mi.ScalarVector2f(1 / self.width, 1 / self.height), aperture
         )
         ray.scale_differential(dr.opaque(mi.Float, 1 / math.sqrt(max_budget)))
-        radiance, _, _ = self.integrator.sample(self.scene, sampler, ray, None, True)
+        # the sensor's medium, as SamplingIntegrator::render passes it (a camera inside fog)
+        radiance, _, _ = self.integrator.sample(self.scene, sampler, ray, sensor.get_medium(), True)
         radiance = radiance * weight
 
         pixels = self.width * self.height
