@@ -24,16 +24,18 @@ import sys
 import numpy as np
 
 from monitor.options import DEFAULT_SCALE
+from monitor.stopping.rate import falling
 from monitor.stopping.rule import StopRule
 
 
-def factor(points, spp, span, minimum) -> float:
+def factor(points, spp, span, minimum) -> tuple[float, float | None]:
+    """The multiplier and the fitted exponent (None with fewer than 3 points)."""
     kept = [(s, d) for s, d in points if spp / span <= s <= spp and d > 0]
     if len(kept) < 3:
-        return DEFAULT_SCALE
+        return DEFAULT_SCALE, None
     alpha = -np.polyfit(np.log([s for s, _ in kept]), np.log([d for _, d in kept]), 1)[0]
     a = min(max(alpha, minimum), 0.5)
-    return max(DEFAULT_SCALE, 1.0 / math.sqrt(2.0 ** (2.0 * a) - 1.0))
+    return max(DEFAULT_SCALE, 1.0 / math.sqrt(2.0 ** (2.0 * a) - 1.0)), float(alpha)
 
 
 def replay(row, span, minimum, patience=None):
@@ -45,9 +47,9 @@ def replay(row, span, minimum, patience=None):
             continue
         used = t.get("scale") or row["scale"]
         raw, raw_se = t["distance"] / used, t["stderr"] / used
-        f = factor(points, t["spp"], span, minimum)
+        f, alpha = factor(points, t["spp"], span, minimum)  # over the past updates, as the monitor
         points.append((t["spp"], raw))
-        verdict = rule.decide(raw * f, raw_se * f, spp=t["spp"], streak=streak)
+        verdict = rule.decide(raw * f, raw_se * f, spp=t["spp"], streak=streak, falling=falling(True, alpha, raw))
         streak = verdict.streak
         if verdict.stop and verdict.reason == "converged":
             return t["spp"], t["true_distance"]

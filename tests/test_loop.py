@@ -365,3 +365,18 @@ def test_scene_without_emitter_is_refused(tmp_path, capsys):
     )
     assert main(["render", str(scene), "--out", str(tmp_path / "o")]) == 2
     assert "emitter" in capsys.readouterr().err
+
+
+def test_a_lamp_seen_only_through_glass_is_not_called_converged_on_its_black_first_passes(tmp_path):
+    """scenes/glass-lamp.xml: the first passes are black but for a few fireflies, nearly alike, and
+    the estimate rises as the samples find the light; a stop needs it seen falling."""
+    from monitor.experiments.scenes import scene_path
+
+    res = render_until_converged(scene=str(scene_path("glass-lamp")), out_dir=tmp_path, resolution=64,
+                                 max_spp=24, seed=0, checkpoint_every=0)
+    records = res.records
+    assert res.final["reason"] == "max_spp"
+    early = [r for r in records if r["distance"] is not None and r["spp"] <= 4]
+    assert early and all(r["distance"] < 2.5 for r in early[1:])  # under the threshold, as two black images are
+    assert {r["reason"] for r in early[1:]} == {"unsettled"}
+    assert max(r["distance"] for r in records[-4:]) > 2.5 * min(r["distance"] for r in early)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from monitor.stopping import ConvergenceMonitor
-from monitor.stopping.rate import RATE_MIN, RATE_POINTS, decay_exponent, rate_factor
+from monitor.stopping.rate import RATE_MIN, RATE_POINTS, decay_exponent, falling, follows_rate, rate_factor
 
 from test_stopping import VIEW, NoiseRenderer, scene
 
@@ -59,6 +59,15 @@ def test_rate_false_keeps_the_scale_as_given():
     decisions = [d for d in _run(NoiseRenderer(truth, seed=1), m, 12) if math.isfinite(d.distance)]
     assert decisions and all(d.scale == m.scale and d.rate_exponent is None for d in decisions)
     assert m.params["rate"] is False
+
+
+def test_a_stop_needs_the_estimate_seen_falling_where_the_rate_is_followed():
+    assert follows_rate(True, "previous", "half") and not follows_rate(False, "previous", "half")
+    assert not follows_rate(True, "previous", 1) and not follows_rate(True, "split", None)
+    assert falling(True, 0.2) and not falling(True, -0.3) and not falling(True, 0.0)
+    assert not falling(True, None)  # not fitted yet: nothing seen falling
+    assert falling(True, None, 0.0)  # two images alike everywhere: nothing left to fall
+    assert falling(False, None) and falling(False, -0.3)  # split, reference, rate=False: not held back
 
 
 class RareBrightPaths(NoiseRenderer):

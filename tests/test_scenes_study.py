@@ -21,7 +21,7 @@ from monitor.experiments.scenes import (SCENES_DIR, SUITE, Grid, _crossing, _equ
 # --------------------------------------------------------------------------- the suite
 
 
-@pytest.mark.parametrize("name", SUITE)
+@pytest.mark.parametrize("name", SUITE + ("glass-lamp",))
 def test_every_suite_scene_has_a_box_filter_a_stated_depth_and_a_readme_line(name):
     root = ET.parse(scene_path(name)).getroot()
     films = root.findall(".//film")

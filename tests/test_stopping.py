@@ -610,6 +610,9 @@ def test_the_stop_rule_gives_each_reason_and_counts_the_streak():
     # A replay's factor multiplies the estimate and its margin; None (a trace's NaN) is never below.
     assert rule.decide(2.4, 0.0, spp=16, streak=1, factor=1.1).reason == "continue"
     assert rule.decide(None, None, spp=16, streak=1).reason == "warmup"
+    # Under the threshold, but not yet seen to fall: not below, and the streak starts again.
+    v = rule.decide(2.0, 0.1, spp=16, streak=1, falling=False)
+    assert (v.stop, v.reason, v.streak) == (False, "unsettled", 0)
     assert default_scale("reference") == 1.0 and default_scale("previous") == default_scale("split") > 1.0
     with pytest.raises(ValueError, match="policy must be one of"):
         default_scale("oracle")

@@ -22,6 +22,7 @@ from monitor.experiments import stopping
 from monitor.experiments.stopping import Grid, replay_stop
 from monitor.experiments.sweep import ROWS
 from monitor.io import read_exr
+from monitor.stopping.rate import follows_rate
 
 pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("jit_backend")]  # renders a whole study
 ROOT = Path(__file__).resolve().parents[1]
@@ -149,7 +150,8 @@ def test_calibration_table_is_the_mean_over_seeds(study):
 def test_replay_at_factor_one_reproduces_the_monitor(study):
     for r in study.rows:
         i, reason = replay_stop(r["trace"], threshold=THRESHOLD, patience=r["patience"],
-                                confidence=r["confidence"], max_spp=MAX)
+                                confidence=r["confidence"], max_spp=MAX,
+                                rate_follows=follows_rate(r["rate"], r["policy"], r["lag"]))
         assert (i, reason) == (r["stop_pass"], r["stop_reason"])
     # a factor large enough never converges inside these short traces
     big = [replay_stop(r["trace"], threshold=THRESHOLD, patience=2, confidence=0.95, max_spp=MAX, factor=50.0)

@@ -18,7 +18,7 @@ from ..validation import check_choice, check_number
 from ..viewing import Viewing
 from . import policies, sequential
 from .policies import Snapshot
-from .rate import RATE_MIN, RATE_SPAN, decay_exponent, rate_factor
+from .rate import RATE_MIN, RATE_SPAN, decay_exponent, falling, follows_rate, rate_factor
 from .rule import StopRule, default_scale
 from .sequential import SEQUENTIAL_BATCH, Spread
 
@@ -361,7 +361,7 @@ class ConvergenceMonitor:
 
     @property
     def _follows_rate(self) -> bool:
-        return self.rate and self.policy == "previous" and self.lag == "half"
+        return follows_rate(self.rate, self.policy, self.lag)
 
     def _noise(self, s, c, half):
         """Each pixel's noise relative to the image's, from the odd passes' half buffer (the
@@ -398,7 +398,8 @@ class ConvergenceMonitor:
             self._history = policies.kept_history(history, spp, self.lag, new)
         if measured.scale is not None and math.isfinite(measured.distance):
             self._decay = [p for p in self._decay if p[0] >= spp / RATE_SPAN] + [(spp, measured.distance / measured.scale)]
-        verdict = self.rule.decide(measured.distance, measured.stderr, spp=spp, elapsed=elapsed, streak=self.streak)
+        verdict = self.rule.decide(measured.distance, measured.stderr, spp=spp, elapsed=elapsed, streak=self.streak,
+                                   falling=falling(self._follows_rate, measured.alpha, measured.distance))
         self.streak = verdict.streak
         d = measured.distance
         # where the distance would reach the threshold, falling as fitted (1 / sqrt(spp) when not)

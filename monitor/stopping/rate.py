@@ -52,3 +52,22 @@ def rate_factor(alpha: float | None) -> float:
         return 1.0
     a = min(max(alpha, RATE_MIN), 0.5)
     return 1.0 / math.sqrt(2.0 ** (2.0 * a) - 1.0)
+
+
+def follows_rate(rate: bool, policy: str, lag) -> bool:
+    """Whether a monitor fits the rate and follows it: ``rate`` on, policy ``previous`` with lag ``half``."""
+    return bool(rate) and policy == "previous" and lag == "half"
+
+
+def falling(follows_rate: bool, alpha: float | None, distance: float | None = None) -> bool:
+    """Whether a monitor that follows the rate may call an update below: its estimate is seen to fall.
+
+    ``alpha`` is the fitted exponent (None: fewer than :data:`RATE_POINTS` updates
+    since ``spp / RATE_SPAN``); an estimate of 0 (the images alike at every centre, as
+    a picture clipped white everywhere) has nothing left to fall. Where the estimate grows with spp (``alpha <= 0``) it
+    is not measuring noise that averages out but light the samples are still finding:
+    on scenes/glass-lamp.xml, lit only through a glass globe, it read 1.2-2.2 at 2-4
+    spp where the true distance is 50, and rose to 58 by 256 spp. Monitors that do
+    not follow the rate (``split``, ``reference``, ``rate=False``) are not held back.
+    """
+    return not follows_rate or distance == 0 or (alpha is not None and alpha > 0)

@@ -40,8 +40,9 @@ class StopRule:
     mean spp is at least ``min_spp``; else ``max_spp`` when the mean spp reaches
     ``max_spp``; else ``time_budget`` when the elapsed time reaches
     ``time_budget``. Otherwise the reason says why it goes on: ``warmup``
-    (no distance yet), ``continue``, ``patience`` (below, not long enough) or
-    ``min_spp``.
+    (no distance yet), ``continue``, ``patience`` (below, not long enough),
+    ``min_spp`` or ``unsettled`` (below, but the estimate has not been seen to
+    fall: see :meth:`decide`).
     """
 
     threshold: float = THRESHOLD
@@ -71,16 +72,21 @@ class StopRule:
         return NormalDist().inv_cdf(self.confidence) if self.confidence > 0.5 else 0.0
 
     def decide(self, distance: float, stderr: float, *, spp: float, elapsed: float = 0.0, streak: int = 0,
-               factor: float = 1.0) -> Verdict:
+               factor: float = 1.0, falling: bool = True) -> Verdict:
         """The verdict on an update with estimate ``distance`` +- ``stderr`` at mean ``spp``.
 
         ``streak``: the below updates just before this one (the last verdict's);
         ``elapsed``: seconds so far; ``factor``: a multiplier on ``distance + z
         stderr`` (a replay trying another calibration; 1 leaves it as it is).
         NaN or None distances (nothing to compare yet) are never below.
+        ``falling``: whether the estimate has been seen to fall with spp; an update
+        whose estimate has not is never below (reason ``unsettled``): samples that
+        have not yet found the light (a lamp inside a glass globe) show two
+        nearly black images alike, and the estimate then rises as they find it.
         """
         finite = distance is not None and stderr is not None and math.isfinite(distance)
-        below = finite and factor * (distance + self.z * stderr) < self.threshold
+        under = finite and factor * (distance + self.z * stderr) < self.threshold
+        below = under and falling
         streak = streak + 1 if below else 0
         if below and streak >= self.patience and spp >= self.min_spp:
             return Verdict(True, "converged", streak)
@@ -93,5 +99,5 @@ class StopRule:
         elif streak >= self.patience:
             reason = "min_spp"
         else:
-            reason = "patience" if below else "continue"
+            reason = "patience" if below else "unsettled" if under else "continue"
         return Verdict(False, reason, streak)

@@ -142,6 +142,7 @@ def run_one(spec: dict, reference: np.ndarray) -> dict:
             "samples": record["samples"], "stop": record["stop"], "reason": record["reason"],
             "raw_distance": record["raw_distance"], "distance": record["distance"], "stderr": record["stderr"],
             "true_distance": number(g.mean), "true_stderr": number(g.stderr), "lag1_raw": number(lag1),
+            "rate_exponent": record.get("rate_exponent"),
         })
         if stop is None and decision.stop:
             full = truth.full_map()

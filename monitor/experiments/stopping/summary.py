@@ -11,6 +11,7 @@ import math
 import numpy as np
 
 from monitor.options import ALLOCATIONS
+from monitor.stopping.rate import falling, follows_rate
 
 __all__ = ["GROUP_KEYS", "TARGET", "calibrate", "groups", "interpolated_oracle", "replay_group", "replay_stop", "summarise"]
 
@@ -154,20 +155,22 @@ def _calibration_table(rows) -> list[dict]:
 
 
 def replay_stop(trace, *, threshold: float, patience: int, confidence: float, max_spp: float,
-                factor: float = 1.0) -> tuple[int | None, str | None]:
+                factor: float = 1.0, rate_follows: bool = False) -> tuple[int | None, str | None]:
     """``(index into trace, reason)`` of the monitor's first stop with its calibration times ``factor``.
 
     The stop rule of :class:`monitor.stopping.ConvergenceMonitor` (``min_spp``
     0, no time budget): ``converged`` after ``patience`` consecutive passes with
-    ``factor * (distance + z stderr) < threshold``, else ``max_spp``.
-    ``(None, None)`` when the trace ends first.
+    ``factor * (distance + z stderr) < threshold`` and, where the run followed the
+    rate (``rate_follows``), an estimate seen to fall (each pass's recorded
+    ``rate_exponent``), else ``max_spp``. ``(None, None)`` when the trace ends first.
     """
     from ...stopping import StopRule
 
     rule = StopRule(threshold=threshold, patience=patience, confidence=confidence, max_spp=max_spp)
     streak = 0
     for i, t in enumerate(trace):
-        verdict = rule.decide(t["distance"], t["stderr"], spp=t["spp"], streak=streak, factor=factor)
+        verdict = rule.decide(t["distance"], t["stderr"], spp=t["spp"], streak=streak, factor=factor,
+                              falling=falling(rate_follows, t.get("rate_exponent"), t["distance"]))
         streak = verdict.streak
         if verdict.stop:
             return i, verdict.reason
@@ -179,7 +182,8 @@ def replay_group(group, factor) -> dict:
     conv, false, beyond, ratios = 0, 0, 0, []
     for r in group:
         i, reason = replay_stop(r["trace"], threshold=r["threshold"], patience=r["patience"],
-                                confidence=r["confidence"], max_spp=r["max_spp"], factor=factor)
+                                confidence=r["confidence"], max_spp=r["max_spp"], factor=factor,
+                                rate_follows=follows_rate(r.get("rate", True), r["policy"], r.get("lag")))
         if reason is None:  # later than the trace, which ends past the oracle: counted as good
             conv, beyond = conv + 1, beyond + 1
             continue
