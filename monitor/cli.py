@@ -606,16 +606,16 @@ def _resume_changes(args) -> list[str]:
     """The :data:`~monitor.loop.RESUMABLE` settings given with ``--resume``; any other option given is an error.
 
     Given means on the command line (``args.argv``), default values included: the
-    options are parsed again with no defaults.
+    options are parsed again with every default (each name ``args`` has) None, which
+    no option given a value on the command line has.
     """
     from monitor.loop import RESUMABLE
 
     parser = build_parser()
-    for p in (parser, *parser._subparsers._group_actions[0].choices.values()):
-        p._defaults.clear()
-        for action in p._actions:
-            action.default = argparse.SUPPRESS
-    given = [k for k in vars(parser.parse_args(args.argv)) if k not in _RESUME_OUTPUT]
+    for p in (parser, parser.subcommands[args.command]):
+        p.set_defaults(**dict.fromkeys(vars(args)))
+    again = vars(parser.parse_args(args.argv))
+    given = [k for k, v in again.items() if v is not None and k not in _RESUME_OUTPUT]
     refused = [("SCENE" if k == "scene" else _flag(k)) for k in given if k not in RESUMABLE]
     if refused:
         raise ValueError(f"--resume continues the render in {args.resume} with its own settings: {', '.join(refused)} "

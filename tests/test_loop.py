@@ -273,7 +273,7 @@ def test_resume_applies_where_to_stop_and_refuses_the_rest(tmp_path, capsys):
     before = (out / "checkpoint.npz").read_bytes()
     assert main(["render", "--resume", str(out), "--seed", "4", "--pool", "median", "--quiet"]) == 2
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "--seed, --pool cannot change mid-render" in err
+    assert len(err.splitlines()) == 1 and "--pool, --seed cannot change mid-render" in err  # in the order of --help
     assert (out / "checkpoint.npz").read_bytes() == before
     # The finished render goes on to the new cap: the passes after 16 spp are added.
     assert main(["render", "--resume", str(out), "--max-spp", "24", "--quiet"]) == 0
