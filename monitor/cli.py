@@ -112,6 +112,9 @@ def add_compare(subparsers) -> None:
     p.add_argument("reference", help="reference EXR (linear RGB, optional shape_id channel or "
                                      "Mitsuba shape_index AOV named shape_id.I)")
     p.add_argument("test", help="test EXR of the same size")
+    p.add_argument("--layer", metavar="NAME",
+                   help="the colour layer of both EXRs, NAME.R, NAME.G, NAME.B (a multilayer EXR's, "
+                        "e.g. ViewLayer.Combined); default: plain R, G, B, else the only RGB layer")
     p.add_argument("--ids", metavar="FILE",
                    help="ID buffer (.exr with a shape_id, shape_id.I or single channel, or .npy); "
                         "default: the reference's ids channel, else the test's, else none")
@@ -382,7 +385,7 @@ def run_compare(args) -> int:
     from monitor.io import read_exr
 
     # inputs are checked before the core (and Dr.Jit) is imported: bad files fail fast
-    ref, test = read_exr(args.reference), read_exr(args.test)
+    ref, test = read_exr(args.reference, layer=args.layer), read_exr(args.test, layer=args.layer)
     kwargs, ids_source = _resolve(args, ref, test)
 
     from monitor.distance import Comparison

@@ -528,7 +528,7 @@ def _rgb_names(path: Path, names, layer: str | None) -> tuple[str, str, str]:
     if layers:
         raise ImageError(
             f"{path} has several RGB layers ({', '.join(layers)}) and no plain R, G, B; "
-            "pass layer= to choose one"
+            "choose one with layer= (monitor compare --layer NAME)"
         )
     raise ImageError(
         f"{path} has no R, G, B channels (found: {', '.join(sorted(names)) or 'none'}); "

@@ -133,6 +133,21 @@ def test_out_writes_every_file_consistently(files, tmp_path, capsys):
     assert sum(h * w for _, _, h, w, _ in leaves) == H * W
 
 
+def test_layer_picks_the_colour_of_multilayer_exrs(files, tmp_path, capsys):
+    """Blender-style files: RGB only as NAME.R, NAME.G, NAME.B, with other RGB layers beside it."""
+    ref, test, ids = _pair()
+    paths = []
+    for name, rgb in (("r.exr", ref), ("t.exr", test)):
+        layers = {"ViewLayer.Combined": rgb, "ViewLayer.DiffCol": np.ones_like(rgb)}
+        channels = {f"{layer}.{c}": v[..., i] for layer, v in layers.items() for i, c in enumerate("RGB")}
+        paths.append(str(write_exr(tmp_path / name, {**channels, "shape_id": ids}, attributes=ATTRS)))
+    _error(capsys, ["compare", *paths], r"several RGB layers \(ViewLayer.Combined, ViewLayer.DiffCol\).*--layer NAME")
+    assert main(["compare", *paths, "--layer", "ViewLayer.Combined", "--json"]) == 0
+    layered = json.loads(capsys.readouterr().out)["mean"]
+    assert main(["compare", *files, "--json"]) == 0
+    assert layered == json.loads(capsys.readouterr().out)["mean"]
+
+
 def test_csv_appends_rows_with_one_header(files, tmp_path, capsys):
     table = tmp_path / "runs.csv"
     for seed in (0, 1):
