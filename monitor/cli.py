@@ -591,7 +591,11 @@ def run_render(args) -> int:
               + f"; outputs in {Path(result.outputs[0]).parent}")
         alpha, scale = final.get("rate_exponent"), final.get("scale")
         floor = result.settings.scale or options.DEFAULT_SCALE
-        if alpha is not None and scale is not None and scale > 1.1 * floor:  # the rate raised it
+        if alpha is not None and alpha <= 0:  # the falling rule held every stop back
+            print(f"note: the distance grew with spp (like spp^{-alpha:.2f}): the samples are still finding light that "
+                  "only rare paths reach (a lamp behind glass), and nothing is called converged while it grows; render "
+                  "longer, or compare with a reference (--policy reference --reference FILE; docs/stopping.md)")
+        elif alpha is not None and scale is not None and scale > 1.1 * floor:  # the rate raised it
             print(f"note: the distance fell like spp^-{alpha:.2f}, slower than noise's spp^-0.5 (rare bright paths: "
                   f"caustics, fireflies); its estimate was raised {scale:.2f}x to match (docs/stopping.md)")
     return 0

@@ -390,6 +390,17 @@ def test_render_keeps_the_films_size_or_takes_w_x_h(tmp_path, capsys):
     np.testing.assert_array_equal(exr.channels["spp"], 8)  # uniform allocation: the same spp everywhere
 
 
+def test_render_says_when_the_distance_grew_with_spp(tmp_path, capsys):
+    """scenes/glass-lamp.xml: no stop while the samples still find the light, and the last line says why."""
+    from monitor.experiments.scenes import scene_path
+
+    argv = ["render", str(scene_path("glass-lamp")), "--resolution", "64", "--max-spp", "24", "--out", str(tmp_path)]
+    assert main([*argv, "--quiet"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith("stopped: max_spp at 24.0 spp")
+    assert out[1].startswith("note: the distance grew with spp") and "--policy reference" in out[1]
+
+
 def test_render_flag_errors_name_the_fix(tmp_path, capsys):
     pytest.importorskip("mitsuba")
     filtered = _scene(tmp_path, rfilter='<rfilter type="gaussian"/>')
