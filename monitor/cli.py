@@ -485,7 +485,8 @@ def _render_options(p, *, size=None) -> None:
                    help="mean spp per pass once the render has 4 times that; the first passes are 1, 2, 4 ... spp "
                         "(default: %(default)s)")
     p.add_argument("--min-spp", type=non_negative_float, default=d.min_spp, help="never stop below this mean spp")
-    p.add_argument("--max-spp", type=positive_float, default=d.max_spp, help="stop at this mean spp (default: %(default)s)")
+    p.add_argument("--max-spp", type=positive_int, default=d.max_spp,
+                   help="stop at this mean spp, a whole number as every pass's mean is (default: %(default)s)")
     p.add_argument("--time-budget", type=positive_float, metavar="SECONDS", help="stop after this wall-clock time")
     p.add_argument("--allocation", choices=options.ALLOCATIONS, default=d.allocation,
                    help="adaptive: distance maps steer the next pass's samples; uniform: the same spp "
