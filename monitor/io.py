@@ -520,6 +520,8 @@ def _rgb_names(path: Path, names, layer: str | None) -> tuple[str, str, str]:
         return wanted
     if {"R", "G", "B"} <= set(names):
         return ("R", "G", "B")
+    if {"X", "Y", "Z"} <= set(names):  # a Mitsuba film with pixel_format xyz
+        return ("X", "Y", "Z")
     layers = sorted(
         {n[:-2] for n in names if n.endswith(".R") and {n[:-2] + ".G", n[:-2] + ".B"} <= set(names)}
     )
@@ -531,7 +533,7 @@ def _rgb_names(path: Path, names, layer: str | None) -> tuple[str, str, str]:
             "choose one with layer= (monitor compare --layer NAME)"
         )
     raise ImageError(
-        f"{path} has no R, G, B channels (found: {', '.join(sorted(names)) or 'none'}); "
+        f"{path} has no R, G, B (or X, Y, Z) channels (found: {', '.join(sorted(names)) or 'none'}); "
         "write linear RGB as channels R, G, B"
     )
 
@@ -545,7 +547,9 @@ def read_exr(path, *, layer: str | None = None) -> ExrImage:
         An OpenEXR file; the first part is read.
     layer : str, optional
         Read ``<layer>.R``, ``<layer>.G``, ``<layer>.B`` as the colour. By default the
-        plain R, G, B channels, else the only layer that has all three.
+        plain R, G, B channels, else X, Y, Z (read as colour space ``xyz`` unless the
+        header names one: a Mitsuba film with ``pixel_format`` xyz), else the only layer
+        that has R, G, B.
 
     Returns
     -------
@@ -568,6 +572,8 @@ def read_exr(path, *, layer: str | None = None) -> ExrImage:
         if name in names:
             continue
         channels[name] = values if values.dtype == np.uint32 else values.astype(np.float32)
+    if names == ("X", "Y", "Z"):  # the colour is CIE XYZ unless the header says otherwise
+        attributes.setdefault("monitor.colour_space", "xyz")
     image = ExrImage(path=str(path), rgb=rgb, channels=channels, attributes=attributes)
     image.shape_ids  # noqa: B018 -- a bad ids channel fails the read, naming the file
     return image

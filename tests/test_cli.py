@@ -12,7 +12,7 @@ from PIL import Image
 
 from monitor import cli
 from monitor.cli import main
-from monitor.io import read_dist, write_exr
+from monitor.io import read_dist, read_exr, write_exr
 
 H = W = 32
 FOV = 40.0
@@ -146,6 +146,24 @@ def test_layer_picks_the_colour_of_multilayer_exrs(files, tmp_path, capsys):
     layered = json.loads(capsys.readouterr().out)["mean"]
     assert main(["compare", *files, "--json"]) == 0
     assert layered == json.loads(capsys.readouterr().out)["mean"]
+
+
+def test_xyz_exrs_as_a_mitsuba_xyz_film_writes_them_give_the_rgb_pair_s_distance(tmp_path, capsys):
+    import colour
+
+    ref, test, ids = _pair()
+    to_xyz = colour.RGB_COLOURSPACES["sRGB"].matrix_RGB_to_XYZ
+    paths = {}
+    for kind in ("rgb", "xyz"):
+        for name, rgb in (("r", ref), ("t", test)):
+            c = {"RGB": rgb} if kind == "rgb" else dict(zip("XYZ", np.moveaxis((rgb @ to_xyz.T).astype(np.float32), -1, 0)))
+            paths.setdefault(kind, []).append(str(write_exr(tmp_path / f"{name}-{kind}.exr", {**c, "shape_id": ids})))
+    assert read_exr(paths["xyz"][0]).colour_space == "xyz" and read_exr(paths["rgb"][0]).colour_space is None
+    means = []
+    for kind in ("rgb", "xyz"):
+        assert main(["compare", *paths[kind], "--ppd", "20", "--json"]) == 0
+        means.append(json.loads(capsys.readouterr().out)["mean"])
+    assert means[1] == pytest.approx(means[0], rel=1e-5)
 
 
 def test_csv_appends_rows_with_one_header(files, tmp_path, capsys):
@@ -353,8 +371,6 @@ def _render(capsys, argv):
 
 
 def test_scene_parameters_fill_the_files_names_as_mitsuba_d_does(tmp_path, capsys):
-    from monitor.io import read_exr
-
     pytest.importorskip("mitsuba")
     path = tmp_path / "lit.xml"
     path.write_text(Path(_scene(tmp_path)).read_text().replace('"4"/></emitter>', '"$light"/></emitter>'))
@@ -375,7 +391,6 @@ def test_scene_parameters_fill_the_files_names_as_mitsuba_d_does(tmp_path, capsy
 
 
 def test_render_keeps_the_films_size_or_takes_w_x_h(tmp_path, capsys):
-    from monitor.io import read_exr
 
     pytest.importorskip("mitsuba")
     scene = _scene(tmp_path)
@@ -428,7 +443,6 @@ def test_render_flag_errors_name_the_fix(tmp_path, capsys):
 
 
 def test_orthographic_render_with_ppd_records_it_and_compare_reads_it(tmp_path, capsys):
-    from monitor.io import read_exr
 
     pytest.importorskip("mitsuba")
     _error(capsys, ["render", _scene(tmp_path), "--sensor", "3", "--out", str(tmp_path / "s"), *FAST],

@@ -148,7 +148,7 @@ def test_missing_file_and_folder(tmp_path):
 
 def test_missing_rgb_channels_lists_what_is_there(tmp_path):
     path = _openexr_write(tmp_path / "y.exr", {"Y": np.ones((2, 2), np.float32), "A": np.ones((2, 2), np.float32)})
-    with pytest.raises(ImageError, match=r"y\.exr has no R, G, B channels \(found: A, Y\)"):
+    with pytest.raises(ImageError, match=r"y\.exr has no R, G, B \(or X, Y, Z\) channels \(found: A, Y\)"):
         read_exr(path)
 
 
