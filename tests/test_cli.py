@@ -391,7 +391,6 @@ def test_scene_parameters_fill_the_files_names_as_mitsuba_d_does(tmp_path, capsy
 
 
 def test_render_keeps_the_films_size_or_takes_w_x_h(tmp_path, capsys):
-
     pytest.importorskip("mitsuba")
     scene = _scene(tmp_path)
     kept = _render(capsys, ["render", scene, "--out", str(tmp_path / "kept"), *FAST])
@@ -443,7 +442,6 @@ def test_render_flag_errors_name_the_fix(tmp_path, capsys):
 
 
 def test_orthographic_render_with_ppd_records_it_and_compare_reads_it(tmp_path, capsys):
-
     pytest.importorskip("mitsuba")
     _error(capsys, ["render", _scene(tmp_path), "--sensor", "3", "--out", str(tmp_path / "s"), *FAST],
            r"sensor must be the index of one of the scene's 1 sensors \(0 to 0\), got 3$")
