@@ -547,9 +547,9 @@ def read_exr(path, *, layer: str | None = None) -> ExrImage:
         An OpenEXR file; the first part is read.
     layer : str, optional
         Read ``<layer>.R``, ``<layer>.G``, ``<layer>.B`` as the colour. By default the
-        plain R, G, B channels, else X, Y, Z (read as colour space ``xyz`` unless the
-        header names one: a Mitsuba film with ``pixel_format`` xyz), else the only layer
-        that has R, G, B.
+        plain R, G, B channels, else X, Y, Z (CIE XYZ, as a Mitsuba film with ``pixel_format``
+        xyz writes it; converted to linear sRGB, its ``colour_space`` then), else the only
+        layer that has R, G, B.
 
     Returns
     -------
@@ -572,8 +572,11 @@ def read_exr(path, *, layer: str | None = None) -> ExrImage:
         if name in names:
             continue
         channels[name] = values if values.dtype == np.uint32 else values.astype(np.float32)
-    if names == ("X", "Y", "Z"):  # the colour is CIE XYZ unless the header says otherwise
-        attributes.setdefault("monitor.colour_space", "xyz")
+    if names == ("X", "Y", "Z"):  # CIE XYZ (a Mitsuba film with pixel_format xyz): linear sRGB from here on
+        from .colour import to_srgb_linear
+
+        rgb = to_srgb_linear(rgb, colour_space="xyz").astype(np.float32)
+        attributes["monitor.colour_space"] = "srgb-linear"
     image = ExrImage(path=str(path), rgb=rgb, channels=channels, attributes=attributes)
     image.shape_ids  # noqa: B018 -- a bad ids channel fails the read, naming the file
     return image

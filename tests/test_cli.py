@@ -158,12 +158,17 @@ def test_xyz_exrs_as_a_mitsuba_xyz_film_writes_them_give_the_rgb_pair_s_distance
         for name, rgb in (("r", ref), ("t", test)):
             c = {"RGB": rgb} if kind == "rgb" else dict(zip("XYZ", np.moveaxis((rgb @ to_xyz.T).astype(np.float32), -1, 0)))
             paths.setdefault(kind, []).append(str(write_exr(tmp_path / f"{name}-{kind}.exr", {**c, "shape_id": ids})))
-    assert read_exr(paths["xyz"][0]).colour_space == "xyz" and read_exr(paths["rgb"][0]).colour_space is None
+    xyz = read_exr(paths["xyz"][0])
+    assert xyz.colour_space == "srgb-linear" and read_exr(paths["rgb"][0]).colour_space is None
+    np.testing.assert_allclose(xyz.rgb, ref, atol=1e-6)  # read back as the linear sRGB it was made from
     means = []
     for kind in ("rgb", "xyz"):
         assert main(["compare", *paths[kind], "--ppd", "20", "--json"]) == 0
         means.append(json.loads(capsys.readouterr().out)["mean"])
     assert means[1] == pytest.approx(means[0], rel=1e-5)
+    # an RGB reference without a header against an XYZ test (a Mitsuba XYZ film)
+    assert main(["compare", paths["rgb"][0], paths["xyz"][1], "--ppd", "20", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["mean"] == pytest.approx(means[0], rel=1e-5)
 
 
 def test_csv_appends_rows_with_one_header(files, tmp_path, capsys):
