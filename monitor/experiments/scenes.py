@@ -222,7 +222,7 @@ def _baseline_passes(renderer, stopper, settings):
     from monitor.baselines import CyclesAdaptive
     from monitor.loop import passes
 
-    while True:  # Cycles' passes are all of pass_spp (the first too), after a reset every pixel's
+    while True:  # every Cycles pass is of pass_spp: the first (and after a reset) here, the rest its own budget
         for record, decision in passes(renderer, stopper, settings, next_budget=stopper.pass_spp):
             yield record, decision
             if decision.stop and isinstance(stopper, CyclesAdaptive) and decision.reason == "converged":

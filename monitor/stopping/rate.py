@@ -64,10 +64,9 @@ def falling(follows_rate: bool, alpha: float | None, distance: float | None = No
 
     ``alpha`` is the fitted exponent (None: fewer than :data:`RATE_POINTS` updates
     since ``spp / RATE_SPAN``); an estimate of 0 (the images alike at every centre, as
-    a picture clipped white everywhere) has nothing left to fall. Where the estimate grows with spp (``alpha <= 0``) it
-    is not measuring noise that averages out but light the samples are still finding:
-    on scenes/glass-lamp.xml, lit only through a glass globe, it read 1.2-2.2 at 2-4
-    spp where the true distance is 50, and rose to 58 by 256 spp. Monitors that do
-    not follow the rate (``split``, ``reference``, ``rate=False``) are not held back.
+    a picture clipped white everywhere) has nothing left to fall. An estimate that grows
+    with spp (``alpha <= 0``) is not measuring noise that averages out but light the
+    samples are still finding, as on scenes/glass-lamp.xml (docs/stopping.md). Monitors
+    that do not follow the rate (``split``, ``reference``, ``rate=False``) are not held back.
     """
     return not follows_rate or distance == 0 or (alpha is not None and alpha > 0)
