@@ -13,6 +13,7 @@ import pytest
 
 from monitor.allocation import pixel_error
 from monitor.baselines import CyclesAdaptive, _dilate, cycles_min_samples
+from monitor.experiments.tables import fmt
 from monitor.experiments.scenes import (SCENES_DIR, SUITE, Grid, _crossing, _equal_distance, _flip_spp,
                                         _flip_target, _label,
                                         cycles_needed, scene_path, summarise)
@@ -21,7 +22,7 @@ from monitor.experiments.scenes import (SCENES_DIR, SUITE, Grid, _crossing, _equ
 # --------------------------------------------------------------------------- the suite
 
 
-@pytest.mark.parametrize("name", SUITE + ("glass-lamp",))
+@pytest.mark.parametrize("name", SUITE + ("glass-lamp", "caustics-bright"))
 def test_every_suite_scene_has_a_box_filter_a_stated_depth_and_a_readme_line(name):
     root = ET.parse(scene_path(name)).getroot()
     films = root.findall(".//film")
@@ -172,7 +173,7 @@ def test_the_reduced_study_reports_its_rows(study):
         assert r["false_stop"] == (r["converged"] and not r["stop_true"] < study.grid.threshold)
         assert r["stop_flip"] is None or 0 <= r["stop_flip"] <= 1
         measured = r["trace"] if r["method"] != "cycles-sweep" else r["trace"][-1:]  # the sweep: at its end
-        assert all(0 <= t["flip"] <= 1 and t["true_distance"] > 0 for t in measured)  # the judge after every pass
+        assert all(0 <= t["flip"] <= 1 and t["true_distance"] >= 0 for t in measured)  # the judge after every pass
         assert all(t["flip"] is None and t["true_distance"] is None for t in r["trace"] if t not in measured)
         if r["stop_pass"] is not None:
             assert r["trace"][r["stop_pass"]]["flip"] == pytest.approx(r["stop_flip"])
@@ -206,13 +207,15 @@ def test_the_reduced_study_reports_its_rows(study):
     text = (out / "report.md").read_text()
     assert "monitor experiment scenes" in text and "## At equal FLIP" in text
     for sc in s["scenes"]:
-        assert f"| {sc['scene']} | {sc['monitor_false_stops']} ({sc['monitor_runs']}) |" in text
+        assert (f"| {sc['scene']} | {fmt(sc['reference_noise'])} | {sc['monitor_false_stops']} "
+                f"({sc['monitor_runs']}) |") in text
+        assert sc["reference_noise"] == rows[[r["scene"] for r in rows].index(sc["scene"])]["reference_noise"] > 0
     assert {f"{k}-{n}.png" for k in ("distance", "stops") for n in ("sky", "textures")} <= {p.name for p in out.iterdir()}
     assert len(list((out / "references").glob("*.exr"))) == 2
 
 
 def test_the_first_seeds_pictured_runs_keep_their_stopped_images(study):
-    from monitor.experiments.scenes import PICTURED, kept_picture
+    from monitor.experiments.scenes import PICTURED, judged, kept_picture
 
     n = study.grid.resolution
     for r in study.rows:
@@ -224,7 +227,8 @@ def test_the_first_seeds_pictured_runs_keep_their_stopped_images(study):
         at = r["trace"][r["stop_pass"] if r["stop_pass"] is not None else -1]
         assert float(kept["count"].mean()) == pytest.approx(at["spp"])
         if r["stop_pass"] is not None:
-            assert float(np.nanmean(kept["distance"])) == pytest.approx(r["stop_true"], rel=1e-5)
+            assert judged(float(np.nanmean(kept["distance"])), r["reference_noise"]) == pytest.approx(r["stop_true"],
+                                                                                                    rel=1e-5)
 
 
 def test_a_render_stopped_by_hand_makes_the_fixed_rows_image(study):
@@ -263,3 +267,53 @@ def test_the_cli_registers_the_study():
     from monitor.experiments.scenes_cli import scenes_grid
 
     assert scenes_grid(args).scenes == ("sky",) and scenes_grid(args).seeds == (3,)
+
+
+# --------------------------------------------------------------------------- the reference's own noise
+
+
+def test_judged_takes_the_reference_noise_out_in_quadrature():
+    from monitor.experiments.scenes import judged
+
+    assert judged(5.0, 3.0) == pytest.approx(4.0)
+    assert judged(2.0, 3.0) == 0.0  # a distance below the reference's own noise: nothing left to see
+    assert judged(None, 3.0) is None and judged(2.5, 0.0) == 2.5
+
+
+def test_a_references_noise_is_its_distance_to_an_independent_render_of_as_many_samples(tmp_path):
+    """Two renders of N spp differ by sqrt(2) times each one's error: the halves must say the same."""
+    from monitor.distance import Comparison
+    from monitor.experiments.scenes import reference_images, reference_noise
+    from monitor.io import read_exr
+    from monitor.render import ProgressiveRenderer
+
+    grid = Grid(scenes=("textures",), resolution=32, max_spp=16, fixed_spp=8, reference_spp=64)
+    (ref, path), = reference_images(tmp_path, grid).values()
+    assert ref.attributes["monitor.even_spp"] == ref.attributes["monitor.odd_spp"] == 32
+    even, odd = (read_exr(path, layer=h).rgb for h in ("even", "odd"))
+    np.testing.assert_allclose((even + odd) / 2, ref.rgb, rtol=1e-5, atol=1e-7)
+    noise = reference_noise(ref, "textures", grid)
+    other = ProgressiveRenderer(str(scene_path("textures")), seed=5, resolution=32)
+    other.render_spp(64)
+    apart = Comparison(ref.rgb, other.image(), ids=other.ids, fov_x=other.fov_x, fov_y=other.fov_y).full_map().mean
+    assert noise == pytest.approx(apart / math.sqrt(2), rel=0.1)
+
+
+def test_a_cached_reference_without_its_halves_is_rendered_again(tmp_path):
+    from monitor.experiments.scenes import reference_images
+    from monitor.io import read_exr, write_exr
+
+    grid = Grid(scenes=("textures",), resolution=16, max_spp=8, fixed_spp=8, reference_spp=16)
+    (ref, path), = reference_images(tmp_path, grid).values()
+    write_exr(path, {"RGB": ref.rgb})  # as references were cached before they kept their halves
+    (again, _), = reference_images(tmp_path, grid).values()
+    assert "monitor.odd_spp" in again.attributes and "even.R" in read_exr(path).channels
+    np.testing.assert_array_equal(again.rgb, ref.rgb)  # the same seed, the same image
+
+
+def test_render_spp_can_cap_its_passes():
+    from monitor.render import ProgressiveRenderer
+
+    r = ProgressiveRenderer(None, seed=0, resolution=8)
+    r.render_spp(6, pass_spp=3)
+    assert (r.count_even == 3).all() and (r.count_odd == 3).all()

@@ -4,7 +4,10 @@ For every scene of the suite (``scenes/*.xml``, listed in :data:`SUITE`), method
 and seed, :func:`run_one` renders with :func:`monitor.loop.passes` (the loop
 ``monitor render`` uses) and measures after every pass the *true* global
 distance to a high-spp reference (as :mod:`monitor.experiments.stopping`: n =
-2000, centres fixed per pass index, the viewing of the grid, display by default).
+2000, centres fixed per pass index, the viewing of the grid, display by default),
+with the reference's own noise taken out in quadrature (:func:`reference_noise`,
+:func:`judged`): a reference of rare bright paths is far from the truth itself, and
+a distance to it reads the image's error and its own together.
 The methods:
 
 - ``monitor-adaptive``, ``monitor-uniform``: the monitor (policy previous, its default
@@ -42,8 +45,8 @@ Pictures per scene: the true distance against spp of every run (:func:`plot_scen
 the first seed, each method's stopped image beside its true distance and spp maps
 (:func:`plot_stops`, from the images those runs kept at their stop, in ``out/arrays``).
 
-References are rendered once per scene (seed :data:`~.stopping.REFERENCE_SEED`, no run uses it) and
-cached in :func:`reference_cache` (every study shares them) under the scene file's SHA-256, the
+References are rendered once per scene (seed :data:`~.stopping.REFERENCE_SEED`, no run uses it; their
+even and odd passes kept as two halves, which give the reference's noise) and cached in :func:`reference_cache` (every study shares them) under the scene file's SHA-256, the
 Mitsuba variant, the resolution and the spp.
 """
 
@@ -66,7 +69,8 @@ from .sweep import ROWS, sweep
 from .tables import csv_text, fmt, markdown_table
 
 __all__ = ["METHODS", "SCENES_DIR", "STUDY_VERSION", "SUITE", "Grid", "cycles_needed", "describe",
-           "fixed_rows", "kept_picture", "reference_cache", "reference_images", "run", "run_one", "summarise"]
+           "fixed_rows", "judged", "kept_picture", "reference_cache", "reference_images", "reference_noise", "run",
+           "run_one", "summarise"]
 
 #: The repository's scene folder.
 SCENES_DIR = Path(__file__).resolve().parents[2] / "scenes"
@@ -81,7 +85,7 @@ DERIVED = {"fixed": "monitor-uniform"}
 #: Noise thresholds of the ``cycles-sweep`` runs, above Cycles' default: where the scene's needed one lies.
 CYCLES_SWEEP = (0.16, 0.08, 0.04, 0.02)
 #: Part of every spec: raised when a run's results change meaning.
-STUDY_VERSION = 8
+STUDY_VERSION = 9
 #: Lowest rung of the Cycles ladder: below it the run gives up on the threshold.
 LADDER_FLOOR = 1e-4
 
@@ -126,15 +130,17 @@ class Grid:
         if not (self.threshold > 0 and self.cycles_threshold > 0):
             raise ValueError("thresholds must be positive numbers; give --threshold T and --cycles-threshold T > 0")
 
-    def specs(self, shas: dict) -> list[dict]:
-        """One JSON-able spec per run; its hash is the run's id."""
+    def specs(self, shas: dict, noise: dict) -> list[dict]:
+        """One JSON-able spec per run (``shas``, ``noise``: each scene's reference digest and
+        :func:`reference_noise`); its hash is the run's id."""
         base = {k: v for k, v in dataclasses.asdict(self).items() if k not in ("scenes", "methods", "seeds")}
         out = []
         for seed in self.seeds:  # a seed at a time
             for s in self.scenes:
                 for m in (m for m in self.methods if m not in DERIVED):
                     spec = {"study": "scenes", "version": STUDY_VERSION, **base, "scene": s, "method": m,
-                            "seed": seed, "reference_sha256": shas[s], "true_n": options.GLOBAL_N,
+                            "seed": seed, "reference_sha256": shas[s], "reference_noise": noise[s],
+                            "true_n": options.GLOBAL_N,
                             "picture": seed == self.seeds[0] and m in PICTURED}
                     thresholds = CYCLES_SWEEP if m == "cycles-sweep" else (self.cycles_threshold,)
                     out += [{**spec, "cycles_threshold": t} for t in thresholds]
@@ -171,17 +177,17 @@ def reference_cache() -> Path:
 
 
 def reference_images(folder, grid: Grid, *, progress=None) -> dict:
-    """``{scene: (rgb, path)}``: each scene's reference, rendered once and cached in ``folder``.
+    """``{scene: (ExrImage, path)}``: each scene's reference, rendered once and cached in ``folder``.
 
     A file's name holds the scene file's SHA-256, the Mitsuba variant, the resolution and the
-    spp, so an edited scene or another setting renders a new one.
+    spp, so an edited scene or another setting renders a new one; a cached file without the
+    halves of :func:`~.stopping.runs.render_reference` (made before they were kept) is rendered again.
     """
     from monitor.backend import variant
-    from monitor.io import read_exr, write_exr
-    from monitor.render import ProgressiveRenderer
+    from monitor.io import read_exr
     from monitor.render.scene import scene_digest
 
-    from .stopping.grid import REFERENCE_SEED
+    from .stopping.runs import render_reference
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -190,18 +196,43 @@ def reference_images(folder, grid: Grid, *, progress=None) -> dict:
         path = scene_path(name)
         cached = folder / (f"{path.stem}-{scene_digest(path)[:16]}-{variant()}-{grid.resolution}px-"
                            f"{grid.reference_spp}spp.exr")
-        if cached.exists():
-            out[name] = (read_exr(cached).rgb, cached)
-            continue
-        r = ProgressiveRenderer(str(path), seed=REFERENCE_SEED, resolution=grid.resolution)
-        r.render_spp(grid.reference_spp)
-        rgb = r.image()
-        write_exr(cached, {"RGB": rgb, "shape_id": r.ids.astype(np.uint32)},
-                  attributes={**r.exr_attributes(grid.reference_spp), "monitor.reference_seed": str(REFERENCE_SEED)})
-        out[name] = (rgb, cached)
+        ref = read_exr(cached) if cached.exists() else None
+        if ref is None or "monitor.odd_spp" not in ref.attributes:
+            render_reference(cached, path, grid.resolution, grid.reference_spp)
+            ref = read_exr(cached)
+        out[name] = (ref, cached)
         if progress is not None:
             progress(i + 1, len(grid.scenes), {"reference": name})
     return out
+
+
+def reference_noise(reference, scene, grid: Grid) -> float:
+    """How far ``reference`` (an :class:`~monitor.io.ExrImage` with halves) is from the truth, in Delta E_L.
+
+    Its even and odd passes are independent renders of ``N_e`` and ``N_o`` spp: their distance
+    (full map, the grid's viewing) times ``sqrt(N_e N_o) / (N_e + N_o)`` is the whole's, as the
+    ``split`` policy scales it (docs/stopping.md). A distance to the reference adds this noise
+    in quadrature to the image's own (:func:`judged`). It matters where light arrives by rare
+    paths: two 4096-spp renders of a caustic differ by more than half the threshold.
+    """
+    from monitor.distance import Comparison
+    from monitor.io import read_exr
+    from monitor.loop import RenderSettings, build
+
+    even, odd = (read_exr(reference.path, layer=half).rgb for half in ("even", "odd"))
+    n_e, n_o = reference.attributes["monitor.even_spp"], reference.attributes["monitor.odd_spp"]
+    settings = RenderSettings(scene=str(scene_path(scene)), resolution=grid.resolution, viewing=grid.viewing)
+    renderer, _, _ = build(settings)
+    full = Comparison(even, odd, **_view(settings, renderer)).full_map()
+    return float(full.mean) * math.sqrt(n_e * n_o) / (n_e + n_o)
+
+
+def judged(distance, noise: float):
+    """An image's distance from the truth: its distance to the reference with the reference's own
+    ``noise`` (:func:`reference_noise`) taken out in quadrature; None stays None."""
+    if distance is None:
+        return None
+    return math.sqrt(max(float(distance) ** 2 - noise**2, 0.0))
 
 
 # --------------------------------------------------------------------------- one run
@@ -234,6 +265,12 @@ def _baseline_passes(renderer, stopper, settings):
             return
 
 
+def _view(settings, renderer) -> dict:
+    """The :class:`~monitor.distance.Comparison` keywords of a run: its ids, camera and viewing."""
+    return {"ids": renderer.ids, "fov_x": renderer.fov_x, "fov_y": renderer.fov_y,
+            "viewing": settings.viewing_of(renderer)}
+
+
 def _start(spec: dict):
     """``(settings, renderer, monitor, stopper, loop, view)`` of one run before its first pass."""
     from monitor.loop import RenderSettings, build, passes
@@ -245,8 +282,7 @@ def _start(spec: dict):
                               allocation="adaptive" if method == "monitor-adaptive" else "uniform",
                               seed=spec["seed"], viewing=spec["viewing"])
     renderer, monitor, _ = build(settings)
-    view = {"ids": renderer.ids, "fov_x": renderer.fov_x, "fov_y": renderer.fov_y,
-            "viewing": settings.viewing_of(renderer)}
+    view = _view(settings, renderer)
     stopper = _stopper(spec, renderer, settings)
     loop = passes(renderer, monitor, settings) if stopper is None else _baseline_passes(renderer, stopper, settings)
     return settings, renderer, monitor, stopper, loop, view
@@ -282,7 +318,8 @@ def run_one(spec: dict, references: dict) -> dict:
         if traced or decision.stop or ends:
             image = renderer.image()
             truth = Comparison(reference, image, **view)
-            g = truth.global_distance(n=spec["true_n"], seed=true_seed(k), sampling="uniform").mean
+            g = judged(truth.global_distance(n=spec["true_n"], seed=true_seed(k), sampling="uniform").mean,
+                       spec["reference_noise"])
             flip = None if not spec["judge"] else flip_score(
                 reference, image, mode="LDR", ppd=renderer.width / renderer.fov_x, exposure=viewing.exposure).mean
         trace.append({"pass_index": k, "spp": spp, "samples": record["samples"], "wall": wall,
@@ -297,11 +334,11 @@ def run_one(spec: dict, references: dict) -> dict:
         first_stop = stop is None and decision.stop
         full = truth.full_map() if first_stop or at_fixed else None
         if first_stop:
-            stop = _stopped(trace[-1], record["reason"], full, wall)
+            stop = _stopped(trace[-1], record["reason"], full, wall, spec["reference_noise"])
             if spec.get("picture"):
                 picture.update(_picture(image, renderer, full, viewing.exposure))
         if at_fixed:  # what a render stopped here by hand has, its wall the render's alone
-            fixed = _stopped(trace[-1], "max_spp", full, render_wall)
+            fixed = _stopped(trace[-1], "max_spp", full, render_wall, spec["reference_noise"])
             if spec.get("picture"):
                 picture.update(_picture(image, renderer, full, viewing.exposure, prefix="fixed_"))
         if oracle is None and traced and g < threshold:
@@ -334,10 +371,12 @@ def run_one(spec: dict, references: dict) -> dict:
     }
 
 
-def _stopped(at: dict, reason: str, full, wall: float) -> dict:
-    """The fields of a stop at trace entry ``at``: where, why, and its truth (``full``: the full map)."""
+def _stopped(at: dict, reason: str, full, wall: float, noise: float) -> dict:
+    """The fields of a stop at trace entry ``at``: where, why, and its truth (``full``: the full map
+    against the reference, ``noise`` the reference's own, taken out of its mean; ``stop_p95``, the
+    map's 95th percentile, keeps it)."""
     return {"stop_pass": at["pass_index"], "stop_spp": at["spp"], "stop_wall": wall, "stop_reason": reason,
-            "stop_true": number(full.mean), "stop_true_global": at["true_distance"],
+            "stop_true": number(judged(full.mean, noise)), "stop_true_global": at["true_distance"],
             "stop_p95": number(full.percentiles["p95"]), "stop_flip": at["flip"]}
 
 
@@ -532,7 +571,8 @@ def summarise(rows, threshold: float = options.THRESHOLD) -> dict:
         needed = [cycles_needed(p, threshold) for p in points.values()]
         conv = [r for r in mon if r["converged"]]
         scenes_table.append({
-            "scene": scene, "monitor_runs": len(mon),
+            "scene": scene, "reference_noise": _median([r.get("reference_noise") for r in rows if r["scene"] == scene]),
+            "monitor_runs": len(mon),
             "monitor_false_stops": sum(r["false_stop"] for r in mon),
             "monitor_good_stop_rate": None if not conv else 1 - sum(r["false_stop"] for r in conv) / len(conv),
             "adaptive_stop_over_oracle": _median([r["stop_over_oracle"] for r in cell["monitor-adaptive"].values()]),
@@ -602,11 +642,11 @@ def _ratio(a, b):
 def scene_lines(summary) -> list[str]:
     """The Markdown table of the suite, one line per scene."""
     return markdown_table(
-        ("scene", "monitor false stops (runs)", "spp at stop / oracle, adaptive (uniform)",
+        ("scene", "reference noise", "monitor false stops (runs)", "spp at stop / oracle, adaptive (uniform)",
          "equal true distance: spp of adaptive, uniform, Cycles", "adaptive / uniform", "adaptive / Cycles",
          "Cycles 0.01: true at stop (false stops)", "Cycles threshold needed",
          "fixed: true at fixed spp", "uniform at equal time: true", "adaptive: true at stop"),
-        [(s["scene"], f"{s['monitor_false_stops']} ({s['monitor_runs']})",
+        [(s["scene"], s["reference_noise"], f"{s['monitor_false_stops']} ({s['monitor_runs']})",
           f"{fmt(s['adaptive_stop_over_oracle'])} ({fmt(s['uniform_stop_over_oracle'])})",
           f"{fmt(s['equal_distance'])}: {fmt(s['adaptive_oracle_spp'])}, {fmt(s['uniform_oracle_spp'])}, "
           f"{fmt(s['cycles_oracle_spp'])}",
@@ -642,6 +682,8 @@ def markdown(study) -> str:
         f"{len(study.rows)} runs.", "",
         "Command:", "", f"    {g.command(study.out_dir)}", "",
         "## Per scene", "",
+        "True distance: the distance to the reference with the reference's own noise (its two halves' "
+        "distance, halved: the reference noise column) taken out in quadrature. "
         "False stop: a converged stop whose true distance (full map against the reference) is not below "
         "the threshold. Oracle spp: where the true global distance first falls below the threshold "
         "(log-log interpolated; medians over seeds). Equal true distance: the threshold, or on a scene "
@@ -774,8 +816,9 @@ def run(out_dir, grid: Grid | None = None, *, workers: int | None = None, ray: s
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     refs = reference_images(reference_cache() if references is None else references, grid, progress=progress)
-    shared = {name: rgb for name, (rgb, _) in refs.items()}
-    specs = grid.specs({name: digest(rgb) for name, rgb in shared.items()})
+    shared = {name: ref.rgb for name, (ref, _) in refs.items()}
+    noise = {name: reference_noise(ref, name, grid) for name, (ref, _) in refs.items()}
+    specs = grid.specs({name: digest(rgb) for name, rgb in shared.items()}, noise)
     rows = sweep(run_one, specs, out, shared=shared, workers=workers, ray=ray, progress=progress)
     if "fixed" in grid.methods:
         rows = fixed_rows(rows)

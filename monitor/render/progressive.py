@@ -255,12 +255,16 @@ class ProgressiveRenderer:
         """(H, W, 3) float32 per-pixel mean radiance; 0 where a pixel has no sample."""
         return self._mean(self.sum, self.count)
 
-    def render_spp(self, spp: int, *, progress: Callable[[int, int], None] | None = None) -> None:
+    def render_spp(self, spp: int, *, pass_spp: int | None = None,
+                   progress: Callable[[int, int], None] | None = None) -> None:
         """Add ``spp`` samples to every pixel in uniform passes of at most :data:`PASS_SAMPLES` samples.
 
-        ``progress(done, spp)`` after each pass.
+        ``pass_spp``: at most this many spp a pass too (``spp // 2`` makes two or more passes, so
+        that the even and odd halves both hold samples). ``progress(done, spp)`` after each pass.
         """
         cap = max(1, PASS_SAMPLES // (self.width * self.height))
+        if pass_spp is not None:
+            cap = max(1, min(cap, int(pass_spp)))
         done = 0
         while done < spp:
             step = min(cap, spp - done)

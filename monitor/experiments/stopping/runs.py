@@ -21,7 +21,7 @@ from monitor.jsonsafe import number
 
 from .grid import REFERENCE_SEED, Grid
 
-__all__ = ["describe", "digest", "reference_image", "run_one", "true_seed"]
+__all__ = ["describe", "digest", "reference_image", "render_reference", "run_one", "true_seed"]
 
 #: Tag of the per-pass seeds of the true distance's centres.
 _TRUE_TAG = 0x74727565
@@ -63,19 +63,31 @@ def reference_image(out_dir, grid: Grid, *, given=None, progress: Progress | Non
                 f"{REFERENCE_SEED}); choose another --out or give --reference FILE"
             )
         return ref.rgb, path
-    return _render_reference(path, grid, progress), path
+    return render_reference(path, None, grid.resolution, grid.reference_spp, progress=progress), path
 
 
-def _render_reference(path: Path, grid: Grid, progress: Progress | None) -> np.ndarray:
+def render_reference(path, scene, resolution: int, spp: int, *, progress: Progress | None = None) -> np.ndarray:
+    """Render and write a study's reference EXR; return its ``(H, W, 3)`` float32 colour.
+
+    Seed :data:`REFERENCE_SEED`, ``spp`` in two or more passes, so that the file also holds the
+    means of the even and of the odd passes (layers ``even`` and ``odd``, their spp in
+    ``monitor.even_spp`` and ``monitor.odd_spp``): two independent renders, whose distance says
+    how far the reference itself is from the truth (:func:`monitor.experiments.scenes.reference_noise`).
+    ``scene``: a scene file, None for the bundled box.
+    """
     from monitor.io import write_exr
     from monitor.render import ProgressiveRenderer
 
-    r = ProgressiveRenderer(None, seed=REFERENCE_SEED, resolution=grid.resolution)
-    r.render_spp(grid.reference_spp, progress=None if progress is None else
+    r = ProgressiveRenderer(None if scene is None else str(scene), seed=REFERENCE_SEED, resolution=resolution)
+    r.render_spp(spp, pass_spp=max(1, spp // 2), progress=None if progress is None else
                  lambda done, total: progress(done, total, {"reference_spp": done}))
     rgb = r.image()
-    write_exr(path, {"RGB": rgb, "shape_id": r.ids.astype(np.uint32)},
-              attributes={**r.exr_attributes(grid.reference_spp), "monitor.reference_seed": str(REFERENCE_SEED)})
+    even, odd = r.half_images()
+    channels = {"RGB": rgb, **{f"{name}.{c}": half[..., i] for name, half in (("even", even), ("odd", odd))
+                               for i, c in enumerate("RGB")}, "shape_id": r.ids.astype(np.uint32)}
+    write_exr(path, channels, attributes={
+        **r.exr_attributes(spp), "monitor.reference_seed": str(REFERENCE_SEED),
+        "monitor.even_spp": float(r.count_even.mean()), "monitor.odd_spp": float(r.count_odd.mean())})
     return rgb
 
 
