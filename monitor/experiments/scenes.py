@@ -783,7 +783,9 @@ def plot_scene(rows, path, threshold) -> str:
     ax.set_yscale("log")
     ax.set_xlabel("samples per pixel (mean)")
     ax.set_ylabel(r"true distance ($\Delta E_L$)")
-    ax.set_title(f"{rows[0]['scene']}: stops marked (v; x: false stop)", fontsize="small")
+    noise = rows[0].get("reference_noise")
+    taken = "" if noise is None else f"; the reference's noise, {noise:.2f}, taken out"
+    ax.set_title(f"{rows[0]['scene']}: stops marked (v; x: false stop){taken}", fontsize="small")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize="x-small")
     return str(save_figure(fig, Path(path)))
