@@ -215,7 +215,8 @@ def test_the_reduced_study_reports_its_rows(study):
 
 
 def test_the_first_seeds_pictured_runs_keep_their_stopped_images(study):
-    from monitor.experiments.scenes import PICTURED, judged, kept_picture
+    from monitor.experiments.scenes import PICTURED, kept_picture
+    from monitor.experiments.stopping.runs import judged
 
     n = study.grid.resolution
     for r in study.rows:
@@ -273,18 +274,20 @@ def test_the_cli_registers_the_study():
 
 
 def test_judged_takes_the_reference_noise_out_in_quadrature():
-    from monitor.experiments.scenes import judged
+    from monitor.experiments.stopping.runs import judged
 
     assert judged(5.0, 3.0) == pytest.approx(4.0)
     assert judged(2.0, 3.0) == 0.0  # a distance below the reference's own noise: nothing left to see
-    assert judged(None, 3.0) is None and judged(2.5, 0.0) == 2.5
+    assert judged(None, 3.0) is None and judged(2.5, 0.0) == 2.5 and judged(2.5, None) == 2.5  # None: not known
 
 
 def test_a_references_noise_is_its_distance_to_an_independent_render_of_as_many_samples(tmp_path):
     """Two renders of N spp differ by sqrt(2) times each one's error: the halves must say the same."""
     from monitor.distance import Comparison
-    from monitor.experiments.scenes import reference_images, reference_noise
+    from monitor.experiments.scenes import reference_images
+    from monitor.experiments.stopping.runs import reference_noise
     from monitor.io import read_exr
+    from monitor.loop import RenderSettings
     from monitor.render import ProgressiveRenderer
 
     grid = Grid(scenes=("textures",), resolution=32, max_spp=16, fixed_spp=8, reference_spp=64)
@@ -292,7 +295,7 @@ def test_a_references_noise_is_its_distance_to_an_independent_render_of_as_many_
     assert ref.attributes["monitor.even_spp"] == ref.attributes["monitor.odd_spp"] == 32
     even, odd = (read_exr(path, layer=h).rgb for h in ("even", "odd"))
     np.testing.assert_allclose((even + odd) / 2, ref.rgb, rtol=1e-5, atol=1e-7)
-    noise = reference_noise(ref, "textures", grid)
+    noise = reference_noise(ref, RenderSettings(scene=str(scene_path("textures")), resolution=32))
     other = ProgressiveRenderer(str(scene_path("textures")), seed=5, resolution=32)
     other.render_spp(64)
     apart = Comparison(ref.rgb, other.image(), ids=other.ids, fov_x=other.fov_x, fov_y=other.fov_y).full_map().mean
@@ -317,3 +320,12 @@ def test_render_spp_can_cap_its_passes():
     r = ProgressiveRenderer(None, seed=0, resolution=8)
     r.render_spp(6, pass_spp=3)
     assert (r.count_even == 3).all() and (r.count_odd == 3).all()
+
+
+def test_a_reference_without_halves_has_no_known_noise(tmp_path):
+    from monitor.experiments.stopping.runs import reference_noise
+    from monitor.io import read_exr, write_exr
+    from monitor.loop import RenderSettings
+
+    path = write_exr(tmp_path / "given.exr", {"RGB": np.full((8, 8, 3), 0.5, np.float32)})
+    assert reference_noise(read_exr(path), RenderSettings(resolution=8)) is None

@@ -81,10 +81,12 @@ def test_true_distance_matches_an_independent_render_and_metric(study):
     full = Comparison(ref, renderer.image(), ids=renderer.ids, fov_x=renderer.fov_x, fov_y=renderer.fov_y,
                       ).full_map()  # the study judges as a display shows it, as Comparison does by default
     finite = full.map[np.isfinite(full.map)]
-    assert r["stop_full_mean"] == pytest.approx(float(finite.mean()), rel=1e-6)
+    noise = r["reference_noise"]  # the reference's own, from its halves, taken out in quadrature
+    assert noise > 0
+    assert r["stop_full_mean"] == pytest.approx(math.sqrt(float(finite.mean()) ** 2 - noise**2), rel=1e-6)
     assert r["stop_p95"] == pytest.approx(float(np.percentile(finite, 95)), rel=1e-6)
     t = r["trace"][r["stop_pass"]]
-    assert abs(t["true_distance"] - finite.mean()) < 4 * t["true_stderr"]
+    assert abs(t["true_distance"] - r["stop_full_mean"]) < 4 * t["true_stderr"]
 
 
 def test_uniform_runs_render_the_same_images_under_every_policy(study):

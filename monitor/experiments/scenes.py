@@ -5,8 +5,8 @@ and seed, :func:`run_one` renders with :func:`monitor.loop.passes` (the loop
 ``monitor render`` uses) and measures after every pass the *true* global
 distance to a high-spp reference (as :mod:`monitor.experiments.stopping`: n =
 2000, centres fixed per pass index, the viewing of the grid, display by default),
-with the reference's own noise taken out in quadrature (:func:`reference_noise`,
-:func:`judged`): a reference of rare bright paths is far from the truth itself, and
+with the reference's own noise taken out in quadrature (:func:`~.stopping.runs.reference_noise`,
+:func:`~.stopping.runs.judged`): a reference of rare bright paths is far from the truth itself, and
 a distance to it reads the image's error and its own together.
 The methods:
 
@@ -65,12 +65,12 @@ import numpy as np
 from monitor import options
 from monitor.jsonsafe import number
 
+from .stopping.runs import judged, reference_noise
 from .sweep import ROWS, sweep
 from .tables import csv_text, fmt, markdown_table
 
 __all__ = ["METHODS", "SCENES_DIR", "STUDY_VERSION", "SUITE", "Grid", "cycles_needed", "describe",
-           "fixed_rows", "judged", "kept_picture", "reference_cache", "reference_images", "reference_noise", "run",
-           "run_one", "summarise"]
+           "fixed_rows", "kept_picture", "reference_cache", "reference_images", "run", "run_one", "summarise"]
 
 #: The repository's scene folder.
 SCENES_DIR = Path(__file__).resolve().parents[2] / "scenes"
@@ -204,35 +204,6 @@ def reference_images(folder, grid: Grid, *, progress=None) -> dict:
         if progress is not None:
             progress(i + 1, len(grid.scenes), {"reference": name})
     return out
-
-
-def reference_noise(reference, scene, grid: Grid) -> float:
-    """How far ``reference`` (an :class:`~monitor.io.ExrImage` with halves) is from the truth, in Delta E_L.
-
-    Its even and odd passes are independent renders of ``N_e`` and ``N_o`` spp: their distance
-    (full map, the grid's viewing) times ``sqrt(N_e N_o) / (N_e + N_o)`` is the whole's, as the
-    ``split`` policy scales it (docs/stopping.md). A distance to the reference adds this noise
-    in quadrature to the image's own (:func:`judged`). It matters where light arrives by rare
-    paths: two 4096-spp renders of a caustic differ by more than half the threshold.
-    """
-    from monitor.distance import Comparison
-    from monitor.io import read_exr
-    from monitor.loop import RenderSettings, build
-
-    even, odd = (read_exr(reference.path, layer=half).rgb for half in ("even", "odd"))
-    n_e, n_o = reference.attributes["monitor.even_spp"], reference.attributes["monitor.odd_spp"]
-    settings = RenderSettings(scene=str(scene_path(scene)), resolution=grid.resolution, viewing=grid.viewing)
-    renderer, _, _ = build(settings)
-    full = Comparison(even, odd, **_view(settings, renderer)).full_map()
-    return float(full.mean) * math.sqrt(n_e * n_o) / (n_e + n_o)
-
-
-def judged(distance, noise: float):
-    """An image's distance from the truth: its distance to the reference with the reference's own
-    ``noise`` (:func:`reference_noise`) taken out in quadrature; None stays None."""
-    if distance is None:
-        return None
-    return math.sqrt(max(float(distance) ** 2 - noise**2, 0.0))
 
 
 # --------------------------------------------------------------------------- one run
@@ -818,8 +789,11 @@ def run(out_dir, grid: Grid | None = None, *, workers: int | None = None, ray: s
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     refs = reference_images(reference_cache() if references is None else references, grid, progress=progress)
+    from monitor.loop import RenderSettings
+
     shared = {name: ref.rgb for name, (ref, _) in refs.items()}
-    noise = {name: reference_noise(ref, name, grid) for name, (ref, _) in refs.items()}
+    noise = {name: reference_noise(ref, RenderSettings(scene=str(scene_path(name)), resolution=grid.resolution,
+                                                       viewing=grid.viewing)) for name, (ref, _) in refs.items()}
     specs = grid.specs({name: digest(rgb) for name, rgb in shared.items()}, noise)
     rows = sweep(run_one, specs, out, shared=shared, workers=workers, ray=ray, progress=progress)
     if "fixed" in grid.methods:

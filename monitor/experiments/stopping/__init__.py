@@ -65,7 +65,7 @@ from monitor.jsonsafe import jsonable
 from ..sweep import ROWS, sweep
 from .grid import REFERENCE_SEED, STUDY_VERSION, TRUE_N, Grid
 from .report import markdown, stop_lines, write_figures, write_reports
-from .runs import Progress, describe, digest, reference_image, run_one
+from .runs import Progress, describe, digest, reference_image, reference_noise, run_one
 from .summary import TARGET, calibrate, interpolated_oracle, replay_stop, summarise
 
 __all__ = ["Grid", "REFERENCE_SEED", "STUDY_VERSION", "Study", "TARGET", "TRUE_N", "calibrate", "describe",
@@ -111,12 +111,16 @@ def run(out_dir, grid: Grid | None = None, *, reference=None, workers: int | Non
 
     The report quotes the command line that runs the same grid (:meth:`Grid.command`).
     """
+    from monitor.io import read_exr
+    from monitor.loop import RenderSettings
+
     t0 = time.perf_counter()
     grid = grid or Grid()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     rgb, ref_path = reference_image(out, grid, given=reference, progress=progress)
-    specs = grid.specs(digest(rgb))
+    noise = reference_noise(read_exr(ref_path), RenderSettings(resolution=grid.resolution, viewing=grid.viewing))
+    specs = grid.specs(digest(rgb), noise)
     rows = sweep(run_one, specs, out, shared=rgb, workers=workers, ray=ray, progress=progress)
     study = Study(out_dir=out, grid=grid, reference=str(ref_path), rows=rows, summary=summarise(rows),
                   seconds=time.perf_counter() - t0)

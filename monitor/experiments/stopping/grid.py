@@ -23,7 +23,7 @@ REFERENCE_SEED = 2**31 - 1
 TRUE_N = options.GLOBAL_N
 #: Part of every spec: raised when a run's results change meaning (2: centres drawn stratified by
 #: default; 3: the viewing, display by default, is part of the spec).
-STUDY_VERSION = 7
+STUDY_VERSION = 8
 
 
 def _positive_ints(name, values):
@@ -135,8 +135,9 @@ class Grid:
 
         return default_scale(policy) if self.scale is None else self.scale
 
-    def specs(self, reference_sha256: str) -> list[dict]:
-        """One JSON-able spec per run; its hash is the run's id."""
+    def specs(self, reference_sha256: str, reference_noise: float | None = None) -> list[dict]:
+        """One JSON-able spec per run (``reference_noise``: :func:`~.runs.reference_noise`, None when the
+        reference keeps no halves); its hash is the run's id."""
         out = []
         for threshold in self.thresholds:
             for pass_spp in self.pass_spp:
@@ -152,5 +153,6 @@ class Grid:
                                     "scale": self.scale_for(policy), "rate": self.rate, "n": self.n, "sampling": self.sampling,
                                     "true_n": TRUE_N, "viewing": self.viewing,
                                     "reference_spp": self.reference_spp, "reference_sha256": reference_sha256,
+                                    "reference_noise": reference_noise,
                                 })
         return out

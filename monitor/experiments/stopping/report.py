@@ -187,6 +187,13 @@ def stop_lines(summary) -> list[str]:
           "yes" if s["meets_target"] else "no") for s in summary["stops"]])
 
 
+def _noise_words(rows) -> str:
+    """What the true distance took out: the reference's own noise (docs/stopping.md), or nothing."""
+    noise = next((r.get("reference_noise") for r in rows if r.get("reference_noise") is not None), None)
+    return ("its own noise not known (no even and odd halves), nothing taken out" if noise is None else
+            f"its own noise, {noise:.3g} Delta E_L (its even and odd passes), taken out in quadrature")
+
+
 def markdown(study: Study, command: str | None) -> str:
     g, s = study.grid, study.summary
     lines = [
@@ -199,7 +206,8 @@ def markdown(study: Study, command: str | None) -> str:
         f"the monitor's centres: at most {g.n}, {g.sampling}; "
         f"max {g.max_spp} spp; runs go on to {g.tail:g} x the later of stop and oracle. True distance: global "
         f"distance (n = {TRUE_N}, centres fixed per pass) to the "
-        f"reference {study.reference} ({g.reference_spp} spp, seed {REFERENCE_SEED}). {len(study.rows)} runs.",
+        f"reference {study.reference} ({g.reference_spp} spp, seed {REFERENCE_SEED}), {_noise_words(study.rows)}. "
+        f"{len(study.rows)} runs.",
         "",
     ]
     if command:

@@ -10,6 +10,7 @@ and then on to ``tail`` times the later of the two, or to ``max_spp``.
 
 from __future__ import annotations
 
+import math
 import tempfile
 import time
 from pathlib import Path
@@ -21,7 +22,8 @@ from monitor.jsonsafe import number
 
 from .grid import REFERENCE_SEED, Grid
 
-__all__ = ["describe", "digest", "reference_image", "render_reference", "run_one", "true_seed"]
+__all__ = ["describe", "digest", "judged", "reference_image", "reference_noise", "render_reference", "run_one",
+           "true_seed"]
 
 #: Tag of the per-pass seeds of the true distance's centres.
 _TRUE_TAG = 0x74727565
@@ -53,6 +55,8 @@ def reference_image(out_dir, grid: Grid, *, given=None, progress: Progress | Non
                              f"{grid.resolution}x{grid.resolution}; give --resolution {ref.shape[1]}")
         return ref.rgb, Path(given)
     path = Path(out_dir) / "reference.exr"
+    if path.exists() and "monitor.odd_spp" not in read_exr(path).attributes:
+        path.unlink()  # made before references kept their halves: the same seed renders it again, halves and all
     if path.exists():
         ref = read_exr(path)
         seed = ref.attributes.get("monitor.reference_seed")
@@ -89,6 +93,37 @@ def render_reference(path, scene, resolution: int, spp: int, *, progress: Progre
         **r.exr_attributes(spp), "monitor.reference_seed": str(REFERENCE_SEED),
         "monitor.even_spp": float(r.count_even.mean()), "monitor.odd_spp": float(r.count_odd.mean())})
     return rgb
+
+
+def reference_noise(reference, settings) -> float | None:
+    """How far ``reference`` (an :class:`~monitor.io.ExrImage`) is from the truth, in Delta E_L, as ``settings``
+    (a :class:`~monitor.loop.RenderSettings`: scene, resolution, viewing) judge it; None without halves.
+
+    The even and odd passes that :func:`render_reference` keeps are independent renders of ``N_e``
+    and ``N_o`` spp: their distance (full map) times ``sqrt(N_e N_o) / (N_e + N_o)`` is the whole's,
+    as the ``split`` policy scales it. A distance to the reference adds this noise in quadrature
+    to the image's own (:func:`judged`; docs/stopping.md, "Judging against a reference").
+    """
+    from monitor.distance import Comparison
+    from monitor.io import read_exr
+    from monitor.loop import build
+
+    n_e, n_o = (reference.attributes.get(f"monitor.{h}_spp") for h in ("even", "odd"))
+    if not (n_e and n_o):
+        return None
+    even, odd = (read_exr(reference.path, layer=half).rgb for half in ("even", "odd"))
+    renderer, _, _ = build(settings)
+    view = {"ids": renderer.ids, "fov_x": renderer.fov_x, "fov_y": renderer.fov_y,
+            "viewing": settings.viewing_of(renderer)}
+    return float(Comparison(even, odd, **view).full_map().mean) * math.sqrt(n_e * n_o) / (n_e + n_o)
+
+
+def judged(distance, noise: float | None):
+    """An image's distance from the truth: its distance to the reference with the reference's own
+    ``noise`` (:func:`reference_noise`; None: not known, nothing taken out) taken out in quadrature."""
+    if distance is None or not noise:
+        return distance
+    return math.sqrt(max(float(distance) ** 2 - noise**2, 0.0))
 
 
 def true_seed(pass_index: int) -> int:
@@ -147,23 +182,26 @@ def run_one(spec: dict, reference: np.ndarray) -> dict:
         image = renderer.image()
         truth = Comparison(reference, image, **view)
         g = truth.global_distance(n=spec["true_n"], seed=true_seed(k), sampling="uniform")
+        true = judged(g.mean, spec["reference_noise"])
+        true_stderr = g.stderr * g.mean / true if true else None  # d sqrt(d^2 - n^2) / dd = d / sqrt(...)
         lag1 = None if previous is None else Comparison(previous[1], image, **view).global_distance(
             n=spec["true_n"], seed=true_seed(k), sampling="uniform").mean
         trace.append({
             "pass_index": k, "spp": record["spp"], "spp_before": None if previous is None else previous[0],
             "samples": record["samples"], "stop": record["stop"], "reason": record["reason"],
             "raw_distance": record["raw_distance"], "distance": record["distance"], "stderr": record["stderr"],
-            "true_distance": number(g.mean), "true_stderr": number(g.stderr), "lag1_raw": number(lag1),
+            "true_distance": number(true), "true_stderr": number(true_stderr), "lag1_raw": number(lag1),
             "rate_exponent": record.get("rate_exponent"),
         })
         if stop is None and decision.stop:
             full = truth.full_map()
             stop = {"stop_pass": k, "stop_spp": record["spp"], "stop_reason": record["reason"],
                     "stop_estimate": record["distance"], "stop_stderr": record["stderr"],
-                    "stop_true": number(g.mean), "stop_true_stderr": number(g.stderr),
-                    "stop_full_mean": number(full.mean), "stop_p95": number(full.percentiles["p95"])}
-        if oracle is None and g.mean < threshold:
-            oracle = {"oracle_pass": k, "oracle_spp": record["spp"], "oracle_true": number(g.mean)}
+                    "stop_true": number(true), "stop_true_stderr": number(true_stderr),
+                    "stop_full_mean": number(judged(full.mean, spec["reference_noise"])),
+                    "stop_p95": number(full.percentiles["p95"])}
+        if oracle is None and true < threshold:
+            oracle = {"oracle_pass": k, "oracle_spp": record["spp"], "oracle_true": number(true)}
         seconds["truth"] += time.perf_counter() - t0
         previous = (record["spp"], image)
         if record["spp"] >= max_spp or (stop is not None and oracle is not None and record["spp"]
