@@ -76,7 +76,7 @@ def render_reference(path, scene, resolution: int, spp: int, *, progress: Progre
     Seed :data:`REFERENCE_SEED`, ``spp`` in two or more passes, so that the file also holds the
     means of the even and of the odd passes (layers ``even`` and ``odd``, their spp in
     ``monitor.even_spp`` and ``monitor.odd_spp``): two independent renders, whose distance says
-    how far the reference itself is from the truth (:func:`monitor.experiments.scenes.reference_noise`).
+    how far the reference itself is from the truth (:func:`reference_noise`).
     ``scene``: a scene file, None for the bundled box.
     """
     from monitor.io import write_exr
