@@ -3,7 +3,8 @@
 A run renders with :func:`monitor.loop.passes`, the loop ``monitor render``
 uses, and after every pass also measures the *true* distance: the global
 distance (centres drawn with a seed fixed per pass index, the same for every
-run) of the current image to the reference. It goes on past the monitor's
+run) of the current image to the reference, the reference's own noise taken out
+(:func:`judged`). It goes on past the monitor's
 first stop, until the true distance is below the threshold (the *oracle* spp),
 and then on to ``tail`` times the later of the two, or to ``max_spp``.
 """
