@@ -500,7 +500,7 @@ def _render_options(p, *, size=None) -> None:
     _metric_options(p)
     p.add_argument("--no-rate", dest="rate", action="store_false",
                    help="policy previous: keep the calibration fixed where the distance falls slower than "
-                        "1/sqrt(spp) (rare bright paths) or clearly faster (see docs/stopping.md)")
+                        "1/sqrt(spp) (rare bright paths; see docs/stopping.md)")
     p.add_argument("--seed", type=non_negative_int, default=d.seed, help="seed of the render and the monitor")
     p.add_argument("--resolution", type=resolution, default=size, metavar="W[xH]",
                    help="film size in pixels, W for a square film (default: "
@@ -599,9 +599,6 @@ def run_render(args) -> int:
         elif alpha is not None and scale is not None and scale > 1.1 * floor:  # the rate raised it
             print(f"note: the distance fell like spp^-{alpha:.2f}, slower than noise's spp^-0.5 (rare bright paths: "
                   f"caustics, fireflies); its estimate was raised {scale:.2f}x to match (docs/stopping.md)")
-        elif alpha is not None and scale is not None and scale < 0.95 * floor:  # the rate lowered it
-            print(f"note: the distance fell like spp^-{alpha:.2f}, faster than noise's spp^-0.5 (pixels clipped at "
-                  f"white, a sky done at once); its estimate was lowered to {scale:.2f}x (docs/stopping.md)")
     return 0
 
 

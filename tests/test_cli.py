@@ -420,18 +420,6 @@ def test_render_says_when_the_distance_grew_with_spp(tmp_path, capsys):
     assert out[1].startswith("note: the distance grew with spp") and "--policy reference" in out[1]
 
 
-def test_render_says_when_the_distance_fell_faster_than_noise(tmp_path, capsys):
-    """scenes/sky.xml: the sky is done at the first sample, the estimate falls faster than noise's and is lowered."""
-    from monitor.experiments.scenes import scene_path
-
-    assert main(["render", str(scene_path("sky")), "--out", str(tmp_path), "--quiet"]) == 0
-    out = capsys.readouterr().out.splitlines()
-    assert out[0].startswith("stopped: converged at")
-    assert out[1].startswith("note: the distance fell like spp^-") and "faster than noise's" in out[1]
-    final = json.loads((tmp_path / "log.json").read_text())["records"][-1]
-    assert final["rate_exponent"] > 0.55 and final["scale"] < 1.0
-
-
 def test_render_flag_errors_name_the_fix(tmp_path, capsys):
     pytest.importorskip("mitsuba")
     filtered = _scene(tmp_path, rfilter='<rfilter type="gaussian"/>')

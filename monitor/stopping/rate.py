@@ -9,9 +9,7 @@ already makes. Rare bright paths (caustics, fireflies through glass) make the
 distance fall more slowly, and the half-lag change then misses much of the error:
 on the scene suite's caustics the estimate fell like ``spp^-0.24`` to ``spp^-0.36``
 and read 0.71 of the true distance, where every other scene fell like ``spp^-0.42``
-or faster (docs/stopping.md, "Slow convergence"). A distance that falls clearly faster
-than noise (display clipping, a sky done at the first sample) leaves less than the last
-change: the factor is then below 1.
+or faster (docs/stopping.md, "Slow convergence").
 
 The exponent is the least-squares slope of the log of the monitor's own past
 estimates (their calibration taken out) against the log of their spp, over the
