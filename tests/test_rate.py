@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 
 from monitor.stopping import ConvergenceMonitor
-from monitor.stopping.rate import (RATE_MAX, RATE_MIN, RATE_NOISE, RATE_POINTS, decay_exponent, falling, follows_rate,
-                                   rate_factor, rate_scale)
+from monitor.stopping.rate import RATE_MIN, RATE_POINTS, decay_exponent, falling, follows_rate, rate_factor
 
 from test_stopping import VIEW, NoiseRenderer, scene
 
@@ -26,12 +25,9 @@ def test_decay_exponent_needs_enough_positive_points():
     assert RATE_POINTS == 3
 
 
-def test_rate_factor_is_one_for_noise_grows_as_the_fall_slows_and_shrinks_as_it_quickens():
+def test_rate_factor_is_one_for_noise_and_grows_as_the_fall_slows():
     assert rate_factor(0.5) == 1.0
-    assert rate_factor(0.5 + RATE_NOISE) == 1.0  # the fit's scatter about noise's 1/2 reads as noise
-    f = lambda a: 1.0 / math.sqrt(2.0 ** (2.0 * a) - 1.0)  # noqa: E731
-    assert rate_factor(0.7) == pytest.approx(f(0.7 - RATE_NOISE)) and rate_factor(0.7) < 1.0  # clearly faster
-    assert rate_factor(2.0) == pytest.approx(f(RATE_MAX))
+    assert rate_factor(0.8) == 1.0  # faster than noise reads as noise
     assert rate_factor(None) == 1.0
     assert rate_factor(0.25) == pytest.approx(1.0 / math.sqrt(math.sqrt(2.0) - 1.0))
     assert rate_factor(-1.0) == rate_factor(RATE_MIN)  # a distance that does not fall: the largest factor
@@ -92,13 +88,3 @@ def test_rare_bright_paths_raise_the_calibration():
     heavy = _run(RareBrightPaths(truth * 0.2, seed=2), ConvergenceMonitor(ids=ids, threshold=0.01, **VIEW), 32)
     late = lambda ds: np.median([d.scale for d in ds[-8:]])  # noqa: E731
     assert late(heavy) > 1.2 > late(light)
-
-
-def test_the_rate_raises_the_calibration_only_past_the_default_and_lowers_it_where_faster():
-    from monitor.options import DEFAULT_SCALE
-
-    assert rate_scale(DEFAULT_SCALE, None) == rate_scale(DEFAULT_SCALE, 0.5) == DEFAULT_SCALE
-    assert rate_scale(DEFAULT_SCALE, 0.47) == DEFAULT_SCALE  # f = 1.03: within the default margin
-    assert rate_scale(DEFAULT_SCALE, 0.25) == pytest.approx(rate_factor(0.25))
-    assert rate_scale(DEFAULT_SCALE, 0.7) == pytest.approx(DEFAULT_SCALE * rate_factor(0.7))
-    assert rate_scale(2.0, 0.25) == pytest.approx(2.0 * rate_factor(0.25) / DEFAULT_SCALE)

@@ -85,7 +85,7 @@ DERIVED = {"fixed": "monitor-uniform"}
 #: Noise thresholds of the ``cycles-sweep`` runs, above Cycles' default: where the scene's needed one lies.
 CYCLES_SWEEP = (0.16, 0.08, 0.04, 0.02)
 #: Part of every spec: raised when a run's results change meaning.
-STUDY_VERSION = 10
+STUDY_VERSION = 9
 #: Lowest rung of the Cycles ladder: below it the run gives up on the threshold.
 LADDER_FLOOR = 1e-4
 

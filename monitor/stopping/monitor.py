@@ -13,12 +13,12 @@ import numpy as np
 from .. import llab
 from ..allocation import Allocator, pixel_error, relative_noise
 from ..distance import Comparison, PreparedImage, prepare_image, shape_labels, stratified_centres
-from ..options import CONFIDENCE, GLOBAL_N, MONITOR_SAMPLING, PATIENCE, POLICIES, SAMPLINGS, THRESHOLD
+from ..options import CONFIDENCE, DEFAULT_SCALE, GLOBAL_N, MONITOR_SAMPLING, PATIENCE, POLICIES, SAMPLINGS, THRESHOLD
 from ..validation import check_choice, check_number
 from ..viewing import Viewing
 from . import policies, sequential
 from .policies import Snapshot
-from .rate import RATE_MIN, RATE_SPAN, decay_exponent, falling, follows_rate, rate_scale
+from .rate import RATE_MIN, RATE_SPAN, decay_exponent, falling, follows_rate, rate_factor
 from .rule import StopRule, default_scale
 from .sequential import SEQUENTIAL_BATCH, Spread
 
@@ -176,13 +176,13 @@ class ConvergenceMonitor:
         back (1: the literal previous pass); and a multiplier on every
         policy's calibration factor (``None``: :func:`~monitor.stopping.rule.default_scale`).
     rate
-        ``previous`` with lag ``"half"`` only: each update's multiplier is
-        :func:`~monitor.stopping.rate.rate_scale` of ``scale`` and the exponent its past
-        estimates fell with (:mod:`monitor.stopping.rate`): the default calibration for
-        noise that falls like ``1 / sqrt(spp)``, more where rare bright paths make the
-        distance fall slower and the half-lag change misses their error, less where it
-        falls clearly faster (display clipping, a sky done at once). With the default
-        scale it is ``max(DEFAULT_SCALE, f)``, or ``DEFAULT_SCALE * f`` below 1.
+        ``previous`` with lag ``"half"`` only: each update's multiplier is ``scale``
+        times ``max(1, f / DEFAULT_SCALE)``, ``f`` the
+        :func:`~monitor.stopping.rate.rate_factor` of the exponent its past
+        estimates fell with (:mod:`monitor.stopping.rate`): about the default
+        calibration for noise that falls like ``1 / sqrt(spp)``, more where rare
+        bright paths make the distance fall slower and the half-lag change misses
+        their error. With the default scale it is ``max(DEFAULT_SCALE, f)``.
     fov_x, fov_y, ppd, ids, colour_space, viewing, white_luminance, luminance, pool, surround, chroma
         Viewing and metric options of :class:`~monitor.distance.Comparison`
         (by default the display viewing: white 1, channels clipped at 1).
@@ -338,7 +338,8 @@ class ConvergenceMonitor:
             return Measurement()
         cmp = Comparison(pair.a, pair.b, ids=ids, **self._metric)
         alpha = decay_exponent(self._decay, spp) if self._follows_rate else None
-        scale = rate_scale(self.scale, alpha)
+        # the rate raises the calibration where it asks for more than the default one (noise's)
+        scale = self.scale * max(1.0, rate_factor(alpha) / DEFAULT_SCALE)
         est = self._global(cmp, pair.factor, scale)
         done = np.isfinite(est.values)
         cal_map, new_map = None, False

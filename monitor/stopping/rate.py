@@ -22,20 +22,13 @@ import math
 
 import numpy as np
 
-from ..options import DEFAULT_SCALE
-
 #: The updates the exponent is fitted over: those since ``spp / RATE_SPAN``.
 RATE_SPAN = 4.0
 #: The fewest updates a fitted exponent needs.
 RATE_POINTS = 3
-#: Slower than noise, exponents are taken at least RATE_MIN: a distance that does not fall at
-#: all has no finite factor.
+#: Exponents are taken in [RATE_MIN, 0.5]: faster than noise's 1/2 is read as 1/2 (the
+#: policy's own calibration), and a distance that does not fall at all has no finite factor.
 RATE_MIN = 0.1
-#: Up to RATE_NOISE above 1/2 an exponent is read as noise's 1/2: where the error is noise the
-#: fitted exponent scatters about 1/2 (the Cornell box's: 0.46-0.58 at its stops).
-RATE_NOISE = 0.05
-#: Faster than that, the exponent less RATE_NOISE, at most RATE_MAX (a factor of 0.74).
-RATE_MAX = 0.75
 
 
 def decay_exponent(points, spp: float) -> float | None:
@@ -54,21 +47,11 @@ def decay_exponent(points, spp: float) -> float | None:
 
 
 def rate_factor(alpha: float | None) -> float:
-    """``1 / sqrt(2^(2 alpha) - 1)``: 1 for noise's 1/2 (or None); above 1 as the fall slows (alpha
-    taken at least :data:`RATE_MIN`); below 1 where it falls faster than noise by more than
-    :data:`RATE_NOISE` (alpha less that, at most :data:`RATE_MAX`)."""
+    """``1 / sqrt(2^(2 alpha) - 1)``, alpha taken in [:data:`RATE_MIN`, 0.5]: 1 at 1/2 and faster (or None)."""
     if alpha is None or not math.isfinite(alpha):
         return 1.0
-    a = min(alpha - RATE_NOISE, RATE_MAX) if alpha > 0.5 + RATE_NOISE else min(max(alpha, RATE_MIN), 0.5)
+    a = min(max(alpha, RATE_MIN), 0.5)
     return 1.0 / math.sqrt(2.0 ** (2.0 * a) - 1.0)
-
-
-def rate_scale(scale: float, alpha: float | None) -> float:
-    """An update's multiplier on its policy's factor: ``scale`` times ``max(1, f / DEFAULT_SCALE)`` where
-    the estimate falls like noise or slower (the rate raises the calibration only where it asks for
-    more than the default, noise's, does), ``scale * f`` where it falls faster (``f`` = :func:`rate_factor`)."""
-    f = rate_factor(alpha)
-    return scale * (f if f < 1.0 else max(1.0, f / DEFAULT_SCALE))
 
 
 def follows_rate(rate: bool, policy: str, lag) -> bool:

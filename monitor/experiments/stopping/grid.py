@@ -23,7 +23,7 @@ REFERENCE_SEED = 2**31 - 1
 TRUE_N = options.GLOBAL_N
 #: Part of every spec: raised when a run's results change meaning (2: centres drawn stratified by
 #: default; 3: the viewing, display by default, is part of the spec).
-STUDY_VERSION = 9
+STUDY_VERSION = 8
 
 
 def _positive_ints(name, values):
