@@ -65,7 +65,7 @@ import numpy as np
 from monitor import options
 from monitor.jsonsafe import number
 
-from .stopping.runs import judged, reference_noise
+from .stopping.runs import comparison_view, judged, reference_noise
 from .sweep import ROWS, sweep
 from .tables import csv_text, fmt, markdown_table
 
@@ -236,12 +236,6 @@ def _baseline_passes(renderer, stopper, settings):
             return
 
 
-def _view(settings, renderer) -> dict:
-    """The :class:`~monitor.distance.Comparison` keywords of a run: its ids, camera and viewing."""
-    return {"ids": renderer.ids, "fov_x": renderer.fov_x, "fov_y": renderer.fov_y,
-            "viewing": settings.viewing_of(renderer)}
-
-
 def _start(spec: dict):
     """``(settings, renderer, monitor, stopper, loop, view)`` of one run before its first pass."""
     from monitor.loop import RenderSettings, build, passes
@@ -253,7 +247,7 @@ def _start(spec: dict):
                               allocation="adaptive" if method == "monitor-adaptive" else "uniform",
                               seed=spec["seed"], viewing=spec["viewing"])
     renderer, monitor, _ = build(settings)
-    view = _view(settings, renderer)
+    view = comparison_view(settings, renderer)
     stopper = _stopper(spec, renderer, settings)
     loop = passes(renderer, monitor, settings) if stopper is None else _baseline_passes(renderer, stopper, settings)
     return settings, renderer, monitor, stopper, loop, view
@@ -781,6 +775,8 @@ def run(out_dir, grid: Grid | None = None, *, workers: int | None = None, ray: s
 
     ``references``: the folder of cached references (default :func:`reference_cache`).
     """
+    from monitor.loop import RenderSettings
+
     from .stopping import Study
     from .stopping.runs import digest
 
@@ -789,8 +785,6 @@ def run(out_dir, grid: Grid | None = None, *, workers: int | None = None, ray: s
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     refs = reference_images(reference_cache() if references is None else references, grid, progress=progress)
-    from monitor.loop import RenderSettings
-
     shared = {name: ref.rgb for name, (ref, _) in refs.items()}
     noise = {name: reference_noise(ref, RenderSettings(scene=str(scene_path(name)), resolution=grid.resolution,
                                                        viewing=grid.viewing)) for name, (ref, _) in refs.items()}

@@ -23,8 +23,8 @@ from monitor.jsonsafe import number
 
 from .grid import REFERENCE_SEED, Grid
 
-__all__ = ["describe", "digest", "judged", "reference_image", "reference_noise", "render_reference", "run_one",
-           "true_seed"]
+__all__ = ["comparison_view", "describe", "digest", "judged", "reference_image", "reference_noise",
+           "render_reference", "run_one", "true_seed"]
 
 #: Tag of the per-pass seeds of the true distance's centres.
 _TRUE_TAG = 0x74727565
@@ -56,10 +56,10 @@ def reference_image(out_dir, grid: Grid, *, given=None, progress: Progress | Non
                              f"{grid.resolution}x{grid.resolution}; give --resolution {ref.shape[1]}")
         return ref.rgb, Path(given)
     path = Path(out_dir) / "reference.exr"
-    if path.exists() and "monitor.odd_spp" not in read_exr(path).attributes:
-        path.unlink()  # made before references kept their halves: the same seed renders it again, halves and all
-    if path.exists():
-        ref = read_exr(path)
+    ref = read_exr(path) if path.exists() else None
+    if ref is not None and "monitor.odd_spp" not in ref.attributes:
+        ref = None  # made before references kept their halves: the same seed renders it again, halves and all
+    if ref is not None:
         seed = ref.attributes.get("monitor.reference_seed")
         if ref.shape != shape or ref.spp != grid.reference_spp or seed != str(REFERENCE_SEED):
             raise ValueError(
@@ -114,9 +114,14 @@ def reference_noise(reference, settings) -> float | None:
         return None
     even, odd = (read_exr(reference.path, layer=half).rgb for half in ("even", "odd"))
     renderer, _, _ = build(settings)
-    view = {"ids": renderer.ids, "fov_x": renderer.fov_x, "fov_y": renderer.fov_y,
+    halves = Comparison(even, odd, **comparison_view(settings, renderer)).full_map().mean
+    return float(halves) * math.sqrt(n_e * n_o) / (n_e + n_o)
+
+
+def comparison_view(settings, renderer) -> dict:
+    """The :class:`~monitor.distance.Comparison` keywords of a study's render: its ids, camera and viewing."""
+    return {"ids": renderer.ids, "fov_x": renderer.fov_x, "fov_y": renderer.fov_y,
             "viewing": settings.viewing_of(renderer)}
-    return float(Comparison(even, odd, **view).full_map().mean) * math.sqrt(n_e * n_o) / (n_e + n_o)
 
 
 def judged(distance, noise: float | None):
@@ -169,8 +174,7 @@ def run_one(spec: dict, reference: np.ndarray) -> dict:
 
     t_start = time.perf_counter()
     settings, renderer, monitor = _build(spec, np.asarray(reference, dtype=np.float32))
-    view = {"ids": renderer.ids, "fov_x": renderer.fov_x, "fov_y": renderer.fov_y,
-            "viewing": settings.viewing_of(renderer)}  # the truth is judged as the monitor judges
+    view = comparison_view(settings, renderer)  # the truth is judged as the monitor judges
     threshold, max_spp = float(spec["threshold"]), float(spec["max_spp"])
     trace, stop, oracle = [], None, None
     seconds = {"render": 0.0, "monitor": 0.0, "truth": 0.0}
