@@ -18,24 +18,19 @@ import argparse
 import collections
 import itertools
 import json
-import math
 import sys
 
 import numpy as np
 
 from monitor.options import DEFAULT_SCALE
-from monitor.stopping.rate import falling
+from monitor.stopping.rate import decay_exponent, falling, rate_factor
 from monitor.stopping.rule import StopRule
 
 
 def factor(points, spp, span, minimum) -> tuple[float, float | None]:
-    """The multiplier and the fitted exponent (None with fewer than 3 points)."""
-    kept = [(s, d) for s, d in points if spp / span <= s <= spp and d > 0]
-    if len(kept) < 3:
-        return DEFAULT_SCALE, None
-    alpha = -np.polyfit(np.log([s for s, _ in kept]), np.log([d for _, d in kept]), 1)[0]
-    a = min(max(alpha, minimum), 0.5)
-    return max(DEFAULT_SCALE, 1.0 / math.sqrt(2.0 ** (2.0 * a) - 1.0)), float(alpha)
+    """The multiplier (the monitor's, at the default scale) and the fitted exponent (None with too few points)."""
+    alpha = decay_exponent(points, spp, span=span)
+    return max(DEFAULT_SCALE, rate_factor(alpha, minimum=minimum)), alpha
 
 
 def replay(row, span, minimum, patience=None):

@@ -31,13 +31,13 @@ RATE_POINTS = 3
 RATE_MIN = 0.1
 
 
-def decay_exponent(points, spp: float) -> float | None:
+def decay_exponent(points, spp: float, *, span: float = RATE_SPAN) -> float | None:
     """``alpha`` of a distance falling like ``spp^-alpha``, fitted over ``points`` = ``(spp, distance)`` pairs.
 
-    Only the points with spp in ``[spp / RATE_SPAN, spp]`` and a positive finite
+    Only the points with spp in ``[spp / span, spp]`` and a positive finite
     distance count; None with fewer than :data:`RATE_POINTS` of them or no spread in spp.
     """
-    kept = [(s, d) for s, d in points if spp / RATE_SPAN <= s <= spp and d is not None and math.isfinite(d) and d > 0]
+    kept = [(s, d) for s, d in points if spp / span <= s <= spp and d is not None and math.isfinite(d) and d > 0]
     if len(kept) < RATE_POINTS:
         return None
     x, y = np.log([s for s, _ in kept]), np.log([d for _, d in kept])
@@ -46,11 +46,11 @@ def decay_exponent(points, spp: float) -> float | None:
     return float(-np.polyfit(x, y, 1)[0])
 
 
-def rate_factor(alpha: float | None) -> float:
-    """``1 / sqrt(2^(2 alpha) - 1)``, alpha taken in [:data:`RATE_MIN`, 0.5]: 1 at 1/2 and faster (or None)."""
+def rate_factor(alpha: float | None, *, minimum: float = RATE_MIN) -> float:
+    """``1 / sqrt(2^(2 alpha) - 1)``, alpha taken in [``minimum``, 0.5]: 1 at 1/2 and faster (or None)."""
     if alpha is None or not math.isfinite(alpha):
         return 1.0
-    a = min(max(alpha, RATE_MIN), 0.5)
+    a = min(max(alpha, minimum), 0.5)
     return 1.0 / math.sqrt(2.0 ** (2.0 * a) - 1.0)
 
 
