@@ -517,8 +517,9 @@ def _render_options(p, *, size=None) -> None:
     p.add_argument("--quiet", action="store_true", help="no per-pass progress line")
     p.add_argument("--force", action="store_true", help="replace a render already in --out")
     p.add_argument("--checkpoint-every", type=non_negative_float, default=d.checkpoint_every, metavar="SECONDS",
-                   help="write the checkpoint at most this often (0: every pass); always at the stop and at "
-                        "Ctrl-C (default: %(default)s)")
+                   help="write the checkpoint and the pictures of the image so far (render.png, spp.png, "
+                        "distance.png) at most this often (0: every pass); always at the stop and at Ctrl-C "
+                        "(default: %(default)s)")
 
 
 def add_render(subparsers) -> None:

@@ -3,8 +3,9 @@
 :func:`render_until_converged` joins the Mitsuba :class:`~monitor.render.ProgressiveRenderer`
 (render, accumulate) to the renderer-independent
 :class:`~monitor.stopping.ConvergenceMonitor` (measure, decide) and
-:class:`~monitor.allocation.Allocator` (allocate). It writes an atomic checkpoint
-after a pass when ``checkpoint_every`` seconds have passed since the last one, at
+:class:`~monitor.allocation.Allocator` (allocate). It writes an atomic checkpoint,
+with the pictures of the image so far (``render.png``, ``spp.png``, ``distance.png``),
+after a pass when ``checkpoint_every`` seconds have passed since the last one, and at
 the stop and at a Ctrl-C, so a render killed at any point (SIGKILL) resumes from its
 last checkpoint with :func:`render_until_converged` ``(resume=True)``, renders the
 passes since again, and ends with the same image and decisions as an uninterrupted
@@ -371,6 +372,8 @@ def _run(start: RenderStart, out: Path, progress, resumed: bool, replacing: bool
                     break
                 if interrupted.is_set() or time.monotonic() - last_write >= settings.checkpoint_every:
                     write_checkpoint(ckpt, start, decision.next_budget)
+                    if not interrupted.is_set():  # the image so far, for a viewer that reloads it
+                        _pictures(settings, renderer, out, renderer.image(), renderer.count, last_map)
                     written, last_write = True, time.monotonic()
                 if interrupted.is_set():
                     _finish(settings, renderer, records, out, monitor_map=last_map, map_spp=map_spp)
@@ -471,24 +474,33 @@ def passes(renderer, monitor, settings: RenderSettings, *, next_budget=None, ela
         yield record, decision
 
 
+def _pictures(settings, renderer, out: Path, image, count, monitor_map) -> tuple[list[Path], np.ndarray]:
+    """``render.png`` (the viewing's picture, as the metric sees it), ``spp.png`` and ``distance.png``
+    (the last distance map) of the image so far; returns their paths and the picture."""
+    from .display import colour_mapped, false_grey, tonemap, write_png
+
+    shown = tonemap(image, exposure=settings.viewing_of(renderer).exposure)
+    paths = [write_png(out / "render.png", shown),
+             write_png(out / "spp.png", colour_mapped(count.astype(np.float32), cmap="viridis"))]
+    if monitor_map is not None:
+        paths.append(write_png(out / "distance.png", false_grey(np.asarray(monitor_map, dtype=np.float32))))
+    return paths, shown
+
+
 def _finish(settings, renderer, records, out: Path, monitor_map, map_spp=None) -> RenderResult:
-    from .display import colour_mapped, false_grey, plot_convergence, plot_summary, tonemap, write_png
+    from .display import plot_convergence, plot_summary
     from .io import write_exr, write_text
 
     image = renderer.image().astype(np.float32)
     count = renderer.count
     viewing = settings.viewing_of(renderer)
     attrs = renderer.exr_attributes(viewing=viewing)
-    shown = tonemap(image, exposure=viewing.exposure)  # the display viewing's picture, as the metric sees it
-    outputs = [
-        write_exr(out / "render.exr", {"RGB": image, "shape_id": renderer.ids.astype(np.uint32),
-                                       "spp": count.astype(np.float32)}, attributes=attrs),
-        write_png(out / "render.png", shown),
-        write_png(out / "spp.png", colour_mapped(count.astype(np.float32), cmap="viridis")),
-    ]
+    outputs = [write_exr(out / "render.exr", {"RGB": image, "shape_id": renderer.ids.astype(np.uint32),
+                                              "spp": count.astype(np.float32)}, attributes=attrs)]
+    pictures, shown = _pictures(settings, renderer, out, image, count, monitor_map)
+    outputs += pictures
     panels = [(f"render, {float(count.mean()):.4g} spp", shown, "image")]
     if monitor_map is not None:
-        outputs.append(write_png(out / "distance.png", false_grey(np.asarray(monitor_map, dtype=np.float32))))
         # the monitor refreshes its map only every few passes: say which render it measured
         made = "" if map_spp is None else f" (made at {map_spp:.4g} spp)"
         panels.append((f"last distance map{made}", monitor_map, "distance"))

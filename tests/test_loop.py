@@ -224,6 +224,32 @@ def test_checkpoints_follow_the_cadence(tmp_path, monkeypatch):
     assert state["pass_index"] == len(res.records) and extra["records"][-1]["stop"]
 
 
+def test_each_checkpoint_writes_the_pictures_of_the_image_so_far(tmp_path):
+    from PIL import Image
+
+    from monitor.display import tonemap
+
+    shown, maps = [], []
+
+    def progress(record):  # by now the pass before has written its checkpoint and its pictures
+        if record["pass_index"] > 0:
+            shown.append(np.asarray(Image.open(tmp_path / "render.png")))
+            maps.append((tmp_path / "distance.png").exists())
+
+    res = render_until_converged(out_dir=tmp_path, **SHORT, checkpoint_every=0, progress=progress)
+    assert len(shown) == len(res.records) - 1
+    assert not np.array_equal(shown[0], shown[-1])  # the render as it goes
+    assert maps[-1] and not maps[0]  # the distance map once the monitor has made one
+    assert np.array_equal(np.asarray(Image.open(tmp_path / "render.png")), tonemap(res.image))
+
+
+def test_without_a_checkpoint_due_no_picture_is_written_before_the_stop(tmp_path):
+    seen = []
+    render_until_converged(out_dir=tmp_path, **SHORT, checkpoint_every=1000,
+                           progress=lambda record: seen.append((tmp_path / "render.png").exists()))
+    assert not any(seen) and (tmp_path / "render.png").exists()
+
+
 def test_a_folder_holding_a_render_is_refused_naming_resume_and_force(short_render):
     from monitor.loop import RenderExists
 
