@@ -101,17 +101,19 @@ def add_compare(subparsers) -> None:
     """Register ``monitor compare REFERENCE TEST``."""
     p = subparsers.add_parser(
         "compare",
-        help="perceptual distance between a reference and a test EXR",
+        help="perceptual distance between a reference and a test image (EXR, or PNG/JPEG pictures)",
         description=(
             "LLAB distance of TEST from REFERENCE (Albin et al. 2002): the Monte Carlo "
             "global distance always, the full map with --full (or --out), the adaptive "
             "quadtree map with --quadtree. Viewing, colour space and white default to the "
-            "reference's monitor.* header attributes (else the test's)."
+            "reference's monitor.* header attributes (else the test's). A PNG or JPEG is a "
+            "picture as a screen shows it: its sRGB values are decoded and judged under the "
+            "display viewing; it has no field of view (give --fov-x or --ppd)."
         ),
     )
-    p.add_argument("reference", help="reference EXR (linear RGB, optional shape_id channel or "
-                                     "Mitsuba shape_index AOV named shape_id.I)")
-    p.add_argument("test", help="test EXR of the same size")
+    p.add_argument("reference", help="reference image: an EXR (linear RGB, optional shape_id channel or "
+                                     "Mitsuba shape_index AOV named shape_id.I) or a PNG/JPEG picture")
+    p.add_argument("test", help="test image of the same size")
     p.add_argument("--layer", metavar="NAME",
                    help="the colour layer of both EXRs, NAME.R, NAME.G, NAME.B (a multilayer EXR's, "
                         "e.g. ViewLayer.Combined); default: plain R, G, B, else the only RGB layer")
@@ -214,8 +216,20 @@ def _viewing(args, ref, test):
     from monitor.viewing import Viewing
 
     recorded = ref.viewing or test.viewing
+    viewing = _asked_viewing(args, ref, recorded) or recorded or Viewing.display()
+    for image in (ref, test):  # what a screen shows of a picture is its code values: nothing to expose or clip
+        if image.picture and viewing != Viewing.display():
+            raise CommandError(f"{image.path} is a display picture (sRGB code values), judged only as a screen "
+                               f"shows it; use --viewing display at 0 EV, not {viewing}")
+    return viewing
+
+
+def _asked_viewing(args, ref, recorded):
+    """The viewing the options ask for, or None."""
+    from monitor.viewing import Viewing
+
     if args.viewing is None and args.exposure is None and args.white_luminance is None:
-        return recorded or Viewing.display()
+        return None
 
     def emitter_white():
         if recorded is None or recorded.model != "emitter":
@@ -382,10 +396,10 @@ def run_compare(args) -> int:
         _check_csv(args.csv)
     full_wanted = args.full or args.out is not None
 
-    from monitor.io import read_exr
+    from monitor.io import read_image
 
     # inputs are checked before the core (and Dr.Jit) is imported: bad files fail fast
-    ref, test = read_exr(args.reference, layer=args.layer), read_exr(args.test, layer=args.layer)
+    ref, test = read_image(args.reference, layer=args.layer), read_image(args.test, layer=args.layer)
     kwargs, ids_source = _resolve(args, ref, test)
 
     from monitor.distance import Comparison

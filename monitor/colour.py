@@ -14,6 +14,9 @@ The input colour space is always declared, never guessed:
 ``xyz``
     CIE XYZ tristimulus values (Mitsuba spectral variants can write them).
 
+Display pictures (PNG, JPEG) hold sRGB code values: :func:`srgb_decode` turns them into
+linear sRGB, :func:`srgb_encode` makes them (IEC 61966-2-1's transfer function).
+
 Scales: inputs are linear, in arbitrary renderer units. ``white_luminance`` is
 the luminance Y, in those same units, of the reference white (the paper
 normalises to its light source); the output XYZ is scaled so that it has
@@ -107,3 +110,15 @@ def to_srgb_linear(rgb, *, colour_space: str = "srgb-linear") -> np.ndarray:
         return rgb
     to_srgb = np.linalg.inv(_matrix("srgb-linear")) @ _matrix(colour_space)
     return rgb @ to_srgb.T
+
+
+def srgb_encode(linear) -> np.ndarray:
+    """sRGB code values in [0, 1] of linear sRGB ``linear`` in [0, 1] (IEC 61966-2-1, 1 = display white)."""
+    x = np.asarray(linear, dtype=np.float64)
+    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055)
+
+
+def srgb_decode(encoded) -> np.ndarray:
+    """Linear sRGB in [0, 1] of sRGB code values ``encoded`` in [0, 1] (IEC 61966-2-1, 1 = display white)."""
+    v = np.asarray(encoded, dtype=np.float64)
+    return np.where(v <= 0.04045, v / 12.92, np.power((v + 0.055) / 1.055, 2.4))

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from monitor.colour import srgb_encode
 from monitor.io import atomic_path
 from monitor.options import ACCEPTABLE, IMPERCEPTIBLE
 
@@ -126,11 +127,6 @@ def colour_mapped(dist, *, vmax: float | None = None, cmap: str = "magma") -> np
     return out
 
 
-def _srgb_oetf(x: np.ndarray) -> np.ndarray:
-    # IEC 61966-2-1 encoding, on [0, 1]
-    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055)
-
-
 def tonemap(rgb, *, exposure: float = 0.0) -> np.ndarray:
     """Linear sRGB to 8-bit sRGB: scale by ``2**exposure``, clip to [0, 1], encode.
 
@@ -151,7 +147,7 @@ def tonemap(rgb, *, exposure: float = 0.0) -> np.ndarray:
     if a.ndim != 3 or a.shape[2] != 3:
         raise ValueError(f"rgb must have shape (H, W, 3), got {a.shape}")
     x = np.clip(np.nan_to_num(a * 2.0**exposure, nan=0.0, posinf=0.0, neginf=0.0), 0.0, 1.0)
-    return np.rint(_srgb_oetf(x) * 255.0).astype(np.uint8)
+    return np.rint(srgb_encode(x) * 255.0).astype(np.uint8)
 
 
 def quadtree_overlay(image_uint8, leaves, *, colour=(255, 64, 64)) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""Images in and out: OpenEXR files, ID buffers and the paper's ``.dist`` files.
+"""Images in and out: OpenEXR files, display pictures (PNG, JPEG), ID buffers and the paper's ``.dist`` files.
 
 Every reader raises :class:`ImageError` (a ``ValueError``) with a one-line message
 naming the file and the fix; every writer is atomic (a temporary file in the same
@@ -52,6 +52,7 @@ __all__ = [
     "atomic_path",
     "write_npz",
     "read_exr",
+    "read_image",
     "read_ids",
     "write_exr",
     "write_dist",
@@ -106,7 +107,7 @@ class ImageError(ValueError):
 
 @dataclass(frozen=True, eq=False)
 class ExrImage:
-    """An EXR image as ``monitor`` uses it.
+    """An EXR image (or a display picture, :func:`read_image`) as ``monitor`` uses it.
 
     Attributes
     ----------
@@ -118,12 +119,15 @@ class ExrImage:
         Every other channel: ``uint32`` where stored as UINT, else ``float32``.
     attributes : dict of str to float, int or str
         The non-standard header attributes (``monitor.*`` and any others of those types).
+    picture : bool
+        Read from a display picture: decoded sRGB code values, to be judged as shown.
     """
 
     path: str
     rgb: np.ndarray
     channels: dict = field(default_factory=dict)
     attributes: dict = field(default_factory=dict)
+    picture: bool = False
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -580,6 +584,47 @@ def read_exr(path, *, layer: str | None = None) -> ExrImage:
     image = ExrImage(path=str(path), rgb=rgb, channels=channels, attributes=attributes)
     image.shape_ids  # noqa: B018 -- a bad ids channel fails the read, naming the file
     return image
+
+
+def read_image(path, *, layer: str | None = None) -> ExrImage:
+    """Read an OpenEXR file (:func:`read_exr`) or a display picture (PNG, JPEG, TIFF, ... as Pillow reads them).
+
+    A picture is display-referred: its 8- or 16-bit sRGB code values are decoded to linear
+    sRGB in [0, 1], white 1 (:func:`monitor.colour.srgb_decode`), and it records the display
+    viewing at 0 EV, the only one under which the metric sees what a screen shows of it. It has
+    no field of view and no shape ids; grey and palette pictures become RGB, alpha is dropped
+    (the colour as stored).
+    """
+    path = Path(path)
+    _check_file(path, "image")
+    with open(path, "rb") as f:
+        if f.read(4) == EXR_MAGIC:
+            return read_exr(path, layer=layer)
+    from PIL import Image, UnidentifiedImageError
+
+    from .colour import srgb_decode
+
+    if layer is not None:
+        raise ImageError(f"{path} is a picture, not an EXR: it has no layer {layer!r}; drop --layer")
+    try:
+        with Image.open(path) as picture:
+            picture.load()
+            mode = picture.mode
+            if mode in ("I", "I;16", "I;16B", "I;16L", "I;16N"):  # 16-bit grey
+                code = np.asarray(picture, dtype=np.float64)[..., None].repeat(3, axis=-1) / 65535.0
+            elif mode == "F":
+                raise ImageError(f"{path} holds floating-point values, which are not display code values; "
+                                 "give linear images as EXR")
+            else:
+                code = np.asarray(picture.convert("RGB"), dtype=np.float64) / 255.0
+    except UnidentifiedImageError:
+        raise ImageError(f"{path} is neither an OpenEXR file nor a picture Pillow reads; give an .exr, .png "
+                         "or .jpg image") from None
+    except OSError as e:  # truncated or corrupt
+        raise ImageError(f"{path} is truncated or corrupt ({' '.join(str(e).split())}); export it again") from None
+    rgb = srgb_decode(np.clip(code, 0.0, 1.0)).astype(np.float32)
+    attributes = {"monitor.viewing": "display", "monitor.exposure": 0.0, "monitor.colour_space": "srgb-linear"}
+    return ExrImage(path=str(path), rgb=rgb, attributes=attributes, picture=True)
 
 
 def read_ids(path, shape) -> np.ndarray:

@@ -229,7 +229,7 @@ def test_help_and_version(capsys):
 
 def test_missing_truncated_and_non_exr_files(files, tmp_path, capfd):
     ref_path, test_path = files
-    _error(capfd, ["compare", str(tmp_path / "gone.exr"), test_path], r"gone\.exr: no such EXR file")
+    _error(capfd, ["compare", str(tmp_path / "gone.exr"), test_path], r"gone\.exr: no such image file")
     data = open(test_path, "rb").read()
     (tmp_path / "cut.exr").write_bytes(data[: len(data) // 2])
     capfd.readouterr()
@@ -237,7 +237,37 @@ def test_missing_truncated_and_non_exr_files(files, tmp_path, capfd):
     out, err = capfd.readouterr()  # fd level: OpenEXR's own messages must not leak
     assert out == "" and err.count("\n") == 1 and "cut.exr is truncated or corrupt" in err
     (tmp_path / "text.exr").write_text("not an image")
-    _error(capfd, ["compare", ref_path, str(tmp_path / "text.exr")], r"text\.exr is not an OpenEXR file")
+    _error(capfd, ["compare", ref_path, str(tmp_path / "text.exr")],
+           r"text\.exr is neither an OpenEXR file nor a picture Pillow reads; give an \.exr, \.png or \.jpg image")
+
+
+def test_pictures_are_compared_as_a_screen_shows_them(files, tmp_path, capsys):
+    from monitor.display import tonemap
+
+    ref_path, test_path = files
+    ref, test = read_exr(ref_path), read_exr(test_path)
+    for name, image in (("ref.png", ref), ("test.png", test)):
+        Image.fromarray(tonemap(image.rgb)).save(tmp_path / name)
+    assert main(["compare", ref_path, test_path, "--json"]) == 0
+    exr = json.loads(capsys.readouterr().out)
+    assert main(["compare", str(tmp_path / "ref.png"), str(tmp_path / "test.png"), "--fov-x", str(FOV),
+                 "--ids", ref_path, "--json"]) == 0
+    png = json.loads(capsys.readouterr().out)
+    assert png["params"]["viewing"] == "display" and png["params"]["exposure"] == 0
+    assert png["mean"] == pytest.approx(exr["mean"], abs=0.3)  # the same pictures, in 8-bit steps
+    # an EXR against its own picture: 8-bit steps (the EXR records the emitter viewing: ask for the display's)
+    _error(capsys, ["compare", test_path, str(tmp_path / "test.png")],
+           r"test\.png is a display picture \(sRGB code values\), judged only as a screen shows it; use "
+           r"--viewing display at 0 EV, not emitter white 1")
+    assert main(["compare", test_path, str(tmp_path / "test.png"), "--viewing", "display", "--json"]) == 0
+    assert 0 < json.loads(capsys.readouterr().out)["mean"] < 0.5
+    _error(capsys, ["compare", str(tmp_path / "ref.png"), str(tmp_path / "test.png")],
+           r"no field of view: .*ref\.png has no monitor\.fov_x attribute; pass --fov-x DEG or --ppd N")
+    _error(capsys, ["compare", ref_path, str(tmp_path / "test.png"), "--exposure", "1"],
+           r"test\.png is a display picture \(sRGB code values\), judged only as a screen shows it; use "
+           r"--viewing display at 0 EV, not display at 1 EV")
+    _error(capsys, ["compare", str(tmp_path / "ref.png"), str(tmp_path / "test.png"), "--layer", "Combined"],
+           r"ref\.png is a picture, not an EXR: it has no layer 'Combined'; drop --layer")
 
 
 def test_missing_viewing_and_white(tmp_path, capsys):

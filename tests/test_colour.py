@@ -1,4 +1,4 @@
-"""monitor/colour.py: the sRGB matrix, and no colour-science import on the metric's path."""
+"""monitor/colour.py: the sRGB matrix and transfer function, and no colour-science import on the metric's path."""
 
 import os
 import subprocess
@@ -50,3 +50,15 @@ def test_no_warning_without_scipy():
     assert res.returncode == 0, res.stderr
     assert res.stderr == ""
     assert abs(float(res.stdout) - 100.0) < 1e-9
+
+
+def test_srgb_transfer_function_is_colour_sciences():
+    from colour.models import eotf_inverse_sRGB, eotf_sRGB
+
+    x = np.linspace(0.0, 1.0, 4097)
+    np.testing.assert_allclose(colour.srgb_encode(x), eotf_inverse_sRGB(x), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(colour.srgb_decode(x), eotf_sRGB(x), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(colour.srgb_decode(colour.srgb_encode(x)), x, rtol=0, atol=1e-15)
+    # IEC 61966-2-1's own points: the linear segment's end and mid grey
+    assert colour.srgb_decode(0.04045) == 0.04045 / 12.92
+    assert colour.srgb_decode(128 / 255) == np.float64(((128 / 255 + 0.055) / 1.055) ** 2.4)

@@ -13,6 +13,7 @@ from monitor.io import (
     read_dist,
     read_exr,
     read_ids,
+    read_image,
     write_dist,
     write_exr,
 )
@@ -333,3 +334,52 @@ def test_dist_errors(tmp_path):
         read_dist(tmp_path / "none.dist", (4, 4))
     with pytest.raises(ValueError, match=r"dist must be an \(H, W\) map, got shape \(4, 4, 1\)"):
         write_dist(tmp_path / "n.dist", np.zeros((4, 4, 1)))
+
+
+def test_pictures_read_as_decoded_srgb_judged_as_shown(tmp_path):
+    from PIL import Image
+
+    from monitor.colour import srgb_decode
+
+    code = np.random.default_rng(3).integers(0, 256, (5, 7, 3), dtype=np.uint8)
+    want = srgb_decode(code / 255.0).astype(np.float32)
+    Image.fromarray(code).save(tmp_path / "rgb.png")
+    Image.fromarray(np.dstack([code, np.full((5, 7), 9, np.uint8)])).save(tmp_path / "rgba.png")  # alpha dropped
+    Image.fromarray(code).quantize(256).save(tmp_path / "palette.png")
+    for name in ("rgb.png", "rgba.png"):
+        image = read_image(tmp_path / name)
+        assert image.picture and image.rgb.dtype == np.float32 and np.array_equal(image.rgb, want)
+        assert image.fov_x is None and image.shape_ids is None and image.colour_space == "srgb-linear"
+        assert (image.viewing.model, image.viewing.exposure, image.viewing.white_luminance) == ("display", 0, 1)
+    palette = read_image(tmp_path / "palette.png")  # a palette's colours, as RGB
+    assert palette.rgb.shape == (5, 7, 3) and np.abs(palette.rgb - want).max() < 0.05
+    grey16 = (np.arange(35, dtype=np.uint16).reshape(5, 7) * 1800)
+    Image.fromarray(grey16).save(tmp_path / "grey16.png")
+    image = read_image(tmp_path / "grey16.png")
+    np.testing.assert_allclose(image.rgb, np.repeat(srgb_decode(grey16 / 65535.0)[..., None], 3, -1), atol=1e-7)
+    smooth = np.dstack([*np.meshgrid(np.arange(16) * 16, np.arange(16) * 8, indexing="ij"), np.full((16, 16), 99)])
+    Image.fromarray(smooth.astype(np.uint8)).save(tmp_path / "photo.jpg", quality=95, subsampling=0)
+    np.testing.assert_allclose(read_image(tmp_path / "photo.jpg").rgb, srgb_decode(smooth / 255.0), atol=0.04)
+    write_exr(tmp_path / "linear.exr", {"RGB": want}, attributes=ATTRS)  # an EXR is read as read_exr reads it
+    exr = read_image(tmp_path / "linear.exr")
+    assert not exr.picture and np.array_equal(exr.rgb, want) and exr.fov_x == pytest.approx(39.3077)
+
+
+def test_bad_pictures_are_refused_naming_the_fix(tmp_path):
+    from PIL import Image
+
+    Image.fromarray(np.zeros((4, 4), np.float32)).save(tmp_path / "float.tif")
+    with pytest.raises(ImageError, match=r"float\.tif holds floating-point values, which are not display code "
+                                         r"values; give linear images as EXR"):
+        read_image(tmp_path / "float.tif")
+    Image.fromarray(np.zeros((64, 64, 3), np.uint8) + 7).save(tmp_path / "whole.png")
+    (tmp_path / "cut.png").write_bytes((tmp_path / "whole.png").read_bytes()[:60])
+    with pytest.raises(ImageError, match=r"cut\.png is truncated or corrupt \(.*\); export it again"):
+        read_image(tmp_path / "cut.png")
+    (tmp_path / "notes.txt").write_text("not an image")
+    with pytest.raises(ImageError, match=r"notes\.txt is neither an OpenEXR file nor a picture Pillow reads"):
+        read_image(tmp_path / "notes.txt")
+    with pytest.raises(ImageError, match=r"gone\.png: no such image file; check the path"):
+        read_image(tmp_path / "gone.png")
+    with pytest.raises(ImageError, match=r"whole\.png is a picture, not an EXR: it has no layer 'L'; drop --layer"):
+        read_image(tmp_path / "whole.png", layer="L")
