@@ -566,7 +566,7 @@ def run_render(args) -> int:
     from monitor.display import preload
     from monitor.loop import RenderExists, RenderSettings, render_until_converged
 
-    progress = None if args.quiet else pass_line(args.threshold)
+    progress = None if args.quiet else pass_line(args.threshold, max_spp=args.max_spp)
     preload()  # the pictures' matplotlib import runs beside the passes, not after the stop
     if args.resume:
         changes = _resume_changes(args)

@@ -46,18 +46,36 @@ class StageBars:
         self._bars[stage](done, total)
 
 
-def pass_line(threshold: float, stream=None) -> Callable[[dict], None]:
-    """``progress(record)``: one line per pass with the spp so far, the distance and the spp it would stop at."""
+def _duration(seconds: float) -> str:
+    if seconds < 1:
+        return "<1 s"
+    if seconds < 90:
+        return f"~{seconds:.0f} s"
+    return f"~{seconds / 60:.0f} min" if seconds < 5400 else f"~{seconds / 3600:.1f} h"
+
+
+def pass_line(threshold: float, stream=None, *, max_spp: float | None = None) -> Callable[[dict], None]:
+    """``progress(record)``: one line per pass with the spp so far, the distance, the spp it would
+    stop at (at most ``max_spp``) and in about how long, at the pace of the passes so far."""
+    first: list[tuple[float, float]] = []  # (spp, elapsed) of the first pass reported
 
     def report(r):
         s = stream or sys.stderr
         d = r.get("distance")
         dist = "   -  " if d is None else f"{d:6.3f} +- {r['stderr']:.3f}"
-        eta = r.get("eta_spp")
-        eta = "" if eta is None or not math.isfinite(eta) else f"  stop near {eta:.0f} spp"
+        eta, spp, elapsed = r.get("eta_spp"), r["spp"], r.get("elapsed")
+        text = ""
+        if eta is not None and math.isfinite(eta):
+            eta = eta if max_spp is None else min(eta, max_spp)
+            text = f"  stop near {eta:.0f} spp"
+            if first and elapsed is not None and spp > first[0][0] and eta > spp:
+                pace = (elapsed - first[0][1]) / (spp - first[0][0])  # seconds per spp, start-up left out
+                text += f" (in {_duration(pace * (eta - spp))})"
+        if not first and elapsed is not None:
+            first.append((spp, elapsed))
         bar = "#" * min(30, int(30 * threshold / d)) if d else ""
-        s.write(f"pass {r['pass_index']:3d}  spp {r['spp']:7.1f}  distance {dist}  [{bar:<30}]"
-                f"{eta}  {r['reason']}\n")
+        s.write(f"pass {r['pass_index']:3d}  spp {spp:7.1f}  distance {dist}  [{bar:<30}]"
+                f"{text}  {r['reason']}\n")
         s.flush()
 
     return report

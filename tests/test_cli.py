@@ -564,3 +564,22 @@ def test_compare_says_which_channel_its_ids_came_from(tmp_path, capsys):
     assert json.loads(out)["params"]["ids"] is None
     assert err.count("\n") == 1 and re.match(
         rf"monitor: note: {re.escape(str(other))} has si\.I .* no shape ids are used; .*shape_id:shape_index.*--ids", err)
+
+
+def test_pass_lines_say_where_and_in_about_how_long_it_stops():
+    import io
+
+    from monitor.progress import pass_line
+
+    out = io.StringIO()
+    report = pass_line(2.5, out, max_spp=1024)
+    base = {"stderr": 0.5, "reason": "continue"}
+    report({**base, "pass_index": 0, "spp": 1.0, "distance": None, "eta_spp": None, "elapsed": 0.5, "reason": "warmup"})
+    report({**base, "pass_index": 1, "spp": 2.0, "distance": 10.0, "eta_spp": 32.0, "elapsed": 1.5})
+    report({**base, "pass_index": 2, "spp": 12.0, "distance": 9.0, "eta_spp": 5000.0, "elapsed": 11.5})
+    report({**base, "pass_index": 3, "spp": 40.0, "distance": 2.4, "eta_spp": 38.0, "elapsed": 39.5})
+    lines = out.getvalue().splitlines()
+    assert "stop near" not in lines[0] and lines[0].endswith("warmup")
+    assert "stop near 32 spp (in ~30 s)" in lines[1]  # one second per spp since the first pass
+    assert "stop near 1024 spp (in ~17 min)" in lines[2]  # no later than max_spp
+    assert lines[3].endswith("stop near 38 spp  continue")  # below already: no time to go
