@@ -589,8 +589,9 @@ def read_exr(path, *, layer: str | None = None) -> ExrImage:
 def read_image(path, *, layer: str | None = None) -> ExrImage:
     """Read an OpenEXR file (:func:`read_exr`) or a display picture (PNG, JPEG, TIFF, ... as Pillow reads them).
 
-    A picture is display-referred: its 8- or 16-bit sRGB code values are decoded to linear
-    sRGB in [0, 1], white 1 (:func:`monitor.colour.srgb_decode`), and it records the display
+    A picture is display-referred: its sRGB code values (8 bits; a 16-bit grey picture's 16,
+    while Pillow reads 16-bit colour at 8) are decoded to linear sRGB in [0, 1], white 1
+    (:func:`monitor.colour.srgb_decode`), and it records the display
     viewing at 0 EV, the only one under which the metric sees what a screen shows of it. It has
     no field of view and no shape ids; grey and palette pictures become RGB, alpha is dropped
     (the colour as stored).
