@@ -368,9 +368,8 @@ class ProgressiveRenderer:
             # opaque: the division stays a kernel input, so a new spp does not recompile
             lanes = dr.arange(mi.UInt32, total)
             return lanes // dr.opaque(mi.UInt32, uniform), uniform
-        active = np.flatnonzero(flat)
-        pixel = np.repeat(active, flat[active]).astype(np.uint32)
-        return mi.UInt32(pixel), int(flat[active].max())
+        pixel = np.repeat(np.arange(flat.size, dtype=np.uint32), flat)  # pixel i, flat[i] times
+        return mi.UInt32(pixel), int(flat.max())
 
     def _trace(self, uniform, flat, total):
         """Trace ``total`` samples; return the pass's (H, W, 3) sum and (H, W) count."""
