@@ -4,8 +4,9 @@
 (render, accumulate) to the renderer-independent
 :class:`~monitor.stopping.ConvergenceMonitor` (measure, decide) and
 :class:`~monitor.allocation.Allocator` (allocate). It writes an atomic checkpoint,
-with the pictures of the image so far (``render.png``, ``spp.png``, ``distance.png``),
-after a pass when ``checkpoint_every`` seconds have passed since the last one, and at
+with the pictures of the image so far (``render.png``, ``spp.png``, ``distance.png``; see
+:data:`PICTURE_SPACING`), after a pass when ``checkpoint_every`` seconds have passed since
+the last one, and at
 the stop and at a Ctrl-C, so a render killed at any point (SIGKILL) resumes from its
 last checkpoint with :func:`render_until_converged` ``(resume=True)``, renders the
 passes since again, and ends with the same image and decisions as an uninterrupted
@@ -53,6 +54,9 @@ LOCK = ".lock"
 #: The settings a resume may change: they move only where the render stops.
 RESUMABLE = ("max_spp", "threshold", "time_budget", "checkpoint_every")
 MAX_RESOLUTION = 16384
+#: The pictures of the image so far go with a checkpoint once the render has run this many times
+#: as long as they last took (at most 2 % of its time: 1.3 s of pictures at 2048², 80 ms at 512²).
+PICTURE_SPACING = 50.0
 
 
 @dataclass(frozen=True)
@@ -359,6 +363,7 @@ def _run(start: RenderStart, out: Path, progress, resumed: bool, replacing: bool
     written = resumed  # whether ckpt is this render's, for an interrupt's resume hint
     last_map = map_spp = None
     last_write = -math.inf if replacing else time.monotonic()
+    last_pictures, picture_cost = -math.inf, 0.0
     try:
         with _interrupt_between_passes() as interrupted:
             for record, decision in passes(renderer, monitor, settings, next_budget=start.next_budget,
@@ -372,9 +377,11 @@ def _run(start: RenderStart, out: Path, progress, resumed: bool, replacing: bool
                     break
                 if interrupted.is_set() or time.monotonic() - last_write >= settings.checkpoint_every:
                     write_checkpoint(ckpt, start, decision.next_budget)
-                    if not interrupted.is_set():  # the image so far, for a viewer that reloads it
-                        _pictures(settings, renderer, out, renderer.image(), renderer.count, last_map)
                     written, last_write = True, time.monotonic()
+                    # the image so far, for a viewer that reloads it
+                    if not interrupted.is_set() and last_write - last_pictures >= PICTURE_SPACING * picture_cost:
+                        _pictures(settings, renderer, out, renderer.image(), renderer.count, last_map)
+                        last_pictures, picture_cost = last_write, time.monotonic() - last_write
                 if interrupted.is_set():
                     _finish(settings, renderer, records, out, monitor_map=last_map, map_spp=map_spp)
                     raise Interrupted(ckpt)

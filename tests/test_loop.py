@@ -224,11 +224,13 @@ def test_checkpoints_follow_the_cadence(tmp_path, monkeypatch):
     assert state["pass_index"] == len(res.records) and extra["records"][-1]["stop"]
 
 
-def test_each_checkpoint_writes_the_pictures_of_the_image_so_far(tmp_path):
+def test_each_checkpoint_writes_the_pictures_of_the_image_so_far(tmp_path, monkeypatch):
     from PIL import Image
 
+    import monitor.loop
     from monitor.display import tonemap
 
+    monkeypatch.setattr(monitor.loop, "PICTURE_SPACING", 0.0)  # with every checkpoint, however cheap the pass
     shown, maps = [], []
 
     def progress(record):  # by now the pass before has written its checkpoint and its pictures
@@ -241,6 +243,20 @@ def test_each_checkpoint_writes_the_pictures_of_the_image_so_far(tmp_path):
     assert not np.array_equal(shown[0], shown[-1])  # the render as it goes
     assert maps[-1] and not maps[0]  # the distance map once the monitor has made one
     assert np.array_equal(np.asarray(Image.open(tmp_path / "render.png")), tonemap(res.image))
+
+
+def test_the_pictures_wait_until_the_render_has_run_fifty_times_their_cost(tmp_path, monkeypatch):
+    from PIL import Image
+
+    import monitor.loop
+
+    monkeypatch.setattr(monitor.loop, "PICTURE_SPACING", 1e9)  # so: the first checkpoint's pictures only
+    shown = []
+    render_until_converged(out_dir=tmp_path, **SHORT, checkpoint_every=0,
+                           progress=lambda record: record["pass_index"] and shown.append(
+                               np.asarray(Image.open(tmp_path / "render.png"))))
+    assert all(np.array_equal(picture, shown[0]) for picture in shown)
+    assert not np.array_equal(np.asarray(Image.open(tmp_path / "render.png")), shown[0])  # the stop's own
 
 
 def test_without_a_checkpoint_due_no_picture_is_written_before_the_stop(tmp_path):
