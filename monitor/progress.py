@@ -57,7 +57,9 @@ def _duration(seconds: float) -> str:
 def pass_line(threshold: float, stream=None, *, max_spp: float | None = None) -> Callable[[dict], None]:
     """``progress(record)``: one line per pass with the spp so far, the distance, the spp it would
     stop at (at most ``max_spp``) and in about how long, at the pace of the passes so far."""
-    first: list[tuple[float, float]] = []  # (spp, elapsed) of the first pass reported
+    # (spp, elapsed) of the first two passes reported: the pace is taken from the second on, past
+    # the first update's kernel compilation
+    first: list[tuple[float, float]] = []
 
     def report(r):
         s = stream or sys.stderr
@@ -68,10 +70,10 @@ def pass_line(threshold: float, stream=None, *, max_spp: float | None = None) ->
         if eta is not None and math.isfinite(eta):
             eta = eta if max_spp is None else min(eta, max_spp)
             text = f"  stop near {eta:.0f} spp"
-            if first and elapsed is not None and spp > first[0][0] and eta > spp:
-                pace = (elapsed - first[0][1]) / (spp - first[0][0])  # seconds per spp, start-up left out
+            if len(first) == 2 and elapsed is not None and spp > first[1][0] and eta > spp:
+                pace = (elapsed - first[1][1]) / (spp - first[1][0])  # seconds per spp
                 text += f" (in {_duration(pace * (eta - spp))})"
-        if not first and elapsed is not None:
+        if len(first) < 2 and elapsed is not None:
             first.append((spp, elapsed))
         bar = "#" * min(30, int(30 * threshold / d)) if d else ""
         s.write(f"pass {r['pass_index']:3d}  spp {spp:7.1f}  distance {dist}  [{bar:<30}]"

@@ -575,11 +575,13 @@ def test_pass_lines_say_where_and_in_about_how_long_it_stops():
     report = pass_line(2.5, out, max_spp=1024)
     base = {"stderr": 0.5, "reason": "continue"}
     report({**base, "pass_index": 0, "spp": 1.0, "distance": None, "eta_spp": None, "elapsed": 0.5, "reason": "warmup"})
-    report({**base, "pass_index": 1, "spp": 2.0, "distance": 10.0, "eta_spp": 32.0, "elapsed": 1.5})
-    report({**base, "pass_index": 2, "spp": 12.0, "distance": 9.0, "eta_spp": 5000.0, "elapsed": 11.5})
-    report({**base, "pass_index": 3, "spp": 40.0, "distance": 2.4, "eta_spp": 38.0, "elapsed": 39.5})
+    report({**base, "pass_index": 1, "spp": 2.0, "distance": 10.0, "eta_spp": 32.0, "elapsed": 9.5})  # compiling
+    report({**base, "pass_index": 2, "spp": 4.0, "distance": 9.5, "eta_spp": 34.0, "elapsed": 11.5})
+    report({**base, "pass_index": 3, "spp": 12.0, "distance": 9.0, "eta_spp": 5000.0, "elapsed": 19.5})
+    report({**base, "pass_index": 4, "spp": 40.0, "distance": 2.4, "eta_spp": 38.0, "elapsed": 47.5})
     lines = out.getvalue().splitlines()
     assert "stop near" not in lines[0] and lines[0].endswith("warmup")
-    assert "stop near 32 spp (in ~30 s)" in lines[1]  # one second per spp since the first pass
-    assert "stop near 1024 spp (in ~17 min)" in lines[2]  # no later than max_spp
-    assert lines[3].endswith("stop near 38 spp  continue")  # below already: no time to go
+    assert lines[1].endswith("stop near 32 spp  continue")  # no pace yet
+    assert "stop near 34 spp (in ~30 s)" in lines[2]  # one second per spp since the second pass
+    assert "stop near 1024 spp (in ~17 min)" in lines[3]  # no later than max_spp
+    assert lines[4].endswith("stop near 38 spp  continue")  # below already: no time to go
