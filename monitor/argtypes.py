@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 
-__all__ = ["lag", "non_negative_float", "non_negative_int", "positive_float", "positive_int", "resolution",
+__all__ = ["folder", "lag", "non_negative_float", "non_negative_int", "positive_float", "positive_int", "resolution",
            "scene_parameter"]
 
 
@@ -27,6 +27,18 @@ def _number_type(kind, *, zero: bool = False):
 
 positive_float, positive_int = _number_type(float), _number_type(int)
 non_negative_float, non_negative_int = _number_type(float, zero=True), _number_type(int, zero=True)
+
+
+def folder(text):
+    """An output folder: a path whose nearest existing part is a folder (a file there cannot hold the outputs)."""
+    from pathlib import Path
+
+    path = Path(text)
+    existing = next((p for p in (path, *path.parents) if p.exists()), None)
+    if existing is not None and not existing.is_dir():
+        what = f"{text} is a file" if existing == path else f"{text} lies in {existing}, which is a file"
+        raise argparse.ArgumentTypeError(f"{what}, not a folder; give a folder for the outputs")
+    return text
 
 
 def lag(text):

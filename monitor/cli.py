@@ -31,7 +31,7 @@ from pathlib import Path
 
 from monitor import options
 from monitor.argtypes import (
-    non_negative_float, non_negative_int, positive_float, positive_int, resolution, scene_parameter,
+    folder, non_negative_float, non_negative_int, positive_float, positive_int, resolution, scene_parameter,
 )
 from monitor.backend import BackendError
 from monitor.jsonsafe import jsonable, number
@@ -150,7 +150,7 @@ def add_compare(subparsers) -> None:
                    help="also write the colour-dispersion maps of Section V-C (needs --out)")
     p.add_argument("--dispersion-window", type=positive_int, default=options.DISPERSION_WINDOW, metavar="PX",
                    help="dispersion window side in pixels (default %(default)s, the paper's figures)")
-    p.add_argument("--out", metavar="DIR",
+    p.add_argument("--out", type=folder, metavar="DIR",
                    help="write distance.exr/.png/.dist, distance-colour.png (implies --full) "
                         "and, with --quadtree, adaptive.exr/.png and adaptive-leaves.json")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
@@ -547,7 +547,7 @@ def add_render(subparsers) -> None:
     p.add_argument("--sensor", type=non_negative_int, default=0, metavar="N",
                    help="which of the scene's sensors renders, in file order (default: %(default)s)")
     _render_options(p)
-    p.add_argument("--out", metavar="DIR", default="out/render", help="output folder (default: %(default)s)")
+    p.add_argument("--out", type=folder, metavar="DIR", default="out/render", help="output folder (default: %(default)s)")
     p.add_argument("--resume", metavar="DIR", help="continue the render checkpointed in DIR")
     p.set_defaults(run=run_render)
 
@@ -556,7 +556,7 @@ def add_demo(subparsers) -> None:
     p = subparsers.add_parser("demo", help="perceptual render of the bundled Cornell box",
                               description="monitor render on the bundled Cornell box, written to out/demo.")
     _render_options(p, size=(options.RESOLUTION, options.RESOLUTION))
-    p.add_argument("--out", metavar="DIR", default="out/demo", help="output folder (default: %(default)s)")
+    p.add_argument("--out", type=folder, metavar="DIR", default="out/demo", help="output folder (default: %(default)s)")
     p.set_defaults(run=run_render, scene=None, resume=None)
 
 

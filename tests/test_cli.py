@@ -585,3 +585,15 @@ def test_pass_lines_say_where_and_in_about_how_long_it_stops():
     assert "stop near 34 spp (in ~30 s)" in lines[2]  # one second per spp since the second pass
     assert "stop near 1024 spp (in ~17 min)" in lines[3]  # no later than max_spp
     assert lines[4].endswith("stop near 38 spp  continue")  # below already: no time to go
+
+
+def test_an_out_that_is_a_file_is_refused_naming_it(files, tmp_path, capsys):
+    ref_path, test_path = files
+    taken = tmp_path / "notes.txt"
+    taken.write_text("mine")
+    _error(capsys, ["compare", ref_path, test_path, "--out", str(taken)],
+           rf"argument --out: {taken} is a file, not a folder; give a folder for the outputs \(see 'monitor compare")
+    _error(capsys, ["render", "--out", str(taken / "r")],
+           rf"argument --out: {taken / 'r'} lies in {taken}, which is a file, not a folder")
+    _error(capsys, ["experiment", "scenes", "--out", str(taken)], rf"{taken} is a file, not a folder")
+    assert taken.read_text() == "mine"

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from monitor.argtypes import non_negative_int, positive_float, positive_int
+from monitor.argtypes import folder, non_negative_int, positive_float, positive_int
 
 __all__ = ["add_scenes", "run_scenes", "scenes_grid"]
 
@@ -26,7 +26,7 @@ def add_scenes(subparsers) -> None:
             "run again to resume."
         ),
     )
-    p.add_argument("--out", required=True, metavar="DIR", help="folder for runs.jsonl, the kept images and reports")
+    p.add_argument("--out", type=folder, required=True, metavar="DIR", help="folder for runs.jsonl, the kept images and reports")
     p.add_argument("--references", metavar="DIR",
                    help="folder of cached references, shared by studies (default: ~/.cache/monitor/references, "
                         "or under $XDG_CACHE_HOME)")
