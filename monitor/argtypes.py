@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 import math
 
-__all__ = ["folder", "lag", "non_negative_float", "non_negative_int", "positive_float", "positive_int", "resolution",
-           "scene_parameter"]
+__all__ = ["folder", "lag", "non_negative_float", "non_negative_int", "positive_float", "positive_int",
+           "resolution", "scene_parameter"]
 
 
 def _number_type(kind, *, zero: bool = False):

@@ -547,7 +547,8 @@ def add_render(subparsers) -> None:
     p.add_argument("--sensor", type=non_negative_int, default=0, metavar="N",
                    help="which of the scene's sensors renders, in file order (default: %(default)s)")
     _render_options(p)
-    p.add_argument("--out", type=folder, metavar="DIR", default="out/render", help="output folder (default: %(default)s)")
+    p.add_argument("--out", type=folder, metavar="DIR", default="out/render",
+                   help="output folder (default: %(default)s)")
     p.add_argument("--resume", metavar="DIR", help="continue the render checkpointed in DIR")
     p.set_defaults(run=run_render)
 
@@ -556,7 +557,8 @@ def add_demo(subparsers) -> None:
     p = subparsers.add_parser("demo", help="perceptual render of the bundled Cornell box",
                               description="monitor render on the bundled Cornell box, written to out/demo.")
     _render_options(p, size=(options.RESOLUTION, options.RESOLUTION))
-    p.add_argument("--out", type=folder, metavar="DIR", default="out/demo", help="output folder (default: %(default)s)")
+    p.add_argument("--out", type=folder, metavar="DIR", default="out/demo",
+                   help="output folder (default: %(default)s)")
     p.set_defaults(run=run_render, scene=None, resume=None)
 
 

@@ -6,8 +6,7 @@
 :class:`~monitor.allocation.Allocator` (allocate). It writes an atomic checkpoint,
 with the pictures of the image so far (``render.png``, ``spp.png``, ``distance.png``; see
 :data:`PICTURE_SPACING`), after a pass when ``checkpoint_every`` seconds have passed since
-the last one, and at
-the stop and at a Ctrl-C, so a render killed at any point (SIGKILL) resumes from its
+the last one, at the stop and at a Ctrl-C, so a render killed at any point (SIGKILL) resumes from its
 last checkpoint with :func:`render_until_converged` ``(resume=True)``, renders the
 passes since again, and ends with the same image and decisions as an uninterrupted
 run with the same seed (a wall-clock ``time_budget`` is the one input that is not

@@ -31,7 +31,8 @@ def add_amb_diff_mc(subparsers) -> None:
             "and report.md / report.csv / report.json into --out."
         ),
     )
-    p.add_argument("--out", type=folder, required=True, metavar="DIR", help="folder for figures, maps and reports")
+    p.add_argument("--out", type=folder, required=True, metavar="DIR",
+                   help="folder for figures, maps and reports")
     p.add_argument("--resolution", type=positive_int, default=d.RESOLUTION, metavar="PX",
                    help="square image side in pixels, at least 8 (default: %(default)s, the paper's)")
     p.add_argument("--spp-mc", type=positive_int, default=d.SPP_MC, metavar="N",
@@ -99,7 +100,8 @@ def add_stopping(subparsers) -> None:
             "calibration.csv, PNGs). Runs are rows of DIR/runs.jsonl: run again to resume."
         ),
     )
-    p.add_argument("--out", type=folder, required=True, metavar="DIR", help="folder for the reference, runs.jsonl and reports")
+    p.add_argument("--out", type=folder, required=True, metavar="DIR",
+                   help="folder for the reference, runs.jsonl and reports")
     p.add_argument("--policies", nargs="+", choices=options.POLICIES,
                    default=list(d.policies), help="policies (default: all three)")
     p.add_argument("--thresholds", nargs="+", type=positive_float, default=list(d.thresholds), metavar="T",

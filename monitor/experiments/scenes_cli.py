@@ -26,7 +26,8 @@ def add_scenes(subparsers) -> None:
             "run again to resume."
         ),
     )
-    p.add_argument("--out", type=folder, required=True, metavar="DIR", help="folder for runs.jsonl, the kept images and reports")
+    p.add_argument("--out", type=folder, required=True, metavar="DIR",
+                   help="folder for runs.jsonl, the kept images and reports")
     p.add_argument("--references", metavar="DIR",
                    help="folder of cached references, shared by studies (default: ~/.cache/monitor/references, "
                         "or under $XDG_CACHE_HOME)")
