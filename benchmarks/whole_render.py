@@ -6,7 +6,8 @@
 The first form alternates, ``--repeats`` times: ``monitor render`` of the
 bundled Cornell box to its stop (defaults: policy previous, adaptive sampling,
 the tree's default viewing), then a process that loads the same scene file, calls
-``mi.render`` at the spp the render stopped at and writes the EXR. Both wall
+``mi.render`` at the spp the render stopped at, on the variant ``monitor`` picks (CUDA
+where present), and writes the EXR. Both wall
 times, and their CPU times (user + system, steadier on a shared machine), include
 Python's start, imports, scene loading and writing the result; the median ratio
 comes with a 95 % interval (order statistics: needs 6 repeats or more).
@@ -34,7 +35,7 @@ SCENE = ROOT / "monitor" / "data" / "cornell-box.xml"
 
 MI_RENDER = """
 import sys, mitsuba as mi
-mi.set_variant("llvm_ad_rgb")
+mi.set_variant(sys.argv[5])
 res, spp, out = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3]
 scene = mi.load_file(sys.argv[4], res=res)
 image = mi.render(scene, spp=spp, seed=0)
@@ -62,7 +63,9 @@ def median_interval(values, level: float = 0.95) -> list[float]:
 
 
 def whole_render(resolution: int, repeats: int, extra: list[str]) -> dict:
-    rows = []
+    from monitor.backend import variant
+
+    rows, chosen = [], variant()  # mi.render runs on the variant monitor render picks (CUDA where present)
     with tempfile.TemporaryDirectory() as tmp:
         for k in range(repeats):
             out = Path(tmp) / f"r{k}"
@@ -71,14 +74,14 @@ def whole_render(resolution: int, repeats: int, extra: list[str]) -> dict:
             last = json.loads((out / "log.json").read_text())["records"][-1]
             spp = int(round(last["spp"]))
             theirs, theirs_cpu = timed([sys.executable, "-c", MI_RENDER, str(resolution), str(spp),
-                                        str(Path(tmp) / "mi.exr"), str(SCENE)])
+                                        str(Path(tmp) / "mi.exr"), str(SCENE), chosen])
             rows.append({"monitor_s": ours, "mi_render_s": theirs, "monitor_cpu_s": ours_cpu,
                          "mi_render_cpu_s": theirs_cpu, "spp": spp, "reason": last["reason"],
                          "distance": last["distance"], "load": os.getloadavg()[0]})
             print(f"run {k}: monitor render {ours:.2f} s ({ours_cpu:.2f} s CPU) to {last['reason']} at {spp} spp, "
                   f"mi.render {theirs:.2f} s ({theirs_cpu:.2f} s CPU), ratio {ours / theirs:.2f} "
                   f"(CPU {ours_cpu / theirs_cpu:.2f}), load {os.getloadavg()[0]:.1f}", file=sys.stderr)
-    out = {"resolution": resolution, "runs": rows}
+    out = {"resolution": resolution, "variant": chosen, "runs": rows}
     for key, a, b in (("ratio", "monitor_s", "mi_render_s"), ("cpu_ratio", "monitor_cpu_s", "mi_render_cpu_s")):
         ratios = [r[a] / r[b] for r in rows]
         out[f"{key}_median"], out[f"{key}_range"] = statistics.median(ratios), [min(ratios), max(ratios)]
