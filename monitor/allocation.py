@@ -28,6 +28,11 @@ of samples per pixel for the next pass:
 
 ``mode="uniform"`` returns the constant budget, for comparison.
 
+Steps 1 and 2 run on the device (Dr.Jit, float64), where a pass's per-pixel work is a small
+share of the pass; every operation is the one numpy would do, in its order, so a budget does
+not depend on where it was computed. The means and the running sum stay on the host (a
+parallel sum's order would depend on the threads).
+
 References
 ----------
 Albin et al. 2002, Sections V-B and V-E (the maps). Dammertz, Hanika, Keller and
@@ -42,6 +47,8 @@ import math
 
 import numpy as np
 
+from .backend import jit
+from .kernels.device import to_device
 from .options import PASS_GROWTH
 from .validation import check_choice
 
@@ -73,35 +80,31 @@ def pass_mean(spp: float, pass_spp: int, max_spp: float | None = None) -> int:
     return int(size)
 
 
-def _filter1d(a: np.ndarray, radius: int, axis: int, reduce: str) -> np.ndarray:
-    """Max or mean over a window of ``2 radius + 1`` pixels along ``axis``, edges replicated.
+def _filter1d(a, shape: tuple[int, int], radius: int, axis: int, reduce: str):
+    """Max or mean of the flat device map ``a`` over a window of ``2 radius + 1`` pixels along ``axis``,
+    edges replicated.
 
-    The shifts ``d = -radius .. radius`` are taken in turn from slices of ``a``:
-    pixel i reads ``a[i + d]``, or the edge's value past an edge, in the order a
-    padded copy would give them (the same sums, bit for bit, without the copy).
+    The shifts ``d = -radius .. radius`` are taken in turn (pixel i reads ``a[i + d]``, or the
+    edge's value past an edge), the order a padded copy would give them: the sums of a numpy
+    filter over a padded copy, bit for bit.
     """
-    a = np.moveaxis(a, axis, 0)
-    n = a.shape[0]
-    op = np.maximum if reduce == "max" else np.add
-    out = np.empty_like(a)
-    k = min(radius, n)
-    out[:k] = a[0]
-    out[k:] = a[:n - k]
-    for d in range(1 - radius, radius + 1):
-        k = min(abs(d), n)
-        if d < 0:
-            op(out[:k], a[0], out=out[:k])
-            op(out[k:], a[:n - k], out=out[k:])
-        else:
-            op(out[:n - k], a[k:], out=out[:n - k])
-            op(out[n - k:], a[n - 1], out=out[n - k:])
-    if reduce != "max":
-        out /= 2 * radius + 1
-    return np.moveaxis(out, 0, axis)
+    import drjit as dr
+
+    m = jit()
+    h, w = (dr.opaque(m.Int32, v) for v in shape)  # one kernel for every image size
+    i = dr.arange(m.Int32, shape[0] * shape[1])
+    y, x = i // w, i % w
+    out = None
+    for d in range(-radius, radius + 1):
+        j = dr.clip(y + d, 0, h - 1) * w + x if axis == 0 else y * w + dr.clip(x + d, 0, w - 1)
+        v = dr.gather(m.Float64, a, m.UInt32(j))
+        out = v if out is None else dr.maximum(out, v) if reduce == "max" else out + v
+    # opaque: Dr.Jit turns a division by a literal into a product with its reciprocal, not the same bits
+    return out if reduce == "max" else out / dr.opaque(m.Float64, 2 * radius + 1)
 
 
 def spread_map(distance_map, radius: int) -> np.ndarray:
-    """Dilate then box-blur an (H, W) map by ``radius`` pixels (separable, edges replicated).
+    """Dilate then box-blur an (H, W) map by ``radius`` pixels (separable, edges replicated), on the device.
 
     Undefined (NaN) pixels take the map's largest finite value first, so regions
     the metric could not score are sampled as if they were the worst.
@@ -114,13 +117,13 @@ def spread_map(distance_map, radius: int) -> np.ndarray:
     r = int(radius)
     finite = np.isfinite(m)
     m = np.where(finite, m, m[finite].max() if finite.any() else 0.0)
-    if r == 0:
+    if r == 0 or m.size == 0:
         return m
-    for axis in (0, 1):
-        m = _filter1d(m, r, axis, "max")
-    for axis in (0, 1):
-        m = _filter1d(m, r, axis, "mean")
-    return m
+    a = to_device(m)
+    for reduce in ("max", "mean"):
+        for axis in (0, 1):
+            a = _filter1d(a, m.shape, r, axis, reduce)
+    return a.numpy().reshape(m.shape)
 
 
 def pixel_error(accum_sum, count, sum_half, count_half, *, exposure: float = 0.0) -> np.ndarray:
@@ -130,20 +133,28 @@ def pixel_error(accum_sum, count, sum_half, count_half, *, exposure: float = 0.0
     samples, ``A`` the mean of half of them and ``n(I)`` the square root of the
     intensity ``I_r + I_g + I_b`` below 1 and the intensity itself above (Dammertz et al.
     2010, Section 2.1, as Cycles computes it). ``exposure``: stops of film exposure,
-    which multiply both means (the display viewing's).
+    which multiply both means (the display viewing's). Computed on the device, in float64,
+    each operation as IEEE 754 rounds it on the host.
     """
+    import drjit as dr
+
+    j = jit()
     scale = 2.0 ** float(exposure)
-    n = np.asarray(count, dtype=np.float64)[..., None]
-    m = np.asarray(count_half, dtype=np.float64)[..., None]
-    with np.errstate(invalid="ignore", divide="ignore"):  # pixels without samples: inf, NaN, dropped below
-        full = np.asarray(accum_sum, dtype=np.float64) / n * scale
-        part = np.asarray(sum_half, dtype=np.float64) / m * scale
-        difference = np.abs(full - part)
-        difference = difference[..., 0] + difference[..., 1] + difference[..., 2]  # faster than .sum(axis=-1), as exact
-        intensity = full[..., 0] + full[..., 1] + full[..., 2]
-        normalise = np.where(intensity < 1.0, np.sqrt(np.maximum(intensity, 0.0)), intensity)
-        error = difference / (1e-4 + normalise)
-    return np.where((n[..., 0] > 0) & (m[..., 0] > 0) & np.isfinite(error), error, np.inf)
+    s = np.asarray(accum_sum, dtype=np.float64)
+    shape = s.shape[:2]
+    n, m = (to_device(np.broadcast_to(np.asarray(c, dtype=np.float64), shape)) for c in (count, count_half))
+    full_sum, half_sum = to_device(s), to_device(np.asarray(sum_half, dtype=np.float64))
+    i = dr.arange(j.UInt32, shape[0] * shape[1])
+    difference = intensity = None
+    for c in range(3):  # pixels without samples give inf or NaN here, dropped below
+        full = dr.gather(j.Float64, full_sum, 3 * i + c) / n * scale
+        part = dr.gather(j.Float64, half_sum, 3 * i + c) / m * scale
+        d = dr.abs(full - part)
+        difference, intensity = (d, full) if c == 0 else (difference + d, intensity + full)
+    normalise = dr.select(intensity < 1.0, dr.sqrt(dr.maximum(intensity, 0.0)), intensity)
+    error = difference / (1e-4 + normalise)
+    error = dr.select((n > 0) & (m > 0) & dr.isfinite(error), error, dr.inf)
+    return error.numpy().reshape(shape)
 
 
 def relative_noise(error) -> np.ndarray:

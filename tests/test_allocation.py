@@ -1,4 +1,4 @@
-"""Distance-steered sample budgets (numpy, and one real Comparison)."""
+"""Distance-steered sample budgets (the per-pixel maps on the device, against numpy and scipy; one real Comparison)."""
 
 import numpy as np
 import pytest
@@ -7,6 +7,7 @@ from scipy import ndimage
 from monitor.allocation import NOISE_CAP, Allocator, pixel_error, relative_noise, spread_map, stochastic_round, weights
 from monitor.distance import Comparison
 
+pytestmark = pytest.mark.usefixtures("jit_backend")  # the spread and the pixels' noise run on the device
 H, W = 32, 48
 
 
@@ -47,6 +48,38 @@ def test_spread_is_a_max_filter_then_a_box_filter_with_replicated_edges(radius):
         want = ndimage.maximum_filter(m, size=2 * radius + 1, mode="nearest")
         want = ndimage.uniform_filter(want, size=2 * radius + 1, mode="nearest")
     np.testing.assert_allclose(spread_map(m, radius), want, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("shape, radius", [((32, 48), 2), ((5, 3), 4), ((1, 7), 1)])
+def test_spread_sums_as_a_padded_copy_does_to_the_bit(shape, radius):
+    # the sums a budget is rounded from must not depend on the device: the host's, in the same order
+    m = np.random.default_rng(4).random(shape) * 7
+    want = m
+    for reduce in (np.maximum, np.add):
+        for axis in (0, 1):
+            padded = np.moveaxis(np.pad(want, [(radius, radius) if a == axis else (0, 0) for a in (0, 1)], "edge"),
+                                 axis, 0)
+            n = want.shape[axis]
+            out = padded[0:n]
+            for d in range(1, 2 * radius + 1):
+                out = reduce(out, padded[d:d + n])
+            want = np.moveaxis(out if reduce is np.maximum else out / (2 * radius + 1), 0, axis)
+    np.testing.assert_array_equal(spread_map(m, radius), want)
+
+
+def test_pixel_error_is_the_host_formula_to_the_bit():
+    rng = np.random.default_rng(5)
+    count = rng.integers(0, 9, (H, W))
+    half = count // 2
+    total, part = rng.random((H, W, 3)) * count[..., None], rng.random((H, W, 3)) * half[..., None]
+    total[3, 4] = np.nan
+    with np.errstate(invalid="ignore", divide="ignore"):
+        full, odd = total / count[..., None] * 0.5, part / half[..., None] * 0.5
+        d = np.abs(full - odd)
+        i = full[..., 0] + full[..., 1] + full[..., 2]
+        e = (d[..., 0] + d[..., 1] + d[..., 2]) / (1e-4 + np.where(i < 1.0, np.sqrt(np.maximum(i, 0.0)), i))
+    want = np.where((count > 0) & (half > 0) & np.isfinite(e), e, np.inf)
+    np.testing.assert_array_equal(pixel_error(total, count, part, half, exposure=-1.0), want)
 
 
 def test_spread_of_a_map_undefined_everywhere_is_zero():
