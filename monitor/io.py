@@ -621,6 +621,9 @@ def read_image(path, *, layer: str | None = None) -> ExrImage:
     except UnidentifiedImageError:
         raise ImageError(f"{path} is neither an OpenEXR file nor a picture Pillow reads; give an .exr, .png "
                          "or .jpg image") from None
+    except Image.DecompressionBombError as e:  # Pillow's guard against pictures that claim to be huge
+        raise ImageError(f"{path}: {' '.join(str(e).split()).rstrip('.')} (Pillow's guard); give an image that "
+                         "large as EXR") from None
     except OSError as e:  # truncated or corrupt
         raise ImageError(f"{path} is truncated or corrupt ({' '.join(str(e).split())}); export it again") from None
     rgb = srgb_decode(np.clip(code, 0.0, 1.0)).astype(np.float32)

@@ -365,7 +365,7 @@ def test_pictures_read_as_decoded_srgb_judged_as_shown(tmp_path):
     assert not exr.picture and np.array_equal(exr.rgb, want) and exr.fov_x == pytest.approx(39.3077)
 
 
-def test_bad_pictures_are_refused_naming_the_fix(tmp_path):
+def test_bad_pictures_are_refused_naming_the_fix(tmp_path, monkeypatch):
     from PIL import Image
 
     Image.fromarray(np.zeros((4, 4), np.float32)).save(tmp_path / "float.tif")
@@ -383,3 +383,8 @@ def test_bad_pictures_are_refused_naming_the_fix(tmp_path):
         read_image(tmp_path / "gone.png")
     with pytest.raises(ImageError, match=r"whole\.png is a picture, not an EXR: it has no layer 'L'; drop --layer"):
         read_image(tmp_path / "whole.png", layer="L")
+    with monkeypatch.context() as m:  # Pillow refuses pictures past twice its pixel limit
+        m.setattr(Image, "MAX_IMAGE_PIXELS", 1000)
+        with pytest.raises(ImageError, match=r"whole\.png: Image size \(4096 pixels\) exceeds limit .*; give an image "
+                                             r"that large as EXR"):
+            read_image(tmp_path / "whole.png")
