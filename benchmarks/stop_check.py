@@ -45,12 +45,11 @@ def main() -> int:
 
     from monitor.distance import Comparison
     from monitor.experiments.stopping import Grid, reference_image
-    from monitor.io import read_exr
     from monitor.loop import RenderSettings, render_until_converged
 
     with tempfile.TemporaryDirectory() as tmp:
         grid = Grid(resolution=args.resolution, reference_spp=args.reference_spp, max_spp=args.reference_spp - 1)
-        ref = read_exr(reference_image(tmp, grid, given=args.reference)[1])
+        ref = reference_image(tmp, grid, given=args.reference)[0]
     rows = []
     runs = [(sampling, n) for n in args.centres for sampling in args.samplings]
     for sampling, n in runs:

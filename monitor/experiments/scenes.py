@@ -198,8 +198,7 @@ def reference_images(folder, grid: Grid, *, progress=None) -> dict:
                            f"{grid.reference_spp}spp.exr")
         ref = read_exr(cached) if cached.exists() else None
         if ref is None or "monitor.odd_spp" not in ref.attributes:
-            render_reference(cached, path, grid.resolution, grid.reference_spp)
-            ref = read_exr(cached)
+            ref = render_reference(cached, path, grid.resolution, grid.reference_spp)
         out[name] = (ref, cached)
         if progress is not None:
             progress(i + 1, len(grid.scenes), {"reference": name})

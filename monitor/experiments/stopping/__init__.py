@@ -111,15 +111,15 @@ def run(out_dir, grid: Grid | None = None, *, reference=None, workers: int | Non
 
     The report quotes the command line that runs the same grid (:meth:`Grid.command`).
     """
-    from monitor.io import read_exr
     from monitor.loop import RenderSettings
 
     t0 = time.perf_counter()
     grid = grid or Grid()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    rgb, ref_path = reference_image(out, grid, given=reference, progress=progress)
-    noise = reference_noise(read_exr(ref_path), RenderSettings(resolution=grid.resolution, viewing=grid.viewing))
+    ref, ref_path = reference_image(out, grid, given=reference, progress=progress)
+    rgb = ref.rgb
+    noise = reference_noise(ref, RenderSettings(resolution=grid.resolution, viewing=grid.viewing))
     specs = grid.specs(digest(rgb), noise)
     rows = sweep(run_one, specs, out, shared=rgb, workers=workers, ray=ray, progress=progress)
     study = Study(out_dir=out, grid=grid, reference=str(ref_path), rows=rows, summary=summarise(rows),

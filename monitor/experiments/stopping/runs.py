@@ -41,7 +41,7 @@ def digest(rgb: np.ndarray) -> str:
 
 
 def reference_image(out_dir, grid: Grid, *, given=None, progress: Progress | None = None):
-    """``(rgb (H, W, 3) float32, path)``: the given EXR, or ``out_dir/reference.exr`` (rendered if missing).
+    """``(ExrImage, path)``: the given EXR, or ``out_dir/reference.exr`` (rendered if missing).
 
     The rendered reference has ``grid.reference_spp`` spp and seed
     :data:`REFERENCE_SEED`; a cached one of another size or spp is an error.
@@ -54,7 +54,7 @@ def reference_image(out_dir, grid: Grid, *, given=None, progress: Progress | Non
         if ref.shape != shape:
             raise ValueError(f"reference {given} is {ref.shape[1]}x{ref.shape[0]} but the study renders "
                              f"{grid.resolution}x{grid.resolution}; give --resolution {ref.shape[1]}")
-        return ref.rgb, Path(given)
+        return ref, Path(given)
     path = Path(out_dir) / "reference.exr"
     ref = read_exr(path) if path.exists() else None
     if ref is not None and "monitor.odd_spp" not in ref.attributes:
@@ -67,12 +67,12 @@ def reference_image(out_dir, grid: Grid, *, given=None, progress: Progress | Non
                 f"asks for {grid.resolution}x{grid.resolution} at {grid.reference_spp} spp (seed "
                 f"{REFERENCE_SEED}); choose another --out or give --reference FILE"
             )
-        return ref.rgb, path
+        return ref, path
     return render_reference(path, None, grid.resolution, grid.reference_spp, progress=progress), path
 
 
-def render_reference(path, scene, resolution: int, spp: int, *, progress: Progress | None = None) -> np.ndarray:
-    """Render and write a study's reference EXR; return its ``(H, W, 3)`` float32 colour.
+def render_reference(path, scene, resolution: int, spp: int, *, progress: Progress | None = None):
+    """Render and write a study's reference EXR; return it as read back (an :class:`~monitor.io.ExrImage`).
 
     Seed :data:`REFERENCE_SEED`, ``spp`` in two or more passes, so that the file also holds the
     means of the even and of the odd passes (layers ``even`` and ``odd``, their spp in
@@ -80,20 +80,19 @@ def render_reference(path, scene, resolution: int, spp: int, *, progress: Progre
     how far the reference itself is from the truth (:func:`reference_noise`).
     ``scene``: a scene file, None for the bundled box.
     """
-    from monitor.io import write_exr
+    from monitor.io import read_exr, write_exr
     from monitor.render import ProgressiveRenderer
 
     r = ProgressiveRenderer(None if scene is None else str(scene), seed=REFERENCE_SEED, resolution=resolution)
     r.render_spp(spp, pass_spp=max(1, spp // 2), progress=None if progress is None else
                  lambda done, total: progress(done, total, {"reference_spp": done}))
-    rgb = r.image()
     even, odd = r.half_images()
-    channels = {"RGB": rgb, **{f"{name}.{c}": half[..., i] for name, half in (("even", even), ("odd", odd))
+    channels = {"RGB": r.image(), **{f"{name}.{c}": half[..., i] for name, half in (("even", even), ("odd", odd))
                                for i, c in enumerate("RGB")}, "shape_id": r.ids.astype(np.uint32)}
     write_exr(path, channels, attributes={
         **r.exr_attributes(spp), "monitor.reference_seed": str(REFERENCE_SEED),
         "monitor.even_spp": float(r.count_even.mean()), "monitor.odd_spp": float(r.count_odd.mean())})
-    return rgb
+    return read_exr(path)
 
 
 def reference_noise(reference, settings) -> float | None:
@@ -106,13 +105,12 @@ def reference_noise(reference, settings) -> float | None:
     to the image's own (:func:`judged`; docs/stopping.md, "Judging against a reference").
     """
     from monitor.distance import Comparison
-    from monitor.io import read_exr
     from monitor.loop import build
 
     n_e, n_o = (reference.attributes.get(f"monitor.{h}_spp") for h in ("even", "odd"))
     if not (n_e and n_o):
         return None
-    even, odd = (read_exr(reference.path, layer=half).rgb for half in ("even", "odd"))
+    even, odd = (np.stack([reference.channels[f"{half}.{c}"] for c in "RGB"], axis=-1) for half in ("even", "odd"))
     renderer, _, _ = build(settings)
     halves = Comparison(even, odd, **comparison_view(settings, renderer)).full_map().mean
     return float(halves) * math.sqrt(n_e * n_o) / (n_e + n_o)
