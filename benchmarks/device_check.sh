@@ -11,9 +11,9 @@
 # rendered there) and whole_render.py's JSON (monitor render against mi.render at the same spp,
 # both on the variant monitor picks), and writes both to $OUT when it is set.
 #
-# Mitsuba's wheel (63 MB) is carried without the variants the project never sets (it keeps
-# cuda_ad_rgb and llvm_ad_rgb) and without the RGB-to-spectrum table only spectral variants read:
-# about 44 MB, which with the rest stays under the 64 MiB a device call carries.
+# Mitsuba's wheel is carried without the variants the project never sets (it keeps cuda_ad_rgb
+# and llvm_ad_rgb) and without the RGB-to-spectrum table only spectral variants read, so that the
+# wheels stay under what one device call carries.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 D=.device

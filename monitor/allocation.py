@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import math
 
+import drjit as dr
 import numpy as np
 
 from .backend import jit
@@ -88,8 +89,6 @@ def _filter1d(a, shape: tuple[int, int], radius: int, axis: int, reduce: str):
     edge's value past an edge), the order a padded copy would give them: the sums of a numpy
     filter over a padded copy, bit for bit.
     """
-    import drjit as dr
-
     m = jit()
     h, w = (dr.opaque(m.Int32, v) for v in shape)  # one kernel for every image size
     i = dr.arange(m.Int32, shape[0] * shape[1])
@@ -136,8 +135,6 @@ def pixel_error(accum_sum, count, sum_half, count_half, *, exposure: float = 0.0
     which multiply both means (the display viewing's). Computed on the device, in float64,
     each operation as IEEE 754 rounds it on the host.
     """
-    import drjit as dr
-
     j = jit()
     scale = 2.0 ** float(exposure)
     s = np.asarray(accum_sum, dtype=np.float64)

@@ -54,7 +54,7 @@ LOCK = ".lock"
 RESUMABLE = ("max_spp", "threshold", "time_budget", "checkpoint_every")
 MAX_RESOLUTION = 16384
 #: The pictures of the image so far go with a checkpoint once the render has run this many times
-#: as long as they last took (at most 2 % of its time: 1.3 s of pictures at 2048², 80 ms at 512²).
+#: as long as they last took, so that they take at most 2 % of its time at any size.
 PICTURE_SPACING = 50.0
 
 
