@@ -50,7 +50,7 @@ import numpy as np
 
 from .backend import jit
 from .kernels.device import to_device
-from .options import PASS_GROWTH
+from .options import FAR_GROWTH, FAR_RATIO, PASS_GROWTH
 from .validation import check_choice
 
 MODES = ("adaptive", "uniform")
@@ -64,7 +64,7 @@ ALLOCATION_N = 8
 NOISE_CAP = 16.0
 
 
-def pass_mean(spp: float, pass_spp: int, max_spp: float | None = None) -> int:
+def pass_mean(spp: float, pass_spp: int, max_spp: float | None = None, *, ratio: float | None = None) -> int:
     """The next pass's mean budget after a mean of ``spp`` samples per pixel: passes of 1, 2,
     4, ... spp, each at most :data:`~monitor.options.PASS_GROWTH` of the spp so far, up to
     ``pass_spp``; and not past ``max_spp`` (at least 1).
@@ -73,9 +73,22 @@ def pass_mean(spp: float, pass_spp: int, max_spp: float | None = None) -> int:
     passes that grow with the render keep that within a quarter of the spp, also where a
     scene converges in a few passes. Powers of two keep the passes on the grid of
     ``pass_spp`` once they reach it (when it is one).
+
+    ``ratio``: the monitor's estimate over its threshold (the update's, NaN or None where it
+    has none). While it is :data:`~monitor.options.FAR_RATIO` or more, the pass doubles, up to
+    :data:`~monitor.options.FAR_GROWTH` of the spp so far: far from the stop the passes need no
+    fine grid, and each update costs the same at any spp. A doubled pass starts where the spp
+    is a multiple of it, so the passes never step over a multiple of a larger one (64 spp is
+    always a pass's end).
     """
     share = spp * PASS_GROWTH
     size = pass_spp if share >= pass_spp else min(pass_spp, 2 ** math.floor(math.log2(max(share, 1.0))))
+    far = spp * FAR_GROWTH
+    if ratio is not None and ratio >= FAR_RATIO and far >= 2 * size:  # NaN: not far
+        grown = size * 2 ** math.floor(math.log2(far / size))
+        while grown > size and math.fmod(spp, grown) != 0:
+            grown //= 2
+        size = grown
     if max_spp is not None and spp + size > max_spp:
         size = max(1, math.floor(max_spp - spp + 1e-9))
     return int(size)

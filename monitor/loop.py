@@ -460,23 +460,26 @@ def passes(renderer, monitor, settings: RenderSettings, *, next_budget=None, ela
     stops when it likes (:func:`render_until_converged` at the monitor's stop; the stopping
     study later, to find the oracle spp). Each pass's mean budget is
     :func:`~monitor.allocation.pass_mean` of ``settings.pass_spp`` (passes of 1, 2, 4 ...
-    spp at first); the monitor spreads it over the pixels, or it goes to every pixel
-    when the monitor gives no budget.
+    spp at first, larger while the update's estimate is far above its threshold); the monitor
+    spreads it over the pixels, or it goes to every pixel when the monitor gives no budget.
     """
     t_start = time.perf_counter() - elapsed
-    mean = pass_mean(float(renderer.count.mean()), settings.pass_spp, settings.max_spp)
+
+    def planned(spp, ratio=None):
+        return pass_mean(spp, settings.pass_spp, settings.max_spp, ratio=ratio)
+
+    mean = planned(float(renderer.count.mean()))
     while True:
         rec = renderer.render_pass(mean if next_budget is None else next_budget)
         half = (renderer.sum_even, renderer.count_even, renderer.sum_odd, renderer.count_odd)
         total = renderer.sum, renderer.count  # the renderer's accumulation, not the monitor's work
-        mean = pass_mean(float(total[1].mean()), settings.pass_spp, settings.max_spp)
         t0 = time.perf_counter()
         # The renderer's sum and count are new arrays each call: the monitor may keep them.
-        decision = monitor.update(*total, half=half, elapsed=time.perf_counter() - t_start, next_spp=mean,
+        decision = monitor.update(*total, half=half, elapsed=time.perf_counter() - t_start, next_spp=planned,
                                   copy=False)
         record = {**decision.to_dict(), "render_seconds": rec.seconds, "monitor_seconds": time.perf_counter() - t0,
                   "samples": int(rec.samples), "elapsed": time.perf_counter() - t_start}
-        next_budget = decision.next_budget
+        next_budget, mean = decision.next_budget, planned(float(total[1].mean()))  # the latter for a baseline's stop
         yield record, decision
 
 

@@ -57,6 +57,11 @@ PASS_SPP = 4
 #: rule needs PATIENCE updates below the threshold in a row, so the update grid must be
 #: fine where a scene converges in a few passes.
 PASS_GROWTH = 0.25
+#: While the monitor's estimate is FAR_RATIO times the threshold or more, a pass may add up
+#: to FAR_GROWTH of the spp so far: under 1 / sqrt(spp) the stop is then 4 times the spp
+#: away or more, and the estimate never reads twice the truth. Nearer, passes keep their size.
+FAR_GROWTH = 0.5
+FAR_RATIO = 2.0
 #: Mean samples per pixel at which a render stops at the latest.
 MAX_SPP = 1024
 #: Film width and height of ``monitor demo`` and the experiments, in pixels (``monitor

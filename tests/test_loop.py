@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from monitor.allocation import pass_mean
 from monitor.cli import main
 from monitor.io import read_exr
 from monitor.loop import Interrupted, RenderSettings, render_until_converged
@@ -69,8 +70,12 @@ def test_render_writes_outputs(short_render):
     assert exr.channels["spp"].mean() == pytest.approx(16.0)
     assert exr.fov_x == pytest.approx(39.3077, rel=1e-5) and exr.white_luminance > 0
     log = json.loads((tmp_path / "log.json").read_text())
-    # passes of 1, 2 and 4 spp, each at most a quarter of the spp so far (options.PASS_GROWTH)
-    assert [r["spp"] for r in log["records"]] == [1, 2, 3, 4, 5, 6, 7, 8, 10, 12, 14, 16]
+    # passes of 1, 2 and 4 spp, each at most a quarter of the spp so far (options.PASS_GROWTH), up to half
+    # of it while the estimate is far above the threshold (0.01 here), ending at max_spp
+    spp = [0.0] + [r["spp"] for r in log["records"]]
+    assert spp[1:] == [1, 2, 3, 4, 6, 8, 12, 16]
+    ratios = [None] + [None if r["distance"] is None else r["distance"] / SHORT["threshold"] for r in log["records"]]
+    assert all(b - a == pass_mean(a, 4, 16, ratio=q) for a, b, q in zip(spp, spp[1:], ratios))
     assert log["settings"]["seed"] == 1
     for name in ("render.png", "distance.png", "convergence.png", "spp.png", "summary.png"):
         assert (tmp_path / name).stat().st_size > 0

@@ -234,15 +234,16 @@ def test_the_first_seeds_pictured_runs_keep_their_stopped_images(study):
 
 def test_a_render_stopped_by_hand_makes_the_fixed_rows_image(study):
     """The premise of fixed_rows: uniform passes of one seed are the uniform monitor run's, image for image."""
-    from monitor.allocation import pass_mean
     from monitor.experiments.scenes import kept_picture, scene_path
     from monitor.render import ProgressiveRenderer
 
     g = study.grid
     row = next(r for r in study.rows if r["method"] == "fixed" and r["seed"] == g.seeds[0])
     r = ProgressiveRenderer(str(scene_path(row["scene"])), seed=row["seed"], resolution=g.resolution)
-    while float(np.mean(r.count)) < g.fixed_spp:
-        r.render_pass(pass_mean(float(np.mean(r.count)), g.pass_spp))
+    for t in row["trace"]:  # uniform passes of the sizes the run's updates planned, up to fixed_spp
+        if float(np.mean(r.count)) >= g.fixed_spp:
+            break
+        r.render_pass(int(t["spp"] - float(np.mean(r.count))))
     np.testing.assert_array_equal(r.image(), kept_picture(study.out_dir, row)["image"])
 
 

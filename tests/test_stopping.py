@@ -433,6 +433,29 @@ def test_adaptive_budgets_follow_the_noise_and_keep_the_total(world):
     assert proc.count.min() >= 8 + 11 * 2  # the floor: 0.25 x 8 spp in each of the 11 steered passes
 
 
+def test_next_spp_may_be_planned_from_the_updates_own_estimate(world):
+    """A function for next_spp gets the update's spp and estimate over the threshold, and the budget it
+    returns is allocated."""
+    truth, ids = world
+    proc = NoiseRenderer(truth, seed=11)
+    m = make("previous", truth, ids, allocation=Allocator(spread=1), pass_spp=4)
+    asked, budget = [], 4
+    for _ in range(6):
+        proc.render_pass(budget)
+
+        def plan(spp, ratio):
+            asked.append((spp, ratio))
+            return 8 if ratio > 2 else 4
+
+        d = m.update(proc.sum, proc.count, half=proc.half(), next_spp=plan)
+        spp, ratio = asked[-1]
+        assert spp == d.spp
+        assert ratio == d.distance / m.threshold or (math.isnan(ratio) and math.isnan(d.distance))
+        assert int(d.next_budget.sum()) == plan(spp, ratio) * H * W
+        budget = d.next_budget
+    assert len(asked) == 12  # called once an update by the monitor, once here
+
+
 def test_the_half_buffers_send_the_samples_to_the_noisiest_pixels_and_the_budget_outlives_a_stop(world):
     truth, ids = world
     k = np.full((H, W), 4.0)

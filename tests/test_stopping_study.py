@@ -28,7 +28,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("jit_backend")]  # rende
 ROOT = Path(__file__).resolve().parents[1]
 RES, THRESHOLD, PASS, MAX = 32, 6.0, 4, 32
 GRID = dict(resolution=RES, seeds=(0, 1), max_spp=MAX, pass_spp=(PASS,), reference_spp=256,
-            thresholds=(THRESHOLD,), scale=0.9, rate=False, tail=1.25)
+            thresholds=(THRESHOLD,), scale=0.85, rate=False, tail=1.25)
 SPEC_FIELDS = {"policy", "allocation", "threshold", "pass_spp", "lag", "seed", "resolution", "max_spp",
                "patience", "scale", "n", "reference_spp", "reference_sha256"}
 RESULT_FIELDS = {"run_id", "stop_spp", "stop_reason", "stop_true", "stop_p95", "stop_full_mean", "oracle_spp",
@@ -54,9 +54,10 @@ def test_rows_have_the_settings_results_and_trace(study):
         assert SPEC_FIELDS | RESULT_FIELDS <= set(r)
         trace = r["trace"]
         assert all(TRACE_FIELDS <= set(t) for t in trace)
-        # every pass adds the loop's mean budget, adaptive or not
+        # every pass adds the loop's mean budget, adaptive or not, sized by the update before it (its estimate)
         spp = [0.0] + [t["spp"] for t in trace]
-        assert all(b - a == pass_mean(a, PASS, MAX) for a, b in zip(spp, spp[1:]))
+        ratios = [None] + [None if t["distance"] is None else t["distance"] / THRESHOLD for t in trace]
+        assert all(b - a == pass_mean(a, PASS, MAX, ratio=q) for a, b, q in zip(spp, spp[1:], ratios))
         assert r["total_samples"] == sum(t["samples"] for t in trace) == r["final_spp"] * RES * RES
         stops = [t for t in trace if t["stop"]]
         assert stops and stops[0]["spp"] == r["stop_spp"] and stops[0]["reason"] == r["stop_reason"]
@@ -76,8 +77,8 @@ def test_true_distance_matches_an_independent_render_and_metric(study):
     r = _by(study.rows, "split", "uniform")[1]
     ref = read_exr(study.out_dir / "reference.exr").rgb
     renderer = ProgressiveRenderer(None, seed=r["seed"], resolution=RES)
-    for _ in range(r["stop_pass"] + 1):
-        renderer.render_pass(pass_mean(float(renderer.count.mean()), PASS))
+    for t in r["trace"][: r["stop_pass"] + 1]:  # the run's passes: uniform, of the sizes its updates planned
+        renderer.render_pass(int(t["spp"] - renderer.count.mean()))
     full = Comparison(ref, renderer.image(), ids=renderer.ids, fov_x=renderer.fov_x, fov_y=renderer.fov_y,
                       ).full_map()  # the study judges as a display shows it, as Comparison does by default
     finite = full.map[np.isfinite(full.map)]
@@ -89,12 +90,16 @@ def test_true_distance_matches_an_independent_render_and_metric(study):
     assert abs(t["true_distance"] - r["stop_full_mean"]) < 4 * t["true_stderr"]
 
 
-def test_uniform_runs_render_the_same_images_under_every_policy(study):
+def test_uniform_runs_render_the_same_images_under_every_policy_while_their_passes_agree(study):
+    """Same seed, same pass sizes, same images: the policies differ only in when they stop and, through
+    their estimates, in how large they make the first passes."""
     for seed in (0, 1):
-        traces = [[t["true_distance"] for t in r["trace"]] for r in study.rows
-                  if r["allocation"] == "uniform" and r["seed"] == seed]
-        n = min(len(t) for t in traces)
-        assert all(t[:n] == traces[0][:n] for t in traces)
+        traces = [r["trace"] for r in study.rows if r["allocation"] == "uniform" and r["seed"] == seed]
+        for t in traces[1:]:
+            same = next((k for k, (a, b) in enumerate(zip(t, traces[0])) if a["spp"] != b["spp"]),
+                        min(len(t), len(traces[0])))
+            assert same >= 3  # 1, 2, 3 spp: nothing foreseen yet
+            assert [x["true_distance"] for x in t[:same]] == [x["true_distance"] for x in traces[0][:same]]
 
 
 def test_summary_matches_the_rows(study):

@@ -299,7 +299,9 @@ class ConvergenceMonitor:
         elapsed
             Seconds since the render started (default: the monitor's clock).
         next_spp
-            Mean budget of the next pass (default: ``pass_spp``, else the last pass's).
+            Mean budget of the next pass (default: ``pass_spp``, else the last pass's), or a
+            function ``(spp, ratio) -> mean`` of this update's mean spp and its estimate over the
+            threshold (NaN without one), as :func:`monitor.loop.passes` sizes its passes.
         copy
             ``False``: ``accum_sum`` and ``count`` are the caller's to give away (fresh
             arrays, such as :class:`~monitor.render.ProgressiveRenderer`'s ``sum`` and
@@ -316,18 +318,20 @@ class ConvergenceMonitor:
             elapsed = self._elapsed0 + time.monotonic() - self._t0
         elapsed = check_number("elapsed", elapsed, low=0)
         spp = policies.mean_count(c)
+        keep = self.policy == "previous" and policies.keeps(self._history, spp, self.lag)
+        if keep and copy:  # the caller's loop keeps accumulating into its own buffers
+            s, c = np.array(s, copy=True), np.array(c, copy=True)
+        measured = self._measure(s, c, half, ids, spp, keep)
         budget_spp = None
         if self.allocation is not None:
+            if callable(next_spp):
+                next_spp = next_spp(spp, measured.distance / self.threshold)
             budget_spp = next_spp if next_spp is not None else (self.pass_spp or spp - self.last_spp)
             if not budget_spp > 0:
                 raise ValueError(
                     f"the next pass's mean budget must be positive, got {budget_spp} (the count did not "
                     "grow since the last update); give next_spp or pass_spp"
                 )
-        keep = self.policy == "previous" and policies.keeps(self._history, spp, self.lag)
-        if keep and copy:  # the caller's loop keeps accumulating into its own buffers
-            s, c = np.array(s, copy=True), np.array(c, copy=True)
-        measured = self._measure(s, c, half, ids, spp, keep)
         budget = self._allocate(measured.map, s, c, half, budget_spp)
         return self._commit(measured, s, c, spp, keep, elapsed, budget)
 
