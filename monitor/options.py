@@ -51,7 +51,8 @@ PERCENTILES = (50, 90, 95, 99)
 #: How the Monte Carlo centres are drawn by default everywhere: the convergence monitor,
 #: the command line and :meth:`monitor.Comparison.global_distance` (``uniform`` is the paper's).
 MONITOR_SAMPLING = "stratified"
-#: Samples per pixel of one pass (at most; the first passes are smaller, PASS_GROWTH).
+#: Samples per pixel of one pass near the stop (the first passes are smaller, PASS_GROWTH; those far
+#: from the stop may be larger, FAR_GROWTH).
 PASS_SPP = 4
 #: A pass adds at most this share of the mean spp so far (and at least 1 spp): the stop
 #: rule needs PATIENCE updates below the threshold in a row, so the update grid must be
@@ -59,7 +60,8 @@ PASS_SPP = 4
 PASS_GROWTH = 0.25
 #: While the monitor's estimate is FAR_RATIO times the threshold or more, a pass may add up
 #: to FAR_GROWTH of the spp so far: under 1 / sqrt(spp) the stop is then 4 times the spp
-#: away or more, and the estimate never reads twice the truth. Nearer, passes keep their size.
+#: away or more, and near the stop the estimate reads at most about 1.5 times the truth
+#: (docs/stopping.md, "The pass schedule"). Nearer, passes keep their size.
 FAR_GROWTH = 0.5
 FAR_RATIO = 2.0
 #: Mean samples per pixel at which a render stops at the latest.
