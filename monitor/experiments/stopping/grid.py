@@ -22,7 +22,8 @@ REFERENCE_SEED = 2**31 - 1
 #: Pixels of the true global distance (Section V-D: about 2000).
 TRUE_N = options.GLOBAL_N
 #: Part of every spec: raised when a run's results change meaning (2: centres drawn stratified by
-#: default; 3: the viewing, display by default, is part of the spec; 9: passes grow while the stop is far).
+#: default; 3: the viewing, display by default, is part of the spec; 9: passes grow while the estimate is
+#: far above the threshold).
 STUDY_VERSION = 9
 
 
