@@ -84,7 +84,8 @@ TRACED = tuple(m for m in METHODS if m != "cycles-sweep")
 DERIVED = {"fixed": "monitor-uniform"}
 #: Noise thresholds of the ``cycles-sweep`` runs, above Cycles' default: where the scene's needed one lies.
 CYCLES_SWEEP = (0.16, 0.08, 0.04, 0.02)
-#: Part of every spec: raised when a run's results change meaning (10: passes grow while the estimate is far above the threshold).
+#: Part of every spec: raised when a run's results change meaning (10: passes grow while the
+#: estimate is far above the threshold).
 STUDY_VERSION = 10
 #: Lowest rung of the Cycles ladder: below it the run gives up on the threshold.
 LADDER_FLOOR = 1e-4
