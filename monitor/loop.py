@@ -504,24 +504,28 @@ def _finish(settings, renderer, records, out: Path, monitor_map, map_spp=None) -
     count = renderer.count
     viewing = settings.viewing_of(renderer)
     attrs = renderer.exr_attributes(viewing=viewing)
-    outputs = [write_exr(out / "render.exr", {"RGB": image, "shape_id": renderer.ids.astype(np.uint32),
-                                              "spp": count.astype(np.float32)}, attributes=attrs)]
-    pictures, shown = _pictures(settings, renderer, out, image, count, monitor_map)
-    outputs += pictures
+    spp = [r["spp"] for r in records if r.get("distance") is not None]
+    dist = [r["distance"] for r in records if r.get("distance") is not None]
+    err = [r["stderr"] for r in records if r.get("distance") is not None]
+    title = f"policy {settings.policy}, {settings.allocation} sampling, {viewing}"
+    thresholds = (settings.threshold, options.ACCEPTABLE)
+    # The EXR's and the PNGs' encoders leave the GIL: they are written while the plot is drawn.
+    import matplotlib  # noqa: F401  (both threads use it: imported by one, not half-made for the other)
+
+    with ThreadPoolExecutor(1) as pool:
+        exr = pool.submit(write_exr, out / "render.exr", {"RGB": image, "shape_id": renderer.ids.astype(np.uint32),
+                                                          "spp": count.astype(np.float32)}, attributes=attrs)
+        pictures = pool.submit(_pictures, settings, renderer, out, image, count, monitor_map)
+        convergence = [plot_convergence(spp, dist, out / "convergence.png", stderr=err, thresholds=thresholds,
+                                        title=title)] if dist else []
+        paths, shown = pictures.result()
+        outputs = [exr.result(), *paths, *convergence]
     panels = [(f"render, {float(count.mean()):.4g} spp", shown, "image")]
     if monitor_map is not None:
         # the monitor refreshes its map only every few passes: say which render it measured
         made = "" if map_spp is None else f" (made at {map_spp:.4g} spp)"
         panels.append((f"last distance map{made}", monitor_map, "distance"))
     panels.append(("samples per pixel", count, "count"))
-    spp = [r["spp"] for r in records if r.get("distance") is not None]
-    dist = [r["distance"] for r in records if r.get("distance") is not None]
-    err = [r["stderr"] for r in records if r.get("distance") is not None]
-    title = f"policy {settings.policy}, {settings.allocation} sampling, {viewing}"
-    thresholds = (settings.threshold, options.ACCEPTABLE)
-    if dist:
-        outputs.append(plot_convergence(spp, dist, out / "convergence.png", stderr=err, thresholds=thresholds,
-                                        title=title))
     if records:
         last = records[-1]
         title += f": {last['reason']} at {last['spp']:.4g} spp"
