@@ -468,9 +468,9 @@ def passes(renderer, monitor, settings: RenderSettings, *, next_budget=None, ela
     def planned(spp, ratio=None):
         return pass_mean(spp, settings.pass_spp, settings.max_spp, ratio=ratio)
 
-    mean = planned(float(renderer.count.mean()))
     while True:
-        rec = renderer.render_pass(mean if next_budget is None else next_budget)
+        # a budget from the update before, or (the first pass, a baseline's stop) the schedule's mean
+        rec = renderer.render_pass(planned(float(renderer.count.mean())) if next_budget is None else next_budget)
         half = (renderer.sum_even, renderer.count_even, renderer.sum_odd, renderer.count_odd)
         total = renderer.sum, renderer.count  # the renderer's accumulation, not the monitor's work
         t0 = time.perf_counter()
@@ -479,7 +479,7 @@ def passes(renderer, monitor, settings: RenderSettings, *, next_budget=None, ela
                                   copy=False)
         record = {**decision.to_dict(), "render_seconds": rec.seconds, "monitor_seconds": time.perf_counter() - t0,
                   "samples": int(rec.samples), "elapsed": time.perf_counter() - t_start}
-        next_budget, mean = decision.next_budget, planned(float(total[1].mean()))  # the latter for a baseline's stop
+        next_budget = decision.next_budget
         yield record, decision
 
 

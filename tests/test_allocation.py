@@ -227,37 +227,36 @@ def test_weights_then_round_is_the_budget():
     np.testing.assert_array_equal(alloc.round(w, 4.0, step=5), alloc.budget(m, 4.0, step=5))
 
 
-def test_the_first_passes_are_1_2_4_spp_each_at_most_a_quarter_of_the_spp_so_far():
+def _schedule(pass_spp, until, max_spp=None, ratio=None):
+    """The spp after each pass of :func:`~monitor.allocation.pass_mean` up to ``until``; ``ratio`` the
+    estimate over the threshold at each update, a number or a function of the spp."""
     from monitor.allocation import pass_mean
 
-    def schedule(pass_spp, until, max_spp=None):
-        spp = [0]
-        while spp[-1] < until:
-            spp.append(spp[-1] + pass_mean(spp[-1], pass_spp, max_spp))
-        return spp[1:]
+    spp = [0]
+    while spp[-1] < until:
+        r = ratio(spp[-1]) if callable(ratio) else ratio
+        spp.append(spp[-1] + pass_mean(spp[-1], pass_spp, max_spp, ratio=r))
+    return spp[1:]
 
-    assert schedule(4, 28) == [1, 2, 3, 4, 5, 6, 7, 8, 10, 12, 14, 16, 20, 24, 28]
-    assert schedule(6, 42) == [1, 2, 3, 4, 5, 6, 7, 8, 10, 12, 14, 16, 20, 24, 30, 36, 42]  # pass_spp from 24 on
-    assert schedule(1, 3) == [1, 2, 3]
-    assert schedule(4, 18, max_spp=18)[-2:] == [16, 18]  # the last pass ends at max_spp
+
+def test_the_first_passes_are_1_2_4_spp_each_at_most_a_quarter_of_the_spp_so_far():
+    assert _schedule(4, 28) == [1, 2, 3, 4, 5, 6, 7, 8, 10, 12, 14, 16, 20, 24, 28]
+    assert _schedule(6, 42) == [1, 2, 3, 4, 5, 6, 7, 8, 10, 12, 14, 16, 20, 24, 30, 36, 42]  # pass_spp from 24 on
+    assert _schedule(1, 3) == [1, 2, 3]
+    assert _schedule(4, 18, max_spp=18)[-2:] == [16, 18]  # the last pass ends at max_spp
 
 
 def test_passes_grow_while_the_estimate_is_far_above_the_threshold_and_keep_their_size_near_it():
     from monitor.allocation import pass_mean
 
-    def schedule(until, ratio, pass_spp=4, max_spp=None):
-        spp = [0]
-        while spp[-1] < until:
-            r = ratio(spp[-1]) if callable(ratio) else ratio
-            spp.append(spp[-1] + pass_mean(spp[-1], pass_spp, max_spp, ratio=r))
-        return spp[1:]
-
     # at most half the spp so far, each pass starting at a multiple of itself
-    assert schedule(256, 10.0) == [1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256]
+    assert _schedule(4, 256, ratio=10.0) == [1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256]
     # below twice the threshold (from 12 spp on here), the schedule without an estimate
-    assert schedule(32, lambda spp: 3.0 if spp < 12 else 1.9) == [1, 2, 3, 4, 6, 8, 12, 14, 16, 20, 24, 28, 32]
+    assert _schedule(4, 32, ratio=lambda spp: 3.0 if spp < 12 else 1.9) == [1, 2, 3, 4, 6, 8, 12, 14, 16, 20, 24,
+                                                                           28, 32]
     # no estimate (NaN: nothing measured yet) is the schedule without one
-    assert schedule(28, float("nan")) == schedule(28, None) == [1, 2, 3, 4, 5, 6, 7, 8, 10, 12, 14, 16, 20, 24, 28]
-    assert schedule(100, 10.0, max_spp=100)[-2:] == [96, 100]  # the last pass ends at max_spp
+    assert _schedule(4, 28, ratio=float("nan")) == _schedule(4, 28) == [1, 2, 3, 4, 5, 6, 7, 8, 10, 12, 14, 16, 20,
+                                                                        24, 28]
+    assert _schedule(4, 100, max_spp=100, ratio=10.0)[-2:] == [96, 100]  # the last pass ends at max_spp
     # a doubled pass starts at a multiple of itself: 40 + 8, not 40 + 16, so 64 is a pass's end
     assert pass_mean(40, 4, ratio=10.0) == 8 and pass_mean(48, 4, ratio=10.0) == 16
