@@ -79,7 +79,9 @@ def pass_mean(spp: float, pass_spp: int, max_spp: float | None = None, *, ratio:
     :data:`~monitor.options.FAR_GROWTH` of the spp so far: far from the stop the passes need no
     fine grid, and each update costs the same at any spp. A doubled pass starts where the spp
     is a multiple of it, so the passes never step over a multiple of a larger one (64 spp is
-    always a pass's end).
+    always a pass's end). Below 1 (the estimate under the threshold: a stop waits on the next
+    update), the pass halves: the confirming update needs new centres more than many samples,
+    and a pass after one that did not stop ends back on the grid.
     """
     share = spp * PASS_GROWTH
     size = pass_spp if share >= pass_spp else min(pass_spp, 2 ** math.floor(math.log2(max(share, 1.0))))
@@ -89,6 +91,10 @@ def pass_mean(spp: float, pass_spp: int, max_spp: float | None = None, *, ratio:
         while grown > size and math.fmod(spp, grown) != 0:
             grown //= 2
         size = grown
+    elif ratio is not None and ratio < 1:  # NaN: no stop waits
+        size = max(1, size // 2)
+    elif math.fmod(spp, size) >= 1:
+        size -= math.floor(math.fmod(spp, size))
     if max_spp is not None and spp + size > max_spp:
         size = max(1, math.floor(max_spp - spp + 1e-9))
     return int(size)

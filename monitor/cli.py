@@ -497,8 +497,8 @@ def _render_options(p, *, size=None) -> None:
                    help="consecutive passes below the threshold before stopping (default: %(default)s)")
     p.add_argument("--pass-spp", type=positive_int, default=d.pass_spp,
                    help="mean spp per pass once the render has 4 times that, and near its stop; the first "
-                        "passes are 1, 2, 4 ... spp, and larger while the distance is twice the threshold "
-                        "(default: %(default)s)")
+                        "passes are 1, 2, 4 ... spp, larger while the distance is twice the threshold, half "
+                        "as large after a pass below it (default: %(default)s)")
     p.add_argument("--min-spp", type=non_negative_float, default=d.min_spp, help="never stop below this mean spp")
     p.add_argument("--max-spp", type=positive_int, default=d.max_spp,
                    help="stop at this mean spp, a whole number as every pass's mean is (default: %(default)s)")

@@ -52,7 +52,7 @@ PERCENTILES = (50, 90, 95, 99)
 #: the command line and :meth:`monitor.Comparison.global_distance` (``uniform`` is the paper's).
 MONITOR_SAMPLING = "stratified"
 #: Samples per pixel of one pass near the stop (the first passes are smaller, PASS_GROWTH; those far
-#: from the stop may be larger, FAR_GROWTH).
+#: from the stop may be larger, FAR_GROWTH; one that confirms a stop is half as large).
 PASS_SPP = 4
 #: A pass adds at most this share of the mean spp so far (and at least 1 spp): the stop
 #: rule needs PATIENCE updates below the threshold in a row, so the update grid must be

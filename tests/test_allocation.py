@@ -260,3 +260,13 @@ def test_passes_grow_while_the_estimate_is_far_above_the_threshold_and_keep_thei
     assert _schedule(4, 100, max_spp=100, ratio=10.0)[-2:] == [96, 100]  # the last pass ends at max_spp
     # a doubled pass starts at a multiple of itself: 40 + 8, not 40 + 16, so 64 is a pass's end
     assert pass_mean(40, 4, ratio=10.0) == 8 and pass_mean(48, 4, ratio=10.0) == 16
+
+
+def test_a_pass_after_an_update_below_the_threshold_halves_and_the_next_ends_on_the_grid():
+    from monitor.allocation import pass_mean
+
+    assert pass_mean(76, 4, ratio=0.95) == 2  # a stop waits on the next update: it comes at 78
+    assert pass_mean(78, 4, ratio=1.02) == 2 and pass_mean(80, 4, ratio=1.02) == 4  # no stop: 80, then on
+    assert pass_mean(7, 4, ratio=0.9) == 1 and pass_mean(8, 4, ratio=0.9) == 1  # at least 1 spp
+    assert _schedule(4, 40, ratio=lambda spp: 0.9 if spp == 24 else 1.2)[12:] == [20, 24, 26, 28, 32, 36, 40]
+    assert _schedule(4, 40, ratio=lambda spp: 0.9 if spp == 8 else 1.2)[6:11] == [7, 8, 9, 10, 12]

@@ -63,9 +63,9 @@ def test_rows_have_the_settings_results_and_trace(study):
         assert stops and stops[0]["spp"] == r["stop_spp"] and stops[0]["reason"] == r["stop_reason"]
         below = [t["spp"] for t in trace if t["true_distance"] < THRESHOLD]
         assert r["oracle_spp"] == (below[0] if below else None)
-        # the run ends at tail x the later of stop and oracle, or at max_spp
-        end = min(MAX, PASS * math.ceil(r["tail"] * max(r["stop_spp"], r["oracle_spp"]) / PASS)) if below else MAX
-        assert r["final_spp"] == end
+        # the run ends at the first pass at or past tail x the later of stop and oracle, or at max_spp
+        end = min(MAX, r["tail"] * max(r["stop_spp"], r["oracle_spp"])) if below else MAX
+        assert r["final_spp"] == spp[-1] >= end > spp[-2]
         assert r["false_stop"] == (r["stop_reason"] == "converged" and not r["stop_true"] < THRESHOLD)
     assert any(r["false_stop"] for r in study.rows) and any(not r["false_stop"] for r in study.rows)
 

@@ -86,7 +86,7 @@ DERIVED = {"fixed": "monitor-uniform"}
 CYCLES_SWEEP = (0.16, 0.08, 0.04, 0.02)
 #: Part of every spec: raised when a run's results change meaning (10: passes grow while the
 #: estimate is far above the threshold).
-STUDY_VERSION = 10
+STUDY_VERSION = 11
 #: Lowest rung of the Cycles ladder: below it the run gives up on the threshold.
 LADDER_FLOOR = 1e-4
 

@@ -24,7 +24,7 @@ TRUE_N = options.GLOBAL_N
 #: Part of every spec: raised when a run's results change meaning (2: centres drawn stratified by
 #: default; 3: the viewing, display by default, is part of the spec; 9: passes grow while the estimate is
 #: far above the threshold).
-STUDY_VERSION = 9
+STUDY_VERSION = 10
 
 
 def _positive_ints(name, values):
