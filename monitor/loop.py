@@ -141,9 +141,15 @@ class RenderSettings:
                                emitter_white=emitter_white)
 
 
-def check_size(width: int, height: int, pass_spp: int) -> None:
-    """Refuse a film outside [8, MAX_RESOLUTION] pixels a side, or a pass over Mitsuba's wavefront limit."""
+def check_size(width: int, height: int, pass_spp: int, *, film: bool = False) -> None:
+    """Refuse a film outside [8, MAX_RESOLUTION] pixels a side, or a pass over Mitsuba's wavefront limit.
+
+    ``film``: the size is the scene film's own (no ``--resolution`` given), which the message names.
+    """
     if not (8 <= width <= MAX_RESOLUTION and 8 <= height <= MAX_RESOLUTION):
+        if film:
+            raise ValueError(f"the scene's film is {width}x{height} pixels, and the metric needs 8 to {MAX_RESOLUTION} "
+                             "a side (a 2-degree focus of several pixels); give --resolution WxH")
         raise ValueError(f"resolution must lie in [8, {MAX_RESOLUTION}] pixels a side, got {width}x{height}")
     wavefront = width * height * int(pass_spp)
     if wavefront >= 2**32:
@@ -239,7 +245,7 @@ def build(settings: RenderSettings):
         ppd=settings.ppd, parameters=dict(settings.parameters), sensor=settings.sensor,
     )
     if settings.resolution is None:  # the film's own size, known only now
-        check_size(renderer.width, renderer.height, settings.pass_spp)
+        check_size(renderer.width, renderer.height, settings.pass_spp, film=True)
     if settings.ppd is None and renderer.fov_x is None:
         raise ValueError(
             f"the scene's sensor ({class_name(renderer.sensor)}) has no "

@@ -457,6 +457,11 @@ def test_render_flag_errors_name_the_fix(tmp_path, capsys):
            r"'gaussian' reconstruction filter.*--box-filter")
     _error(capsys, ["render", "--resolution", "4x4000", "--out", str(tmp_path / "r"), *FAST],
            r"resolution must lie in \[8, 16384\] pixels a side, got 4x4000")
+    tiny = tmp_path / "tiny.xml"  # a film too small for a 2-degree focus (a radiancemeter's is 1x1)
+    tiny.write_text(Path(_scene(tmp_path)).read_text().replace('"width" value="40"', '"width" value="4"')
+                    .replace('"height" value="24"', '"height" value="2"'))
+    _error(capsys, ["render", str(tiny), "--out", str(tmp_path / "t"), *FAST],
+           r"the scene's film is 4x2 pixels, and the metric needs 8 to 16384 a side .*give --resolution WxH")
     _error(capsys, ["render", "--resolution", "16384x16384", "--pass-spp", "64", "--out", str(tmp_path / "w")],
            r"16384x16384 pixels at 64 spp .* over Mitsuba's 2\*\*32 wavefront limit")
     _error(capsys, ["render", "--resolution", "32by32"], r"resolution must be W or WxH.*'32by32'.*monitor render --help")
