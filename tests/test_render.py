@@ -280,19 +280,22 @@ def test_same_seed_same_image_different_seed_differs(scene):
     assert pass_seed(3, 0) != pass_seed(3, 1) != pass_seed(4, 1)
 
 
-def test_passes_do_not_recompile(scene):
+def test_every_pass_traces_one_kernel(scene):
+    # uniform or budgeted, any seed, wherever numpy put the indices: one kernel, compiled once
     r = ProgressiveRenderer(scene, seed=0)
-    r.render_pass(_budget(1))
-    r.render_pass(2)
+    hashes, hits = [], []
     dr.set_flag(dr.JitFlag.KernelHistory, True)
     try:
         dr.kernel_history()  # clear
-        r.render_pass(_budget(2))  # new seed, new budgets
-        r.render_pass(3)  # new seed, new uniform spp
-        history = [k for k in dr.kernel_history() if k["type"] == dr.KernelType.JIT]
+        for spp in (_budget(1), 2, _budget(2), 3, 1, _budget(3, high=9)):
+            r.render_pass(spp)
+            traced = max((k for k in dr.kernel_history() if k["type"] == dr.KernelType.JIT),
+                         key=lambda k: k["operation_count"])
+            hashes.append(traced["hash"])
+            hits.append(traced["cache_hit"])
     finally:
         dr.set_flag(dr.JitFlag.KernelHistory, False)
-    assert history and all(k["cache_hit"] for k in history)
+    assert len(set(hashes)) == 1 and all(hits[1:])
 
 
 def test_resume_is_bit_identical(scene, tmp_path):

@@ -302,13 +302,12 @@ class ProgressiveRenderer:
 
     # ------------------------------------------------------------------ one pass
 
-    def _budget(self, spp):
-        """``(uniform spp or None, flat per-pixel budget or None, total samples)``."""
-        pixels = self.width * self.height
+    def _budget(self, spp) -> np.ndarray:
+        """The flat int64 per-pixel budget of ``spp`` (a number for every pixel, or an (H, W) array)."""
         if isinstance(spp, (int, np.integer)) and not isinstance(spp, (bool, np.bool_)):
             if spp < 0:
                 raise ValueError(f"spp must be >= 0, got {spp}")
-            return int(spp), None, int(spp) * pixels
+            return np.full(self.width * self.height, int(spp), dtype=np.int64)
         budget = np.asarray(spp)
         if budget.shape != self.shape or not np.issubdtype(budget.dtype, np.integer):
             raise ValueError(
@@ -318,7 +317,7 @@ class ProgressiveRenderer:
         flat = budget.ravel().astype(np.int64)
         if flat.size and flat.min() < 0:
             raise ValueError(f"per-pixel budgets must be >= 0, got a minimum of {flat.min()}")
-        return None, flat, int(flat.sum())
+        return flat
 
     def render_pass(self, spp) -> PassRecord:
         """Trace one pass and add it to the accumulation (half ``pass_index % 2``).
@@ -340,7 +339,8 @@ class ProgressiveRenderer:
             (Mitsuba's 32-bit wavefront limit).
         """
         start = time.perf_counter()
-        uniform, flat, total = self._budget(spp)
+        flat = self._budget(spp)
+        total = int(flat.sum())
         if total >= MAX_WAVEFRONT:
             raise ValueError(
                 f"a pass of {total} samples ({self.width}x{self.height} pixels) overflows "
@@ -348,7 +348,7 @@ class ProgressiveRenderer:
             )
         if total > 0:
             with mitsuba_errors("to render the pass"):
-                pass_sum, pass_count = self._trace(uniform, flat, total)
+                pass_sum, pass_count = self._trace(flat, total)
             if self.pass_index % 2 == 0:
                 self.sum_even += pass_sum
                 self.count_even += pass_count
@@ -359,24 +359,28 @@ class ProgressiveRenderer:
         self.pass_index += 1
         return record
 
-    def _pixels(self, uniform, flat, total):
-        """The wavefront's pixel index per lane, ``pixel``-major, and the largest budget."""
-        import drjit as dr
+    @staticmethod
+    def _pixels(flat):
+        """The wavefront's pixel index per lane (pixel ``i``, ``flat[i]`` times), on the device.
+
+        Every pass, uniform or not, traces the same kernel (a new scene or size compiles it once,
+        about half a second): Dr.Jit reads a numpy array in place and compiles another kernel for
+        one less aligned than its SIMD width, so the indices go in a 64-byte-aligned buffer.
+        """
         import mitsuba as mi
 
-        if uniform is not None:
-            # opaque: the division stays a kernel input, so a new spp does not recompile
-            lanes = dr.arange(mi.UInt32, total)
-            return lanes // dr.opaque(mi.UInt32, uniform), uniform
-        pixel = np.repeat(np.arange(flat.size, dtype=np.uint32), flat)  # pixel i, flat[i] times
-        return mi.UInt32(pixel), int(flat.max())
+        buffer = np.empty(int(flat.sum()) + 16, dtype=np.uint32)
+        start = (-buffer.ctypes.data % 64) // buffer.itemsize
+        pixel = buffer[start:start + buffer.size - 16]
+        pixel[:] = np.repeat(np.arange(flat.size, dtype=np.uint32), flat)
+        return mi.UInt32(pixel)
 
-    def _trace(self, uniform, flat, total):
+    def _trace(self, flat, total):
         """Trace ``total`` samples; return the pass's (H, W, 3) sum and (H, W) count."""
         import drjit as dr
         import mitsuba as mi
 
-        pixel, max_budget = self._pixels(uniform, flat, total)
+        pixel, max_budget = self._pixels(flat), int(flat.max())
         sampler, sensor = self._sampler, self.sensor
         # every scalar that changes between passes is opaque: one kernel for all passes
         sampler.seed(dr.opaque(mi.UInt32, pass_seed(self.seed, self.pass_index)), total)
