@@ -56,7 +56,8 @@ def _duration(seconds: float) -> str:
 
 def pass_line(threshold: float, stream=None, *, max_spp: float | None = None) -> Callable[[dict], None]:
     """``progress(record)``: one line per pass with the spp so far, the distance, the spp it would
-    stop at (at most ``max_spp``) and in about how long, at the pace of the passes so far."""
+    stop at (at most ``max_spp``) and in about how long, at the pace of the passes so far, or
+    "under the threshold" once that spp lies behind it (a stop waits on its patience)."""
     # (spp, elapsed) of the first two passes reported: the pace is taken from the second on, past
     # the first update's kernel compilation
     first: list[tuple[float, float]] = []
@@ -67,7 +68,9 @@ def pass_line(threshold: float, stream=None, *, max_spp: float | None = None) ->
         dist = "   -  " if d is None else f"{d:6.3f} +- {r['stderr']:.3f}"
         eta, spp, elapsed = r.get("eta_spp"), r["spp"], r.get("elapsed")
         text = ""
-        if eta is not None and math.isfinite(eta):
+        if eta is not None and math.isfinite(eta) and eta <= spp:  # a stop "near" a passed spp reads as missed
+            text = "  under the threshold"
+        elif eta is not None and math.isfinite(eta):
             eta = eta if max_spp is None else min(eta, max_spp)
             text = f"  stop near {eta:.0f} spp"
             if len(first) == 2 and elapsed is not None and spp > first[1][0] and eta > spp:

@@ -589,7 +589,7 @@ def test_pass_lines_say_where_and_in_about_how_long_it_stops():
     assert lines[1].endswith("stop near 32 spp  continue")  # no pace yet
     assert "stop near 34 spp (in ~30 s)" in lines[2]  # one second per spp since the second pass
     assert "stop near 1024 spp (in ~17 min)" in lines[3]  # no later than max_spp
-    assert lines[4].endswith("stop near 38 spp  continue")  # below already: no time to go
+    assert lines[4].endswith("under the threshold  continue")  # its stop near 38 spp lies behind it
 
 
 def test_an_out_that_is_a_file_is_refused_naming_it(files, tmp_path, capsys):
