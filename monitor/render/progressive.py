@@ -360,8 +360,8 @@ class ProgressiveRenderer:
         return record
 
     @staticmethod
-    def _pixels(flat):
-        """The wavefront's pixel index per lane (pixel ``i``, ``flat[i]`` times), on the device.
+    def _pixels(flat, total):
+        """The wavefront's pixel index per lane (pixel ``i``, ``flat[i]`` times, ``total`` in all), on the device.
 
         Every pass, uniform or not, traces the same kernel (a new scene or size compiles it once,
         about half a second): Dr.Jit reads a numpy array in place and compiles another kernel for
@@ -369,9 +369,9 @@ class ProgressiveRenderer:
         """
         import mitsuba as mi
 
-        buffer = np.empty(int(flat.sum()) + 16, dtype=np.uint32)
+        buffer = np.empty(total + 16, dtype=np.uint32)
         start = (-buffer.ctypes.data % 64) // buffer.itemsize
-        pixel = buffer[start:start + buffer.size - 16]
+        pixel = buffer[start:start + total]
         pixel[:] = np.repeat(np.arange(flat.size, dtype=np.uint32), flat)
         return mi.UInt32(pixel)
 
@@ -380,7 +380,7 @@ class ProgressiveRenderer:
         import drjit as dr
         import mitsuba as mi
 
-        pixel, max_budget = self._pixels(flat), int(flat.max())
+        pixel, max_budget = self._pixels(flat, total), int(flat.max())
         sampler, sensor = self._sampler, self.sensor
         # every scalar that changes between passes is opaque: one kernel for all passes
         sampler.seed(dr.opaque(mi.UInt32, pass_seed(self.seed, self.pass_index)), total)
