@@ -477,7 +477,20 @@ def run_compare(args) -> int:
         print(json.dumps(summary, allow_nan=False))
     else:
         print(_human(summary))
+        from monitor.colour import to_srgb_linear
+
+        _exposure_note(kwargs["viewing"], to_srgb_linear(ref.rgb, colour_space=kwargs["colour_space"]), "reference",
+                       "the distance reads small")
     return 0
+
+
+def _exposure_note(viewing, rgb, what: str, so: str) -> None:
+    """A note when the display viewing shows ``rgb`` nearly black or clipped white (:meth:`Viewing.exposure_hint`)."""
+    hint = viewing.exposure_hint(rgb)
+    if hint is not None:
+        print(f"note: at {viewing.exposure:g} EV the {what} is mostly "
+              f"{'dark' if hint > viewing.exposure else 'clipped white'}, which hides its noise, so {so}; "
+              f"judge it as you will view it, e.g. --exposure {hint:g}")
 
 
 # --------------------------------------------------------------------------- render, demo
@@ -608,6 +621,8 @@ def run_render(args) -> int:
         print(f"stopped: {final.get('reason')} at {final.get('spp', 0):.1f} spp"
               + ("" if d is None else f", distance {d:.3f} +- {final['stderr']:.3f}")
               + f"; outputs in {Path(result.outputs[0]).parent}")
+        if result.image is not None:
+            _exposure_note(result.settings.viewing_of(None), result.image, "picture", "the render stops early")
         alpha, scale = final.get("rate_exponent"), final.get("scale")
         floor = result.settings.scale or options.DEFAULT_SCALE
         if alpha is not None and alpha <= 0:  # the falling rule held every stop back

@@ -109,6 +109,30 @@ class Viewing:
         """Input value at which each channel is clipped (display), or None."""
         return self.white_luminance if self.model == "display" else None
 
+    def exposure_hint(self, rgb) -> float | None:
+        """A display exposure (EV) that shows ``rgb`` (linear, (..., 3)) well, or None where this one does.
+
+        A display viewing judges the picture it shows: one nearly black (its brightest 1 % of
+        pixels under 1/16 of white) shows little of its noise, one mostly clipped white none,
+        and either stops early. The hint puts the brightest 1 % near white, or the median
+        below it; None for the other viewings (nothing is clipped or shown) and a picture
+        already between those bounds.
+        """
+        import numpy as np
+
+        if self.model != "display":
+            return None
+        y = np.asarray(rgb, dtype=np.float64) @ np.array([0.2126, 0.7152, 0.0722]) * 2.0**self.exposure
+        y = y[np.isfinite(y)]
+        if y.size == 0:
+            return None
+        bright, median = np.percentile(y, [99, 50])
+        if 0 < bright < 1 / 16:
+            return self.exposure + math.ceil(math.log2(1 / bright)) - 1  # the brightest 1 % in [1/2, 1)
+        if median >= 1:
+            return self.exposure - math.ceil(math.log2(2 * median))
+        return None
+
     @property
     def params(self) -> dict:
         """JSON-serialisable: enough to rebuild it with :meth:`from_params`."""

@@ -192,6 +192,17 @@ def test_human_summary_and_progress_bar(files, capsys):
     assert err.endswith(f"100% ({H * W}/{H * W})\n")
 
 
+def test_compare_says_when_the_reference_is_shown_too_dark(capsys):
+    bundled = [str(Path(cli.__file__).parent / "data" / f"cornell-{n}spp.exr") for n in (1024, 16)]
+    assert main(["compare", *bundled, "--exposure", "-6"]) == 0
+    note = capsys.readouterr().out.splitlines()[-1]
+    assert re.fullmatch(r"note: at -6 EV the reference is mostly dark, which hides its noise, so the distance "
+                        r"reads small; judge it as you will view it, e\.g\. --exposure (\S+)", note)
+    assert float(note.split()[-1]) > -6
+    assert main(["compare", *bundled]) == 0
+    assert "note:" not in capsys.readouterr().out
+
+
 def test_flags_override_the_file_attributes(files, tmp_path, capsys):
     ids = np.zeros((H, W), np.int64)
     np.save(tmp_path / "ids.npy", ids)
@@ -439,6 +450,17 @@ def test_render_keeps_the_films_size_or_takes_w_x_h(tmp_path, capsys):
     np.testing.assert_array_equal(exr.channels["spp"], 8)  # uniform allocation: the same spp everywhere
 
 
+def test_render_says_when_its_picture_is_shown_too_dark_to_judge(tmp_path, capsys):
+    pytest.importorskip("mitsuba")
+    fast = [a for a in FAST if a != "--json"]
+    assert main(["render", _scene(tmp_path), "--exposure", "-9", "--out", str(tmp_path / "dark"), *fast]) == 0
+    note = capsys.readouterr().out.splitlines()[1]
+    hint = float(re.search(r"e\.g\. --exposure (\S+)$", note).group(1))
+    assert note.startswith("note: at -9 EV the picture is mostly dark, which hides its noise") and hint > -9
+    assert main(["render", _scene(tmp_path), "--exposure", str(hint), "--out", str(tmp_path / "lit"), *fast]) == 0
+    assert len(capsys.readouterr().out.splitlines()) == 1  # at the hint's exposure: no note
+
+
 def test_render_says_when_the_distance_grew_with_spp(tmp_path, capsys):
     """scenes/glass-lamp.xml: no stop while the samples still find the light, and the last line says why."""
     from monitor.experiments.scenes import scene_path
@@ -477,6 +499,17 @@ def test_render_flag_errors_name_the_fix(tmp_path, capsys):
     ortho = _scene(tmp_path, sensor="orthographic")
     _error(capsys, ["render", ortho, "--out", str(tmp_path / "o"), *FAST],
            r"sensor \(OrthographicCamera\) has no field of view; .*--ppd N")
+    meter = tmp_path / "meter.xml"  # a sensor that measures no picture, on a shape (Mitsuba's own would trace)
+    meter.write_text(Path(_scene(tmp_path)).read_text().replace(
+        "</scene>", '<shape type="rectangle"><sensor type="irradiancemeter"><film type="hdrfilm">'
+        '<integer name="width" value="1"/><integer name="height" value="1"/></film></sensor></shape></scene>'))
+    _error(capsys, ["render", str(meter), "--sensor", "1", "--out", str(tmp_path / "m"), *FAST],
+           r"the scene's sensor 1 \(IrradianceMeter\) measures the irradiance arriving at a shape, not a picture "
+           r"to judge; .*\(--sensor N picks another of its sensors\)$")
+    spectral = tmp_path / "spectral.xml"
+    spectral.write_text(Path(_scene(tmp_path)).read_text().replace('<film type="hdrfilm">', '<film type="specfilm">'))
+    _error(capsys, ["render", str(spectral), "--out", str(tmp_path / "sp"), *FAST],
+           r"spectral simulation.*; monitor renders in RGB: use an hdrfilm and RGB values$")
     boxed = _render(capsys, ["render", filtered, "--box-filter", "--out", str(tmp_path / "b"), *FAST])
     assert boxed["settings"]["box_filter"] is True
 

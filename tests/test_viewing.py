@@ -32,6 +32,24 @@ def test_resolve_takes_what_the_user_gave():
     assert Viewing.resolve("emitter", emitter_white=lambda: 14.4) == Viewing.emitter(14.4)
 
 
+def _luminance(rgb, exposure):
+    return np.percentile(rgb @ np.array([0.2126, 0.7152, 0.0722]) * 2.0**exposure, [99, 50])
+
+
+def test_the_exposure_hint_brings_a_dark_or_clipped_picture_on_screen():
+    rng = np.random.default_rng(0)
+    picture = rng.uniform(0.05, 0.9, (32, 48, 3))  # well exposed at 0 EV: no hint
+    assert Viewing.display().exposure_hint(picture) is None
+    dark = Viewing.display(-7)  # its brightest 1 % under 1/16 of white
+    hint = dark.exposure_hint(picture)
+    assert hint > -7 and 0.5 <= _luminance(picture, hint)[0] < 1
+    clipped = Viewing.display(3)  # the median pixel clipped white
+    hint = clipped.exposure_hint(picture)
+    assert hint < 3 and _luminance(picture, hint)[1] < 1
+    assert Viewing.display().exposure_hint(np.zeros((8, 8, 3))) is None  # black: no exposure helps
+    assert Viewing.emitter(2.0).exposure_hint(picture * 1e-6) is None  # nothing shown or clipped
+
+
 def test_bad_viewings_name_the_way_out():
     with pytest.raises(ValueError, match="viewing must be one of display, emitter, white"):
         Viewing("screen")

@@ -51,6 +51,9 @@ _WHITE_BITS = 32
 
 _STATE_ARRAYS = ("sum_even", "count_even", "sum_odd", "count_odd")
 
+#: Sensors that measure something other than a picture, and what they measure.
+_METERS = {"RadianceMeter": "the radiance along one ray", "IrradianceMeter": "the irradiance arriving at a shape"}
+
 
 @dataclass(frozen=True)
 class PassRecord:
@@ -203,6 +206,12 @@ class ProgressiveRenderer:
             raise SceneError(f"sensor must be the index of one of the scene's {len(sensors)} sensors "
                              f"(0 to {len(sensors) - 1}), got {sensor!r}")
         self.sensor = sensors[int(sensor)]
+        if class_name(self.sensor) in _METERS:
+            raise SceneError(
+                f"the scene's sensor {int(sensor)} ({class_name(self.sensor)}) measures "
+                f"{_METERS[class_name(self.sensor)]}, not a picture to judge; give the scene a perspective, "
+                "thinlens or orthographic sensor (--sensor N picks another of its sensors)"
+            )
         film = self.sensor.film()
         # A crop window renders that part of the film, as mi.render does: the image is the crop
         # (the sensor maps [0, 1]^2 onto the window).

@@ -314,7 +314,10 @@ def load_scene(scene=None, *, resolution=None, box_filter: bool = False, paramet
             mi.parser.transform_all(config, state)
             loaded = mi.parser.instantiate(config, state)
     except RuntimeError as e:
-        raise SceneError(f"{what} did not load: {_mitsuba_message(e)}") from None
+        message = _mitsuba_message(e)
+        # the loop renders in an RGB variant (backend.VARIANTS): a spectral plugin cannot load there
+        hint = "; monitor renders in RGB: use an hdrfilm and RGB values" if "spectral" in message else ""
+        raise SceneError(f"{what} did not load: {message}{hint}") from None
     if not isinstance(loaded, mi.Scene):
         raise SceneError(f"{what} describes a {type(loaded).__name__}, not a scene; use type 'scene'")
     _check_loaded(loaded, what)
