@@ -216,7 +216,11 @@ def _viewing(args, ref, test):
     from monitor.viewing import Viewing
 
     recorded = ref.viewing or test.viewing
-    viewing = _asked_viewing(args, ref, recorded) or recorded or Viewing.display()
+    asked = _asked_viewing(args, ref, recorded)
+    if asked is None and None not in (ref.viewing, test.viewing) and ref.viewing != test.viewing:
+        print(f"monitor: note: {ref.path} records the viewing '{ref.viewing}' and {test.path} '{test.viewing}'; "
+              "both are judged with the reference's (--viewing chooses another)", file=sys.stderr)
+    viewing = asked or recorded or Viewing.display()
     for image in (ref, test):  # what a screen shows of a picture is its code values: nothing to expose or clip
         if image.picture and viewing != Viewing.display():
             raise CommandError(f"{image.path} is a display picture (sRGB code values), judged only as a screen "

@@ -309,6 +309,14 @@ def test_compare_reads_the_viewing_back(tmp_path, capsys):
     assert main(["compare", str(r), str(t), "--json", "--exposure", "0"]) == 0
     p = json.loads(capsys.readouterr().out)["params"]
     assert (p["viewing"], p["exposure"], p["white_luminance"]) == ("display", 0.0, 1.0)
+    # a test judged under another viewing: the reference's is used, and said so
+    e = write_exr(tmp_path / "e.exr", {"RGB": test}, attributes={**seen, "monitor.viewing": "emitter",
+                                                                  "monitor.exposure": 0.0})
+    assert main(["compare", str(r), str(e), "--json"]) == 0
+    out, err = capsys.readouterr()
+    assert json.loads(out)["params"]["viewing"] == "display"
+    assert err == (f"monitor: note: {r} records the viewing 'display at 1 EV' and {e} 'emitter white 0.5'; "
+                   "both are judged with the reference's (--viewing chooses another)\n")
 
 
 def test_disagreeing_attributes(tmp_path, capsys):
