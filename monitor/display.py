@@ -261,7 +261,8 @@ def plot_convergence(
         ax.set_title(title, fontsize="medium")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(loc="best", fontsize="small")
-    fig.subplots_adjust(left=0.1, right=0.97, bottom=0.12, top=0.9 if title else 0.96)
+    lines = title.count("\n") + 1 if title else 0
+    fig.subplots_adjust(left=0.1, right=0.97, bottom=0.12, top=0.96 - 0.055 * lines)
     return save_figure(fig, path, tight=False)
 
 

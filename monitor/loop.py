@@ -513,7 +513,12 @@ def _finish(settings, renderer, records, out: Path, monitor_map, map_spp=None) -
     spp = [r["spp"] for r in records if r.get("distance") is not None]
     dist = [r["distance"] for r in records if r.get("distance") is not None]
     err = [r["stderr"] for r in records if r.get("distance") is not None]
-    title = f"policy {settings.policy}, {settings.allocation} sampling, {viewing}"
+    title, stopped = f"policy {settings.policy}, {settings.allocation} sampling, {viewing}", ""
+    if records:  # both figures say where the render stopped, and why
+        last = records[-1]
+        stopped = f"{last['reason']} at {last['spp']:.4g} spp"
+        if last.get("distance") is not None:
+            stopped += f", distance {last['distance']:.2f} \u00b1 {last['stderr']:.2f}"
     thresholds = (settings.threshold, options.ACCEPTABLE)
     # The EXR's and the PNGs' encoders leave the GIL: they are written while the plot is drawn.
     import matplotlib  # noqa: F401  (both threads use it: imported by one, not half-made for the other)
@@ -523,7 +528,7 @@ def _finish(settings, renderer, records, out: Path, monitor_map, map_spp=None) -
                                                           "spp": count.astype(np.float32)}, attributes=attrs)
         pictures = pool.submit(_pictures, settings, renderer, out, image, count, monitor_map)
         convergence = [plot_convergence(spp, dist, out / "convergence.png", stderr=err, thresholds=thresholds,
-                                        title=title)] if dist else []
+                                        title=f"{title}\n{stopped}".strip())] if dist else []
         paths, shown = pictures.result()
         outputs = [exr.result(), *paths, *convergence]
     panels = [(f"render, {float(count.mean()):.4g} spp", shown, "image")]
@@ -532,12 +537,8 @@ def _finish(settings, renderer, records, out: Path, monitor_map, map_spp=None) -
         made = "" if map_spp is None else f" (made at {map_spp:.4g} spp)"
         panels.append((f"last distance map{made}", monitor_map, "distance"))
     panels.append(("samples per pixel", count, "count"))
-    if records:
-        last = records[-1]
-        title += f": {last['reason']} at {last['spp']:.4g} spp"
-        if last.get("distance") is not None:
-            title += f", distance {last['distance']:.2f} \u00b1 {last['stderr']:.2f}"
-    outputs.append(plot_summary(out / "summary.png", panels, thresholds=thresholds, title=title))
+    outputs.append(plot_summary(out / "summary.png", panels, thresholds=thresholds,
+                                title=f"{title}: {stopped}" if stopped else title))
     log = {"settings": asdict(settings), "records": records}
     outputs.append(write_text(out / "log.json", json.dumps(log, indent=1) + "\n"))
     return RenderResult(settings, records, image, count, [str(p) for p in outputs], monitor_map)
