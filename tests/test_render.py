@@ -465,3 +465,18 @@ def test_render_settings_sizes_allocation_and_ppd():
         RenderSettings(allocation="greedy")
     with pytest.raises(ValueError, match=r"ppd must be a positive number of pixels per degree, got -1"):
         RenderSettings(ppd=-1)
+
+
+def test_readme_mi_render_loop_stops_below_the_threshold(jit_backend, monkeypatch):
+    """The README's plain mi.render loop with the monitor as its hook, as it stands there."""
+    from monitor.distance import Comparison
+
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    block = next(b.split("```")[0] for b in text.split("```python\n")[1:] if "mi.render(" in b)
+    ns = {}
+    exec(compile(block, "README_MI_RENDER_LOOP", "exec"), ns)
+    d, scene, ids = ns["decision"], ns["scene"], ns["ids"]
+    assert d.stop and d.reason == "converged" and d.spp == ns["spp"] < 1024
+    reference = np.asarray(mi.render(scene, spp=2048, seed=10**6), np.float64)
+    true = Comparison(reference, ns["image"], ids=ids, fov_x=ns["camera_fov"](scene)[0]).full_map().mean
+    assert true < 2.5
