@@ -2,7 +2,7 @@
 
 Each subcommand has one ``add_<name>(subparsers)`` function that registers its parser
 and sets ``run`` to the function carrying it out; :data:`SUBCOMMANDS` lists them and
-:func:`main` dispatches. The metric core is imported inside the subcommands, so
+:func:`main` builds the one it runs and dispatches. The metric core is imported inside the subcommands, so
 ``monitor --help`` stays fast.
 
 Expected failures (unreadable images, bad parameters, no usable Dr.Jit backend, files
@@ -100,8 +100,7 @@ def _viewing_options(p, *, default: str | None) -> None:
 def add_compare(subparsers) -> None:
     """Register ``monitor compare REFERENCE TEST``."""
     p = subparsers.add_parser(
-        "compare",
-        help="perceptual distance between a reference and a test image (EXR, or PNG/JPEG pictures)",
+        "compare", help=HELP["compare"],
         description=(
             "LLAB distance of TEST from REFERENCE (Albin et al. 2002): the Monte Carlo "
             "global distance always, the full map with --full (or --out), the adaptive "
@@ -217,14 +216,14 @@ def _viewing(args, ref, test):
 
     recorded = ref.viewing or test.viewing
     asked = _asked_viewing(args, ref, recorded)
-    if asked is None and None not in (ref.viewing, test.viewing) and ref.viewing != test.viewing:
-        print(f"monitor: note: {ref.path} records the viewing '{ref.viewing}' and {test.path} '{test.viewing}'; "
-              "both are judged with the reference's (--viewing chooses another)", file=sys.stderr)
     viewing = asked or recorded or Viewing.display()
     for image in (ref, test):  # what a screen shows of a picture is its code values: nothing to expose or clip
         if image.picture and viewing != Viewing.display():
             raise CommandError(f"{image.path} is a display picture (sRGB code values), judged only as a screen "
                                f"shows it; use --viewing display at 0 EV, not {viewing}")
+    if asked is None and None not in (ref.viewing, test.viewing) and ref.viewing != test.viewing:
+        print(f"monitor: note: {ref.path} records the viewing '{ref.viewing}' and {test.path} '{test.viewing}'; "
+              "both are judged with the reference's (--viewing chooses another)", file=sys.stderr)
     return viewing
 
 
@@ -556,7 +555,7 @@ def _render_options(p, *, size=None) -> None:
 
 def add_render(subparsers) -> None:
     p = subparsers.add_parser(
-        "render", help="render a scene until it is perceptually converged",
+        "render", help=HELP["render"],
         description="Progressive Mitsuba render that stops when the LLAB distance says it is done.",
     )
     p.add_argument("scene", nargs="?", help="Mitsuba scene file (default: the bundled Cornell box)")
@@ -572,7 +571,7 @@ def add_render(subparsers) -> None:
 
 
 def add_demo(subparsers) -> None:
-    p = subparsers.add_parser("demo", help="perceptual render of the bundled Cornell box",
+    p = subparsers.add_parser("demo", help=HELP["demo"],
                               description="monitor render on the bundled Cornell box, written to out/demo.")
     _render_options(p, size=(options.RESOLUTION, options.RESOLUTION))
     p.add_argument("--out", type=folder, metavar="DIR", default="out/demo",
@@ -656,7 +655,7 @@ def _resume_changes(args) -> list[str]:
     """
     from monitor.loop import RESUMABLE
 
-    parser = build_parser()
+    parser = build_parser(args.command)
     for p in (parser, parser.subcommands[args.command]):
         p.set_defaults(**dict.fromkeys(vars(args)))
     again = vars(parser.parse_args(args.argv))
@@ -674,11 +673,19 @@ def add_experiment(subparsers) -> None:
     """Register ``monitor experiment`` (its sub-subcommands live in :mod:`monitor.experiments.cli`)."""
     from monitor.experiments.cli import add_experiment as register
 
-    register(subparsers)
+    register(subparsers, HELP["experiment"])
 
 
-#: One registering function per subcommand; add yours here.
-SUBCOMMANDS = [add_compare, add_render, add_demo, add_experiment]
+#: One registering function per subcommand; add yours here, with its line in :data:`HELP`.
+SUBCOMMANDS = {"compare": add_compare, "render": add_render, "demo": add_demo, "experiment": add_experiment}
+
+#: Each subcommand's line in ``monitor --help``.
+HELP = {
+    "compare": "perceptual distance between a reference and a test image (EXR, or PNG/JPEG pictures)",
+    "render": "render a scene until it is perceptually converged",
+    "demo": "perceptual render of the bundled Cornell box",
+    "experiment": "run a study (amb-diff-mc, stopping, scenes)",
+}
 
 #: Flags that were renamed so that every subcommand means one thing by a name: old -> new.
 RENAMED = {
@@ -691,13 +698,21 @@ RENAMED = {
 EXPECTED_ERRORS = (ValueError, OSError, BackendError, MemoryError)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The ``monitor`` parser with every subcommand of :data:`SUBCOMMANDS`."""
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The ``monitor`` parser with every subcommand of :data:`SUBCOMMANDS`, or with ``command``'s alone
+    in full and the others by name and help line.
+
+    A subcommand's options take their defaults from what runs it (the render's settings, the
+    studies' grids), whose imports cost ``compare`` a third of its time: main() builds the one it runs.
+    """
     parser = _Parser(prog="monitor", description="Perceptual convergence monitor (LLAB distance maps).")
     parser.add_argument("--version", action="version", version=f"monitor {_version()}")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for register in SUBCOMMANDS:
-        register(subparsers)
+    for name, register in SUBCOMMANDS.items():
+        if command in (None, name):
+            register(subparsers)
+        else:
+            subparsers.add_parser(name, help=HELP[name])
     parser.subcommands = subparsers.choices  # main() reports unknown flags on the subcommand's parser
     return parser
 
@@ -713,12 +728,13 @@ def _one_line(error: BaseException) -> str:
 
 def main(argv=None) -> int:
     """Run ``monitor`` with ``argv`` (default: ``sys.argv[1:]``); returns the exit status."""
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(argv[0] if argv and argv[0] in SUBCOMMANDS else None)
     try:
         args, unknown = parser.parse_known_args(argv)
         if unknown:
             _unknown_flags(parser.subcommands.get(args.command, parser), args.command, unknown)
-        args.argv = sys.argv[1:] if argv is None else list(argv)
+        args.argv = argv
     except SystemExit as e:  # --help, --version and usage errors
         return e.code if isinstance(e.code, int) else 0 if e.code is None else 2
     if getattr(args, "run", None) is None:

@@ -643,3 +643,15 @@ def test_an_out_that_is_a_file_is_refused_naming_it(files, tmp_path, capsys):
            rf"argument --out: {taken / 'r'} lies in {taken}, which is a file, not a folder")
     _error(capsys, ["experiment", "scenes", "--out", str(taken)], rf"{taken} is a file, not a folder")
     assert taken.read_text() == "mine"
+
+
+def test_compare_builds_only_its_own_parser(tmp_path):
+    """The render's loop and the studies' grids give other subcommands their defaults; compare needs neither."""
+    import subprocess
+    import sys
+
+    bundled = [str(Path(cli.__file__).parent / "data" / f"cornell-{n}spp.exr") for n in (1024, 16)]
+    code = ("import sys; from monitor.cli import main; status = main(['compare', *sys.argv[1:], '--json']); "
+            "sys.exit(status or 3 * any(m in sys.modules for m in ('monitor.loop', 'monitor.experiments.scenes')))")
+    assert subprocess.run([sys.executable, "-c", code, *bundled], capture_output=True).returncode == 0
+    assert main(["experiment", "stopping", "--help"]) == 0 and main(["--help"]) == 0

@@ -195,10 +195,11 @@ from .scenes_cli import add_scenes  # noqa: E402
 EXPERIMENTS = [add_amb_diff_mc, add_stopping, add_scenes]
 
 
-def add_experiment(subparsers) -> None:
-    """Register ``monitor experiment`` and every sub-subcommand of :data:`EXPERIMENTS`."""
+def add_experiment(subparsers, help: str) -> None:
+    """Register ``monitor experiment`` (``help``: its line in ``monitor --help``) and every sub-subcommand
+    of :data:`EXPERIMENTS`."""
     p = subparsers.add_parser(
-        "experiment", help="run a study (amb-diff-mc, stopping, scenes)",
+        "experiment", help=help,
         description="Studies built on the metric and the renderer; each writes its figures and report.",
     )
     sub = p.add_subparsers(dest="experiment", metavar="EXPERIMENT")
