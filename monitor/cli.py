@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import gc
 import io
 import json
 import math
@@ -37,7 +38,7 @@ from monitor.backend import BackendError
 from monitor.jsonsafe import jsonable, number
 from monitor.progress import ProgressBar, pass_line
 
-__all__ = ["main", "build_parser", "SUBCOMMANDS", "add_compare", "run_compare"]
+__all__ = ["main", "console", "build_parser", "SUBCOMMANDS", "add_compare", "run_compare"]
 
 #: Columns of the --csv file, in order; ``params`` holds the resolved parameters as JSON.
 CSV_COLUMNS = (
@@ -794,5 +795,17 @@ def _interrupted(error: BaseException) -> bool:
     return False
 
 
+def console() -> None:
+    """The ``monitor`` command: :func:`main`, then exit without the interpreter's last collections.
+
+    At exit Python collects every object still tracked, a whole matplotlib and Dr.Jit's modules after a
+    render (0.2 s of its 3 at 128 px); frozen, they are left to the exit (no file or lock of ours waits on
+    a finaliser: each is closed where it is written).
+    """
+    status = main()
+    gc.freeze()
+    sys.exit(status)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console()

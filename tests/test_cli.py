@@ -655,3 +655,17 @@ def test_compare_builds_only_its_own_parser(tmp_path):
             "sys.exit(status or 3 * any(m in sys.modules for m in ('monitor.loop', 'monitor.experiments.scenes')))")
     assert subprocess.run([sys.executable, "-c", code, *bundled], capture_output=True).returncode == 0
     assert main(["experiment", "stopping", "--help"]) == 0 and main(["--help"]) == 0
+
+
+def test_the_command_exits_with_mains_status(tmp_path):
+    """``monitor`` is :func:`monitor.cli.console`: main's status, and every output whole after its frozen exit."""
+    import subprocess
+    import sys
+
+    bundled = [str(Path(cli.__file__).parent / "data" / f"cornell-{n}spp.exr") for n in (1024, 16)]
+    run = [sys.executable, "-c", "import sys; sys.argv[0] = 'monitor'; from monitor.cli import console; console()"]
+    assert subprocess.run([*run, "compare", str(tmp_path / "none.exr"), bundled[1]], capture_output=True).returncode == 2
+    done = subprocess.run([*run, "compare", *bundled, "--csv", str(tmp_path / "d.csv"), "--out", str(tmp_path / "o")],
+                          capture_output=True)
+    assert done.returncode == 0 and len((tmp_path / "d.csv").read_text().splitlines()) == 2
+    assert np.isfinite(read_dist(tmp_path / "o" / "distance.dist", (128, 128))).all()
