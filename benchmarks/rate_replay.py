@@ -1,6 +1,7 @@
 """Replay a scene study's monitor traces under other settings of the rate calibration (docs/stopping.md).
 
     python benchmarks/rate_replay.py OUT/runs.jsonl [--spans 4 8 2] [--minimums 0.1 0.25 0.3] [--patience 1 2]
+    python benchmarks/rate_replay.py OUT/runs.jsonl --late 3
 
 Each monitor run's trace holds, per pass, the estimate and the multiplier it used
 (``scale``); the estimate over its multiplier is what was measured. The replay fits
@@ -33,11 +34,21 @@ def factor(points, spp, span, minimum) -> tuple[float, float | None]:
     return max(DEFAULT_SCALE, rate_factor(alpha, minimum=minimum)), alpha
 
 
-def replay(row, span, minimum, patience=None):
+def snapshot_spp(trace):
+    """The mean spp of each update's compared snapshot (lag half: the newest kept at most half its spp), or None."""
+    kept, out = [], []
+    for t in trace:
+        out.append(max((k for k in kept if k <= t["spp"] / 2 * (1 + 1e-9)), default=None))
+        if not kept or t["spp"] >= 2 * kept[-1]:
+            kept.append(t["spp"])
+    return out
+
+
+def replay(row, span, minimum, patience=None, late=None):
     """``(spp, true distance)`` at the replayed converged stop, or None past the trace."""
     rule = StopRule(threshold=row["threshold"], patience=patience or row["patience"], confidence=row["confidence"])
     streak, points = 0, []
-    for t in row["trace"]:
+    for t, snap in zip(row["trace"], snapshot_spp(row["trace"])):
         if t["distance"] is None:
             continue
         used = t.get("scale") or row["scale"]
@@ -47,6 +58,8 @@ def replay(row, span, minimum, patience=None):
         verdict = rule.decide(raw * f, raw_se * f, spp=t["spp"], streak=streak, falling=falling(True, alpha, raw))
         streak = verdict.streak
         if verdict.stop and verdict.reason == "converged":
+            if late is not None and snap is not None and t["spp"] >= late * snap * (1 - 1e-9):
+                continue  # late in its snapshot's window: another update confirms it
             return t["spp"], t["true_distance"]
     return None
 
@@ -57,6 +70,7 @@ def main() -> int:
     ap.add_argument("--spans", type=float, nargs="+", default=[4.0])
     ap.add_argument("--minimums", type=float, nargs="+", default=[0.1])
     ap.add_argument("--patience", type=int, nargs="+", default=[None], help="default: each run's own")
+    ap.add_argument("--late", type=float, help="no stop confirmed at this many times its snapshot's spp or more")
     args = ap.parse_args()
     with open(args.runs) as f:
         rows = [json.loads(line) for line in f]
@@ -70,7 +84,7 @@ def main() -> int:
             false, ratios, beyond = 0, [], 0
             for r in group:
                 oracle = r.get("oracle_interpolated") or r["oracle_spp"]
-                got = replay(r, span, minimum, patience)
+                got = replay(r, span, minimum, patience, args.late)
                 if got is None:
                     beyond += 1
                     ratios.append(r["max_spp"] / oracle)
@@ -78,7 +92,7 @@ def main() -> int:
                 false += got[1] >= r["threshold"]
                 ratios.append(got[0] / oracle)
             cells.append(f"{scene} {false}/{len(group)} false, {np.median(ratios):.2f} ({beyond} past)")
-        rule = "" if patience is None else f", patience {patience}"
+        rule = ("" if patience is None else f", patience {patience}") + ("" if args.late is None else f", late {args.late:g}")
         print(f"span {span:g}, alpha >= {minimum:g}{rule}: " + "; ".join(cells))
     return 0
 
