@@ -635,7 +635,9 @@ def run_render(args) -> int:
                   "longer, or compare with a reference (--policy reference --reference FILE; docs/stopping.md)")
         elif alpha is not None and scale is not None and scale > 1.1 * floor:  # the rate raised it
             print(f"note: the distance fell like spp^-{alpha:.2f}, slower than noise's spp^-0.5 (rare bright paths: "
-                  f"caustics, fireflies); its estimate was raised {scale:.2f}x to match (docs/stopping.md)")
+                  f"caustics, fireflies); its estimate was raised {scale:.2f}x to match, and such a scene can still "
+                  "stop a little early: a reference of far more samples settles it (--policy reference --reference "
+                  "FILE; its own noise adds to the distance, docs/stopping.md)")
     return 0
 
 

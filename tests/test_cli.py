@@ -469,6 +469,17 @@ def test_render_says_when_its_picture_is_shown_too_dark_to_judge(tmp_path, capsy
     assert len(capsys.readouterr().out.splitlines()) == 1  # at the hint's exposure: no note
 
 
+def test_render_says_when_the_distance_falls_slower_than_noise(tmp_path, capsys):
+    """scenes/caustics.xml: the rate calibration raises the estimate, and the last line says so and what settles it."""
+    from monitor.experiments.scenes import scene_path
+
+    argv = ["render", str(scene_path("caustics")), "--resolution", "32", "--max-spp", "64", "--out", str(tmp_path)]
+    assert main([*argv, "--quiet"]) == 0
+    note = capsys.readouterr().out.splitlines()[1]
+    assert re.fullmatch(r"note: the distance fell like spp\^-0\.\d\d, slower than noise's spp\^-0\.5 .* raised "
+                        r"\d\.\d\dx to match, .* \(--policy reference --reference FILE; .*docs/stopping\.md\)", note)
+
+
 def test_render_says_when_the_distance_grew_with_spp(tmp_path, capsys):
     """scenes/glass-lamp.xml: no stop while the samples still find the light, and the last line says why."""
     from monitor.experiments.scenes import scene_path
