@@ -481,16 +481,14 @@ def run_compare(args) -> int:
         print(json.dumps(summary, allow_nan=False))
     else:
         print(_human(summary))
-        from monitor.colour import to_srgb_linear
-
-        _exposure_note(kwargs["viewing"], to_srgb_linear(ref.rgb, colour_space=kwargs["colour_space"]), "reference",
-                       "the distance reads small")
+        _exposure_note(kwargs["viewing"], ref.rgb, "reference", "the distance reads small",
+                       colour_space=kwargs["colour_space"])
     return 0
 
 
-def _exposure_note(viewing, rgb, what: str, so: str) -> None:
+def _exposure_note(viewing, rgb, what: str, so: str, *, colour_space: str = "srgb-linear") -> None:
     """A note when the display viewing shows ``rgb`` nearly black or clipped white (:meth:`Viewing.exposure_hint`)."""
-    hint = viewing.exposure_hint(rgb)
+    hint = viewing.exposure_hint(rgb, colour_space=colour_space)
     if hint is not None:
         print(f"note: at {viewing.exposure:g} EV the {what} is mostly "
               f"{'dark' if hint > viewing.exposure else 'clipped white'}, which hides its noise, so {so}; "

@@ -109,8 +109,9 @@ class Viewing:
         """Input value at which each channel is clipped (display), or None."""
         return self.white_luminance if self.model == "display" else None
 
-    def exposure_hint(self, rgb) -> float | None:
-        """A display exposure (EV) that shows ``rgb`` (linear, (..., 3)) well, or None where this one does.
+    def exposure_hint(self, rgb, *, colour_space: str = "srgb-linear") -> float | None:
+        """A display exposure (EV) that shows ``rgb`` (linear ``colour_space``, (..., 3)) well, or None where
+        this one does.
 
         A display viewing judges the picture it shows: one nearly black (its brightest 1 % of
         pixels under 1/16 of white) shows little of its noise, one mostly clipped white none,
@@ -120,9 +121,11 @@ class Viewing:
         """
         import numpy as np
 
+        from .colour import luminance
+
         if self.model != "display":
             return None
-        y = np.asarray(rgb, dtype=np.float64) @ np.array([0.2126, 0.7152, 0.0722]) * 2.0**self.exposure
+        y = luminance(rgb, colour_space=colour_space) * 2.0**self.exposure
         y = y[np.isfinite(y)]
         if y.size == 0:
             return None
