@@ -20,10 +20,12 @@ import collections
 import itertools
 import json
 import sys
+from types import SimpleNamespace
 
 import numpy as np
 
 from monitor.options import DEFAULT_SCALE
+from monitor.stopping import policies
 from monitor.stopping.rate import decay_exponent, falling, rate_factor
 from monitor.stopping.rule import StopRule
 
@@ -35,12 +37,13 @@ def factor(points, spp, span, minimum) -> tuple[float, float | None]:
 
 
 def snapshot_spp(trace):
-    """The mean spp of each update's compared snapshot (lag half: the newest kept at most half its spp), or None."""
-    kept, out = [], []
+    """The mean spp of each update's compared snapshot (lag half, as the monitor keeps and picks them), or None."""
+    history, out = [], []
     for t in trace:
-        out.append(max((k for k in kept if k <= t["spp"] / 2 * (1 + 1e-9)), default=None))
-        if not kept or t["spp"] >= 2 * kept[-1]:
-            kept.append(t["spp"])
+        at = policies.compared_snapshot(history, t["spp"], "half")
+        out.append(None if at is None else history[at].spp)
+        new = SimpleNamespace(spp=t["spp"]) if policies.keeps(history, t["spp"], "half") else None
+        history = policies.kept_history(history, t["spp"], "half", new)
     return out
 
 
