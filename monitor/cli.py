@@ -704,7 +704,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     in full and the others by name and help line.
 
     A subcommand's options take their defaults from what runs it (the render's settings, the
-    studies' grids), whose imports cost ``compare`` a third of its time: main() builds the one it runs.
+    studies' grids), whose imports another subcommand does not need: main() builds the one it runs.
     """
     parser = _Parser(prog="monitor", description="Perceptual convergence monitor (LLAB distance maps).")
     parser.add_argument("--version", action="version", version=f"monitor {_version()}")
@@ -799,8 +799,8 @@ def console() -> None:
     """The ``monitor`` command: :func:`main`, then exit without the interpreter's last collections.
 
     At exit Python collects every object still tracked, a whole matplotlib and Dr.Jit's modules after a
-    render (0.2 s of its 3 at 128 px); frozen, they are left to the exit (no file or lock of ours waits on
-    a finaliser: each is closed where it is written).
+    render (docs/benchmarks.md); frozen, they are left to the exit (no file or lock of ours waits on a
+    finaliser: each is closed where it is written).
     """
     status = main()
     gc.freeze()
