@@ -185,7 +185,6 @@ def _resolve(args, ref, test):
         ids, source = test.shape_ids, f"{test.path}:{test.ids_channel}"
     else:
         ids, source = None, None
-        _note_unused_aovs(ref, test)
 
     if args.fov_x is not None:
         view = {"fov_x": args.fov_x}
@@ -246,14 +245,21 @@ def _asked_viewing(args, ref, recorded):
                            emitter_white=emitter_white)
 
 
-def _note_unused_aovs(*images) -> None:
-    """Say so when a file has Mitsuba index AOVs (``<name>.I``) but none is used as shape ids."""
+def _note_no_ids(*images) -> None:
+    """Say that no shape ids are used: which Mitsuba index AOVs (``<name>.I``) a file has instead, or
+    that without them each focus is all target (the distance then differs from a judged render's)."""
+    said = False
     for image in images:
         unused = sorted(name for name in image.channels if name.endswith(".I"))
         if unused:
+            said = True
             print(f"monitor: note: {image.path} has {', '.join(unused)} (a Mitsuba shape_index or prim_index "
                   "AOV) but no shape_id channel, so no shape ids are used; name a shape_index AOV "
                   "shape_id (aovs=\"shape_id:shape_index\") or pass --ids FILE", file=sys.stderr)
+    if not said:
+        print("monitor: note: neither image has a shape_id channel, so each pixel's whole focus is its target "
+              "(Section IV-C splits it by the shape each pixel shows); monitor render writes one, or pass --ids FILE",
+              file=sys.stderr)
 
 
 def _percentiles(full, glob):
@@ -413,6 +419,8 @@ def run_compare(args) -> int:
 
     glob = comparison.global_distance(n=args.samples, seed=args.seed, sampling=args.sampling)
     seconds["global"] = glob.seconds
+    if ids_source is None:  # after every error it could end in: an error stays one line
+        _note_no_ids(ref, test)
     full = adaptive = None
     if full_wanted:
         show = args.progress or (not args.json and sys.stderr.isatty())

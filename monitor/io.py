@@ -526,6 +526,8 @@ def _rgb_names(path: Path, names, layer: str | None) -> tuple[str, str, str]:
         return ("R", "G", "B")
     if {"X", "Y", "Z"} <= set(names):  # a Mitsuba film with pixel_format xyz
         return ("X", "Y", "Z")
+    if "Y" in names and not set(names) & {"R", "G", "B", "X", "Z"}:  # pixel_format luminance (_alpha)
+        return ("Y", "Y", "Y")
     layers = sorted(
         {n[:-2] for n in names if n.endswith(".R") and {n[:-2] + ".G", n[:-2] + ".B"} <= set(names)}
     )
@@ -537,7 +539,7 @@ def _rgb_names(path: Path, names, layer: str | None) -> tuple[str, str, str]:
             "choose one with layer= (monitor compare --layer NAME)"
         )
     raise ImageError(
-        f"{path} has no R, G, B (or X, Y, Z) channels (found: {', '.join(sorted(names)) or 'none'}); "
+        f"{path} has no R, G, B (or X, Y, Z, or Y) channels (found: {', '.join(sorted(names)) or 'none'}); "
         "write linear RGB as channels R, G, B"
     )
 
@@ -552,8 +554,9 @@ def read_exr(path, *, layer: str | None = None) -> ExrImage:
     layer : str, optional
         Read ``<layer>.R``, ``<layer>.G``, ``<layer>.B`` as the colour. By default the
         plain R, G, B channels, else X, Y, Z (CIE XYZ, as a Mitsuba film with ``pixel_format``
-        xyz writes it; converted to linear sRGB, its ``colour_space`` then), else the only
-        layer that has R, G, B.
+        xyz writes it; converted to linear sRGB, its ``colour_space`` then), else a Y channel
+        alone (luminance, as ``pixel_format`` luminance writes it: grey, R = G = B = Y in linear
+        sRGB), else the only layer that has R, G, B.
 
     Returns
     -------
@@ -580,6 +583,8 @@ def read_exr(path, *, layer: str | None = None) -> ExrImage:
         from .colour import to_srgb_linear
 
         rgb = to_srgb_linear(rgb, colour_space="xyz").astype(np.float32)
+        attributes["monitor.colour_space"] = "srgb-linear"
+    elif names == ("Y", "Y", "Y"):  # luminance alone: the grey of that luminance (D65, sRGB's white)
         attributes["monitor.colour_space"] = "srgb-linear"
     image = ExrImage(path=str(path), rgb=rgb, channels=channels, attributes=attributes)
     image.shape_ids  # noqa: B018 -- a bad ids channel fails the read, naming the file

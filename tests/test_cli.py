@@ -171,6 +171,20 @@ def test_xyz_exrs_as_a_mitsuba_xyz_film_writes_them_give_the_rgb_pair_s_distance
     assert json.loads(capsys.readouterr().out)["mean"] == pytest.approx(means[0], rel=1e-5)
 
 
+def test_luminance_exrs_as_a_mitsuba_luminance_film_writes_them_are_judged_as_their_grey(tmp_path, capsys):
+    ref, test, ids = _pair()
+    means = []
+    for kind in ("grey", "y"):
+        paths = []
+        for name, rgb in (("r", ref), ("t", test)):
+            y = rgb @ np.array([0.2126, 0.7152, 0.0722], np.float32)
+            c = {"RGB": np.repeat(y[..., None], 3, axis=-1)} if kind == "grey" else {"Y": y}
+            paths.append(str(write_exr(tmp_path / f"{name}-{kind}.exr", {**c, "shape_id": ids})))
+        assert main(["compare", *paths, "--ppd", "20", "--json"]) == 0
+        means.append(json.loads(capsys.readouterr().out)["mean"])
+    assert means[1] == pytest.approx(means[0], rel=1e-6) and means[0] > 0
+
+
 def test_csv_appends_rows_with_one_header(files, tmp_path, capsys):
     table = tmp_path / "runs.csv"
     for seed in (0, 1):
@@ -299,9 +313,9 @@ def test_missing_viewing_and_white(tmp_path, capsys):
 
 
 def test_compare_reads_the_viewing_back(tmp_path, capsys):
-    ref, test, _ = _pair()
+    ref, test, ids = _pair()
     seen = {**ATTRS, "monitor.viewing": "display", "monitor.exposure": 1.0, "monitor.white_luminance": 0.5}
-    r = write_exr(tmp_path / "r.exr", {"RGB": ref}, attributes=seen)
+    r = write_exr(tmp_path / "r.exr", {"RGB": ref, "shape_id": ids}, attributes=seen)
     t = write_exr(tmp_path / "t.exr", {"RGB": test}, attributes=seen)
     assert main(["compare", str(r), str(t), "--json"]) == 0
     p = json.loads(capsys.readouterr().out)["params"]
@@ -621,6 +635,16 @@ def test_compare_says_which_channel_its_ids_came_from(tmp_path, capsys):
     assert json.loads(out)["params"]["ids"] is None
     assert err.count("\n") == 1 and re.match(
         rf"monitor: note: {re.escape(str(other))} has si\.I .* no shape ids are used; .*shape_id:shape_index.*--ids", err)
+
+    # no ids anywhere: the whole focus is the target, and the distance is not the split one's
+    plain = write_exr(tmp_path / "p.exr", {"RGB": ref}, attributes=ATTRS)
+    assert main(["compare", str(plain), str(t), "--json"]) == 0
+    out, err = capsys.readouterr()
+    assert json.loads(out)["params"]["ids"] is None
+    assert err.count("\n") == 1 and re.match(
+        r"monitor: note: neither image has a shape_id channel, so each pixel's whole focus is its target .*--ids FILE", err)
+    assert main(["compare", str(r), str(t), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["mean"] != json.loads(out)["mean"]
 
 
 def test_pass_lines_say_where_and_in_about_how_long_it_stops():

@@ -148,9 +148,19 @@ def test_missing_file_and_folder(tmp_path):
 
 
 def test_missing_rgb_channels_lists_what_is_there(tmp_path):
-    path = _openexr_write(tmp_path / "y.exr", {"Y": np.ones((2, 2), np.float32), "A": np.ones((2, 2), np.float32)})
-    with pytest.raises(ImageError, match=r"y\.exr has no R, G, B \(or X, Y, Z\) channels \(found: A, Y\)"):
+    path = _openexr_write(tmp_path / "z.exr", {"Z": np.ones((2, 2), np.float32), "A": np.ones((2, 2), np.float32)})
+    with pytest.raises(ImageError, match=r"z\.exr has no R, G, B \(or X, Y, Z, or Y\) channels \(found: A, Z\)"):
         read_exr(path)
+
+
+def test_a_luminance_channel_alone_reads_as_its_grey(tmp_path):
+    # what a Mitsuba film with pixel_format luminance_alpha writes: Y and A
+    y = np.array([[0.0, 0.25], [1.0, 3.5]], np.float32)
+    image = read_exr(_openexr_write(tmp_path / "y.exr", {"Y": y, "A": np.ones((2, 2), np.float32)}))
+    np.testing.assert_array_equal(image.rgb, np.repeat(y[..., None], 3, axis=-1))
+    assert image.colour_space == "srgb-linear" and list(image.channels) == ["A"]
+    # R = G = B in linear sRGB has the luminance Y (the primaries' Y weights sum to 1)
+    np.testing.assert_allclose(image.rgb @ np.array([0.2126, 0.7152, 0.0722]), y, rtol=1e-6)
 
 
 @pytest.mark.parametrize("dtype", [np.float16, np.float32])
