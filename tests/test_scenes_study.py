@@ -262,13 +262,30 @@ def test_the_study_resumes_without_rendering_again(study):
     assert again.seconds < study.seconds
 
 
+def test_a_tail_traces_the_runs_past_their_stop_and_oracle(tmp_path):
+    pytest.importorskip("mitsuba")
+    from monitor.experiments.scenes import run
+
+    with pytest.raises(ValueError, match="tail must be a factor of at least 1 on the spp, got 0.5"):
+        Grid(tail=0.5)
+    grid = Grid(scenes=("sky",), methods=("monitor-adaptive",), seeds=(0,), resolution=24, max_spp=48,
+                reference_spp=96, tail=2.0)
+    assert "--tail 2" in grid.command(tmp_path)
+    (r,) = run(tmp_path, grid, workers=1, references=tmp_path / "references").rows
+    assert r["tail"] == 2.0 and r["stop_spp"] is not None and r["oracle_spp"] is not None
+    end = min(grid.max_spp, 2.0 * max(r["stop_spp"], r["oracle_spp"]))
+    assert r["final_spp"] >= end > r["trace"][-2]["spp"]  # the first pass at or past it ends the run
+
+
 def test_the_cli_registers_the_study():
     from monitor.cli import build_parser
 
     args = build_parser().parse_args(["experiment", "scenes", "--out", "x", "--scenes", "sky", "--seeds", "3"])
     from monitor.experiments.scenes_cli import scenes_grid
 
-    assert scenes_grid(args).scenes == ("sky",) and scenes_grid(args).seeds == (3,)
+    assert scenes_grid(args).scenes == ("sky",) and scenes_grid(args).seeds == (3,) and scenes_grid(args).tail == 1.0
+    args = build_parser().parse_args(["experiment", "scenes", "--out", "x", "--tail", "1.5"])
+    assert scenes_grid(args).tail == 1.5
 
 
 # --------------------------------------------------------------------------- the reference's own noise

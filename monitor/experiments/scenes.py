@@ -30,8 +30,9 @@ The methods:
   render seconds alone), not rendered a second time.
 
 A run goes on until its first stop and its oracle (the first pass whose true
-distance is below the threshold) are both behind it (``cycles-sweep``: its first stop;
-``monitor-uniform``: ``fixed_spp`` too); or to
+distance is below the threshold) are both behind it, and ``tail`` times the later of the two
+(``cycles-sweep``: its first stop; ``monitor-uniform``: ``fixed_spp`` too; a ``tail`` above 1
+gives a replay of another stop rule the passes past the stop, as in the stopping study); or to
 ``max_spp`` (for Cycles-style runs, Cycles' max samples: every pixel's own count). At the first stop it records
 spp, wall time (render plus the method's own work, not the study's truth), the
 true distance of the full map (every pixel a centre) against the reference, FLIP-LDR
@@ -107,6 +108,7 @@ class Grid:
     cycles_threshold: float = 0.01
     viewing: str = options.VIEWINGS[0]
     judge: bool = True  #: FLIP after every pass (needs flip-evaluator)
+    tail: float = 1.0  #: traced runs go on to this many times the later of their stop and oracle spp
 
     def __post_init__(self):
         bad = [m for m in self.methods if m not in METHODS]
@@ -128,6 +130,9 @@ class Grid:
                              "lower --fixed-spp or raise --max-spp")
         if not 8 <= self.resolution:
             raise ValueError(f"resolution must be at least 8 pixels, got {self.resolution}")
+        if not (isinstance(self.tail, (int, float)) and math.isfinite(self.tail) and self.tail >= 1):
+            raise ValueError(f"tail must be a factor of at least 1 on the spp, got {self.tail!r}")
+        object.__setattr__(self, "tail", float(self.tail))
         if not (self.threshold > 0 and self.cycles_threshold > 0):
             raise ValueError("thresholds must be positive numbers; give --threshold T and --cycles-threshold T > 0")
 
@@ -157,7 +162,7 @@ class Grid:
                  "--threshold", f"{self.threshold:g}", "--max-spp", str(self.max_spp),
                  "--reference-spp", str(self.reference_spp), "--fixed-spp", str(self.fixed_spp),
                  "--cycles-threshold", f"{self.cycles_threshold:g}", "--viewing", self.viewing,
-                 *(() if self.judge else ("--no-judge",))]
+                 "--tail", f"{self.tail:g}", *(() if self.judge else ("--no-judge",))]
         return " ".join(shlex.quote(w) for w in words)
 
 
@@ -309,7 +314,8 @@ def run_one(spec: dict, references: dict) -> dict:
         if oracle is None and traced and g < threshold:
             oracle = {"oracle_pass": k, "oracle_spp": spp, "oracle_wall": wall}
         truth_seconds += time.perf_counter() - t0
-        done = stop is not None and oracle is not None and (fixed is not None or not keeps_fixed)
+        done = (stop is not None and oracle is not None and (fixed is not None or not keeps_fixed)
+                and spp >= spec["tail"] * max(stop["stop_spp"], oracle["oracle_spp"]))
         # Cycles' max samples ends its render (each pixel's own count); the others go on to their oracle.
         if ends or done or (not traced and stop is not None):  # the sweep's render ends at its first stop
             break

@@ -47,6 +47,9 @@ def add_scenes(subparsers) -> None:
                        help=f"{what} (default: %(default)s)")
     p.add_argument("--viewing", choices=("display", "emitter"), default=d["viewing"].default,
                    help="how monitor and truth see the image (default: %(default)s)")
+    p.add_argument("--tail", type=positive_float, default=d["tail"].default, metavar="F",
+                   help="traced runs go on to F times the later of their stop and oracle spp, for replays of "
+                        "other stop rules (default: %(default)g: they end at the later of the two)")
     p.add_argument("--no-judge", action="store_true", help="skip FLIP after every pass")
     p.add_argument("--workers", type=positive_int, metavar="K", help="local worker processes (default: the CPUs)")
     p.add_argument("--ray", metavar="ADDRESS",
@@ -63,7 +66,8 @@ def scenes_grid(args):
     return Grid(scenes=tuple(args.scenes), methods=tuple(args.methods), seeds=tuple(args.seeds),
                 resolution=args.resolution, pass_spp=args.pass_spp, threshold=args.threshold,
                 max_spp=args.max_spp, reference_spp=args.reference_spp, fixed_spp=args.fixed_spp,
-                cycles_threshold=args.cycles_threshold, viewing=args.viewing, judge=not args.no_judge)
+                cycles_threshold=args.cycles_threshold, viewing=args.viewing, judge=not args.no_judge,
+                tail=args.tail)
 
 
 def run_scenes(args) -> int:
