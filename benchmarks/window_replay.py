@@ -12,7 +12,10 @@ trace's compared distance comes from its ``raw_distance`` (stopping study) or fr
 multiplier ``scale`` and the mean counts' ``sqrt(S / M)`` (scene study, approximate where the
 counts are adaptive).
 
-Per scene and allocation it prints, over the updates whose true distance lies within
+Per scene and allocation it prints first, at each run's recorded stop, the spread of the log of
+the recorded estimates since a quarter of its spp about their fitted power law, the RMS of their
+relative standard errors, and what of the spread these do not explain (medians over the runs).
+Then, over the updates whose true distance lies within
 [0.9, 1.2] times the threshold, the median and 5th percentile of estimate / true distance of
 the recorded estimate and of the window estimate (scale 1, k 0); then for each scale and k
 the replayed false stops, the median spp at stop over the oracle spp and, in brackets, the runs
@@ -56,6 +59,21 @@ def window_estimates(row):
         yield t, float(np.mean(windows[s])) * g, t["stderr"] / f / math.sqrt(1 - s / n) * g, alpha
 
 
+def scatter(row):
+    """At the recorded stop: ``(s, e, excess)``, the residual spread of log estimate against log spp about
+    their least-squares line over the updates since a quarter of the stop's spp, their RMS relative
+    standard error and ``sqrt(max(s^2 - e^2, 0))``."""
+    kept = [t for t in row["trace"] if t["distance"] and row["stop_spp"] / 4 <= t["spp"] <= row["stop_spp"]]
+    if len(kept) < 4:
+        return np.nan, np.nan, np.nan
+    x = np.log([t["spp"] for t in kept])
+    y = np.log([t["distance"] / (t.get("scale") or 1.0) for t in kept])
+    residual = y - np.polyval(np.polyfit(x, y, 1), x)
+    s2 = float((residual**2).sum() / (len(kept) - 2))
+    e2 = float(np.mean([(t["stderr"] / t["distance"]) ** 2 for t in kept]))
+    return math.sqrt(s2), math.sqrt(e2), math.sqrt(max(s2 - e2, 0.0))
+
+
 def replay(row, scale, k):
     """``(spp, true distance)`` at the window estimate's converged stop, or None past the trace."""
     rule = StopRule(threshold=row["threshold"], patience=row["patience"], confidence=row["confidence"])
@@ -85,6 +103,10 @@ def main() -> int:
                 method = r.get("method", "monitor-" + r.get("allocation", ""))
                 if method.startswith("monitor") and r.get("policy") == "previous" and r.get("oracle_spp"):
                     by[(r.get("scene", "cornell-box (stopping study)"), method[len("monitor-"):])].append(r)
+    for key, group in sorted(by.items()):
+        spread = np.median([scatter(r) for r in group], axis=0)
+        print(f"{key[0]} {key[1]}: at the stop, spread about the fit {spread[0]:.3f}, relative stderr {spread[1]:.3f}, "
+              f"unexplained {spread[2]:.3f}")
     for key, group in sorted(by.items()):
         near = np.array([(t["distance"] / t["true_distance"], est / t["true_distance"])
                          for r in group for t, est, _, _ in window_estimates(r)
