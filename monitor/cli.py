@@ -99,11 +99,11 @@ def _viewing_options(p, *, default: str | None) -> None:
 
 
 def add_compare(subparsers) -> None:
-    """Register ``monitor compare REFERENCE TEST``."""
+    """Register ``monitor compare REFERENCE TEST [TEST ...]``."""
     p = subparsers.add_parser(
         "compare", help=HELP["compare"],
         description=(
-            "LLAB distance of TEST from REFERENCE (Albin et al. 2002): the Monte Carlo "
+            "LLAB distance of each TEST from REFERENCE (Albin et al. 2002): the Monte Carlo "
             "global distance always, the full map with --full (or --out), the adaptive "
             "quadtree map with --quadtree. Viewing, colour space and white default to the "
             "reference's monitor.* header attributes (else the test's). A PNG or JPEG is a "
@@ -113,7 +113,8 @@ def add_compare(subparsers) -> None:
     )
     p.add_argument("reference", help="reference image: an EXR (linear RGB, optional shape_id channel or "
                                      "Mitsuba shape_index AOV named shape_id.I) or a PNG/JPEG picture")
-    p.add_argument("test", help="test image of the same size")
+    p.add_argument("test", nargs="+", help="test image of the same size; several (a render's passes, say) give "
+                                           "one result each, a JSON line or CSV row apiece")
     p.add_argument("--layer", metavar="NAME",
                    help="the colour layer of both EXRs, NAME.R, NAME.G, NAME.B (a multilayer EXR's, "
                         "e.g. ViewLayer.Combined); default: plain R, G, B, else the only RGB layer")
@@ -402,16 +403,41 @@ def run_compare(args) -> int:
             raise CommandError(f"{', '.join(given)}: only used with --quadtree; add it or drop them")
     if args.dispersion and args.out is None:
         raise CommandError("--dispersion writes pictures: give --out DIR")
+    if args.out is not None and len(args.test) > 1:
+        raise CommandError(f"--out holds the maps of one comparison, and {len(args.test)} tests were given; "
+                           "give one TEST with --out, or run compare once per test")
     if args.csv is not None:
         _check_csv(args.csv)
-    full_wanted = args.full or args.out is not None
 
     from monitor.io import read_image
 
     # inputs are checked before the core (and Dr.Jit) is imported: bad files fail fast
-    ref, test = read_image(args.reference, layer=args.layer), read_image(args.test, layer=args.layer)
-    kwargs, ids_source = _resolve(args, ref, test)
+    ref = read_image(args.reference, layer=args.layer)
+    tests = [read_image(path, layer=args.layer) for path in args.test]
+    for test in tests:  # before any result is printed: an error stays the only line
+        if test.rgb.shape != ref.rgb.shape:
+            raise CommandError(f"{ref.path} and {test.path} must have the same shape, got {ref.rgb.shape} and "
+                               f"{test.rgb.shape}")
+    resolved = [_resolve(args, ref, test) for test in tests]
+    several = len(tests) > 1
+    for i, (test, (kwargs, ids_source)) in enumerate(zip(tests, resolved)):
+        summary = _compare(args, ref, test, kwargs, ids_source, t_start, note_ids=i == 0)
+        t_start = time.perf_counter()
+        if args.csv is not None:
+            _append_csv(args.csv, _csv_row(summary))
+        if args.json:
+            print(json.dumps(summary, allow_nan=False), flush=True)
+        else:
+            print((f"test {test.path}\n" if several else "") + _human(summary), flush=True)
+    if not args.json:
+        kwargs = resolved[0][0]
+        _exposure_note(kwargs["viewing"], ref.rgb, "reference", "the distance reads small",
+                       colour_space=kwargs["colour_space"])
+    return 0
 
+
+def _compare(args, ref, test, kwargs, ids_source, t_start, *, note_ids: bool) -> dict:
+    """One test against the reference: the distances ``args`` ask for, written where they ask; its summary."""
     from monitor.distance import Comparison
 
     comparison = Comparison(ref.rgb, test.rgb, **kwargs)
@@ -419,9 +445,10 @@ def run_compare(args) -> int:
 
     glob = comparison.global_distance(n=args.samples, seed=args.seed, sampling=args.sampling)
     seconds["global"] = glob.seconds
-    if ids_source is None:  # after every error it could end in: an error stays one line
+    if ids_source is None and note_ids:  # after every error it could end in: an error stays one line
         _note_no_ids(ref, test)
     full = adaptive = None
+    full_wanted = args.full or args.out is not None
     if full_wanted:
         show = args.progress or (not args.json and sys.stderr.isatty())
         full = comparison.full_map(progress=ProgressBar(sys.stderr) if show else None)
@@ -483,15 +510,7 @@ def run_compare(args) -> int:
         "params": params,
         "outputs": outputs,
     }
-    if args.csv is not None:
-        _append_csv(args.csv, _csv_row(summary))
-    if args.json:
-        print(json.dumps(summary, allow_nan=False))
-    else:
-        print(_human(summary))
-        _exposure_note(kwargs["viewing"], ref.rgb, "reference", "the distance reads small",
-                       colour_space=kwargs["colour_space"])
-    return 0
+    return summary
 
 
 def _exposure_note(viewing, rgb, what: str, so: str, *, colour_space: str = "srgb-linear") -> None:
@@ -690,7 +709,7 @@ SUBCOMMANDS = {"compare": add_compare, "render": add_render, "demo": add_demo, "
 
 #: Each subcommand's line in ``monitor --help``.
 HELP = {
-    "compare": "perceptual distance between a reference and a test image (EXR, or PNG/JPEG pictures)",
+    "compare": "perceptual distance of one or more test images from a reference (EXR, or PNG/JPEG pictures)",
     "render": "render a scene until it is perceptually converged",
     "demo": "perceptual render of the bundled Cornell box",
     "experiment": "run a study (amb-diff-mc, stopping, scenes)",

@@ -185,6 +185,32 @@ def test_luminance_exrs_as_a_mitsuba_luminance_film_writes_them_are_judged_as_th
     assert means[1] == pytest.approx(means[0], rel=1e-6) and means[0] > 0
 
 
+def test_several_tests_give_one_result_each_as_alone(files, tmp_path, capsys):
+    ref_path, test_path = files
+    _, other, ids = _pair(seed=1, noise=0.02)
+    other_path = str(write_exr(tmp_path / "other.exr", {"RGB": other, "shape_id": ids}, attributes=ATTRS))
+    alone = []
+    for t in (test_path, other_path):
+        assert main(["compare", ref_path, t, "--json"]) == 0
+        alone.append(json.loads(capsys.readouterr().out))
+    table = tmp_path / "rows.csv"
+    assert main(["compare", ref_path, test_path, other_path, "--json", "--csv", str(table)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    together = [json.loads(line) for line in lines]
+    assert [(r["test"], r["mean"], r["stderr"]) for r in together] == [(r["test"], r["mean"], r["stderr"]) for r in alone]
+    with open(table, newline="") as f:
+        assert [row["test"] for row in csv.DictReader(f)] == [test_path, other_path]
+    assert main(["compare", ref_path, test_path, other_path]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"test {test_path}\nglobal distance ") and f"test {other_path}\nglobal distance " in out
+    # one comparison's maps to a folder; a test of another size fails before any result
+    _error(capsys, ["compare", ref_path, test_path, other_path, "--out", str(tmp_path / "o")],
+           r"--out holds the maps of one comparison, and 2 tests were given; give one TEST with --out")
+    small = write_exr(tmp_path / "small.exr", {"RGB": np.ones((16, 16, 3), np.float32)}, attributes=ATTRS)
+    _error(capsys, ["compare", ref_path, test_path, str(small)], r"small\.exr must have the same shape")
+    assert not (tmp_path / "o").exists()
+
+
 def test_csv_appends_rows_with_one_header(files, tmp_path, capsys):
     table = tmp_path / "runs.csv"
     for seed in (0, 1):
