@@ -392,6 +392,21 @@ def _human(summary: dict) -> str:
     return "\n".join(lines)
 
 
+def _row(summary: dict, *, width: int, header: bool) -> str:
+    """One test's line of the several-tests table (its header first when ``header``)."""
+    def f(x):
+        return "nan" if x is None else f"{x:.4g}"
+
+    columns = [("distance", f(summary["mean"])), ("stderr", f(summary["stderr"]))]
+    if summary["full_mean"] is not None:
+        columns.append(("full map", f(summary["full_mean"])))
+    if summary["adaptive_mean"] is not None:
+        columns.append(("adaptive", f(summary["adaptive_mean"])))
+    columns += [("p95", f(summary["percentiles"].get("p95"))), ("invalid", str(summary["invalid"]))]
+    line = f"{summary['test']:<{width}}" + "".join(f"  {v:>9}" for _, v in columns)
+    return (f"{'test':<{width}}" + "".join(f"  {k:>9}" for k, _ in columns) + "\n" + line) if header else line
+
+
 def run_compare(args) -> int:
     """Carry out ``monitor compare``; returns the exit status."""
     t_start = time.perf_counter()
@@ -427,8 +442,10 @@ def run_compare(args) -> int:
             _append_csv(args.csv, _csv_row(summary))
         if args.json:
             print(json.dumps(summary, allow_nan=False), flush=True)
+        elif several:  # a row per test, as they come
+            print(_row(summary, width=max(len(str(t.path)) for t in tests), header=i == 0), flush=True)
         else:
-            print((f"test {test.path}\n" if several else "") + _human(summary), flush=True)
+            print(_human(summary))
     if not args.json:
         kwargs = resolved[0][0]
         _exposure_note(kwargs["viewing"], ref.rgb, "reference", "the distance reads small",

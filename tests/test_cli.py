@@ -200,9 +200,11 @@ def test_several_tests_give_one_result_each_as_alone(files, tmp_path, capsys):
     assert [(r["test"], r["mean"], r["stderr"]) for r in together] == [(r["test"], r["mean"], r["stderr"]) for r in alone]
     with open(table, newline="") as f:
         assert [row["test"] for row in csv.DictReader(f)] == [test_path, other_path]
-    assert main(["compare", ref_path, test_path, other_path]) == 0
-    out = capsys.readouterr().out
-    assert out.startswith(f"test {test_path}\nglobal distance ") and f"test {other_path}\nglobal distance " in out
+    assert main(["compare", ref_path, test_path, other_path]) == 0  # a table: a row per test
+    header, *rows = capsys.readouterr().out.splitlines()
+    assert header.split() == ["test", "distance", "stderr", "p95", "invalid"]
+    assert [(r.split()[0], float(r.split()[1])) for r in rows] == [
+        (t["test"], pytest.approx(t["mean"], rel=1e-3)) for t in alone]
     # one comparison's maps to a folder; a test of another size fails before any result
     _error(capsys, ["compare", ref_path, test_path, other_path, "--out", str(tmp_path / "o")],
            r"--out holds the maps of one comparison, and 2 tests were given; give one TEST with --out")
