@@ -428,14 +428,17 @@ def run_compare(args) -> int:
 
     # inputs are checked before the core (and Dr.Jit) is imported: bad files fail fast
     ref = read_image(args.reference, layer=args.layer)
-    tests = [read_image(path, layer=args.layer) for path in args.test]
-    for test in tests:  # before any result is printed: an error stays the only line
+    resolved = []
+    for path in args.test:  # every test read and checked before any result: an error stays the only line
+        test = read_image(path, layer=args.layer)
         if test.rgb.shape != ref.rgb.shape:
             raise CommandError(f"{ref.path} and {test.path} must have the same shape, got {ref.rgb.shape} and "
                                f"{test.rgb.shape}")
-    resolved = [_resolve(args, ref, test) for test in tests]
-    several = len(tests) > 1
-    for i, (test, (kwargs, ids_source)) in enumerate(zip(tests, resolved)):
+        resolved.append(_resolve(args, ref, test))
+    several, width = len(args.test) > 1, max(len(str(path)) for path in args.test)
+    for i, (path, (kwargs, ids_source)) in enumerate(zip(args.test, resolved)):
+        if several:  # read again in turn: one test image at a time in memory, however many are given
+            test = read_image(path, layer=args.layer)
         summary = _compare(args, ref, test, kwargs, ids_source, t_start, note_ids=i == 0)
         t_start = time.perf_counter()
         if args.csv is not None:
@@ -443,7 +446,7 @@ def run_compare(args) -> int:
         if args.json:
             print(json.dumps(summary, allow_nan=False), flush=True)
         elif several:  # a row per test, as they come
-            print(_row(summary, width=max(len(str(t.path)) for t in tests), header=i == 0), flush=True)
+            print(_row(summary, width=width, header=i == 0), flush=True)
         else:
             print(_human(summary))
     if not args.json:
