@@ -16,10 +16,10 @@ a second Ctrl-C raises at once. The output folder is locked (``.lock``) for the
 whole render.
 
 Outputs in ``out_dir``: ``render.exr`` (RGB, ``shape_id``, ``spp``), ``render.png``
-(tone-mapped), ``distance.png`` (false grey of the last distance map),
+(tone-mapped), ``distance.png`` (false grey of the image's distance map),
 ``spp.png`` (the sample-count map), ``log.json`` (one record per pass and the
 resolved settings), ``convergence.png`` (distance against spp, thresholds
-drawn), ``summary.png`` (render, last distance map and samples per pixel side
+drawn), ``summary.png`` (render, its distance map and samples per pixel side
 by side, with their scales) and ``checkpoint.npz``.
 """
 
@@ -364,9 +364,9 @@ def _run(start: RenderStart, out: Path, progress, resumed: bool, replacing: bool
     settings, renderer, monitor, records = start.settings, start.renderer, start.monitor, start.records
     ckpt = out / CHECKPOINT
     if records and records[-1]["stop"] and not start.changes:  # finished: its outputs again
-        return _finish(settings, renderer, records, out, monitor_map=None)
+        return _finish(settings, renderer, records, out, *_stopped_map(monitor, renderer, records))
     written = resumed  # whether ckpt is this render's, for an interrupt's resume hint
-    last_map = map_spp = None
+    last_map = None  # the allocation's, for the pictures of the image so far
     last_write = -math.inf if replacing else time.monotonic()
     last_pictures, picture_cost = -math.inf, 0.0
     try:
@@ -374,7 +374,7 @@ def _run(start: RenderStart, out: Path, progress, resumed: bool, replacing: bool
             for record, decision in passes(renderer, monitor, settings, next_budget=start.next_budget,
                                            elapsed=records[-1]["elapsed"] if records else 0.0):
                 if decision.map is not None:
-                    last_map, map_spp = decision.map, decision.map_spp
+                    last_map = decision.map
                 records.append(record)
                 if progress is not None:
                     progress(record)
@@ -388,13 +388,13 @@ def _run(start: RenderStart, out: Path, progress, resumed: bool, replacing: bool
                         _pictures(settings, renderer, out, renderer.image(), renderer.count, last_map)
                         last_pictures, picture_cost = last_write, time.monotonic() - last_write
                 if interrupted.is_set():
-                    _finish(settings, renderer, records, out, monitor_map=last_map, map_spp=map_spp)
+                    _finish(settings, renderer, records, out, *_stopped_map(monitor, renderer, records))
                     raise Interrupted(ckpt)
         # The stop's checkpoint is written while the outputs are: its zip writes and fsync leave the GIL.
         with ThreadPoolExecutor(1) as pool:
             saved = pool.submit(write_checkpoint, ckpt, start, None)
             try:
-                result = _finish(settings, renderer, records, out, monitor_map=last_map, map_spp=map_spp)
+                result = _finish(settings, renderer, records, out, *_stopped_map(monitor, renderer, records))
             finally:
                 saved.result()  # waited for even on a Ctrl-C: the file is whole either way
                 written = True
@@ -403,6 +403,15 @@ def _run(start: RenderStart, out: Path, progress, resumed: bool, replacing: bool
         raise
     except KeyboardInterrupt:  # a second Ctrl-C, or one the caller's handler let through mid-pass
         raise Interrupted(ckpt if written else None) from None
+
+
+def _stopped_map(monitor, renderer, records) -> tuple[np.ndarray | None, float | None]:
+    """The distance map of the image as it stopped (:meth:`ConvergenceMonitor.distance_map`, its last update's
+    multiplier) and its spp: the allocation's last map may be several passes older than the image."""
+    half = (renderer.sum_even, renderer.count_even, renderer.sum_odd, renderer.count_odd)
+    scale = records[-1].get("scale") if records else None
+    m = monitor.distance_map(renderer.sum, renderer.count, half=half, scale=scale)
+    return m, None if m is None else float(renderer.count.mean())
 
 
 def write_checkpoint(path, start: RenderStart, next_budget) -> Path:
@@ -491,7 +500,7 @@ def passes(renderer, monitor, settings: RenderSettings, *, next_budget=None, ela
 
 def _pictures(settings, renderer, out: Path, image, count, monitor_map) -> tuple[list[Path], np.ndarray]:
     """``render.png`` (the viewing's picture, as the metric sees it), ``spp.png`` and ``distance.png``
-    (the last distance map) of the image so far; returns their paths and the picture."""
+    (``monitor_map``) of the image so far; returns their paths and the picture."""
     from .display import colour_mapped, false_grey, tonemap, write_png
 
     shown = tonemap(image, exposure=settings.viewing_of(renderer).exposure)
@@ -533,9 +542,8 @@ def _finish(settings, renderer, records, out: Path, monitor_map, map_spp=None) -
         outputs = [exr.result(), *paths, *convergence]
     panels = [(f"render, {float(count.mean()):.4g} spp", shown, "image")]
     if monitor_map is not None:
-        # the monitor refreshes its map only every few passes: say which render it measured
-        made = "" if map_spp is None else f" (made at {map_spp:.4g} spp)"
-        panels.append((f"last distance map{made}", monitor_map, "distance"))
+        made = "" if map_spp is None else f", {map_spp:.4g} spp"
+        panels.append((f"distance map{made}", monitor_map, "distance"))
     panels.append(("samples per pixel", count, "count"))
     outputs.append(plot_summary(out / "summary.png", panels, thresholds=thresholds,
                                 title=f"{title}: {stopped}" if stopped else title))

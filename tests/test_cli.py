@@ -630,8 +630,9 @@ def test_a_closed_stdout_ends_quietly(files, tmp_path):
     assert proc.stderr.decode() == "" and proc.returncode == 141
 
 
-def test_summary_labels_the_maps_spp(tmp_path, capsys, monkeypatch):
-    """The monitor refreshes its map every few passes: the summary panel says when it was made."""
+def test_the_summary_maps_the_image_as_it_stopped(tmp_path, capsys, monkeypatch):
+    """The allocation's map is made anew only every few passes: the summary and distance.png show a map of the
+    stopped image itself, as an update of it would make one."""
     from monitor import display
 
     pytest.importorskip("mitsuba")
@@ -642,9 +643,11 @@ def test_summary_labels_the_maps_spp(tmp_path, capsys, monkeypatch):
                               "0.01", "--quiet", "--json", "--out", str(tmp_path)])
     log = json.loads((tmp_path / "log.json").read_text())["records"]
     made = [r["map_spp"] for r in log if r["map_spp"] is not None]
-    assert made and record["final"]["spp"] == 16
-    label = next(label for label, _, kind in panels["p"] if kind == "distance")
-    assert label == f"last distance map (made at {made[-1]:.4g} spp)"
+    assert made and made[-1] < record["final"]["spp"] == 16  # the allocation's last map is older than the image
+    label, shown = next((label, m) for label, m, kind in panels["p"] if kind == "distance")
+    assert label == "distance map, 16 spp" and shown.shape == (32, 32)
+    # the image's own map reads about what the last update estimated for the whole image
+    assert np.nanmean(shown) == pytest.approx(record["final"]["distance"], rel=0.35)
 
 
 def test_compare_says_which_channel_its_ids_came_from(tmp_path, capsys):

@@ -350,11 +350,7 @@ class ConvergenceMonitor:
         if self.allocation is not None and self.allocation.mode == "adaptive":
             cal_map = self._map
             if cal_map is None or spp >= REFRESH * cal_map.spp:
-                fresh = self.allocation.distance_map(cmp, step=self._seed("allocation"),
-                                                     initial=(est.centres, est.values))
-                if pair.factor is not None:
-                    fresh *= pair.factor(policies.focus_sum(pair.count_a, cmp), policies.focus_sum(pair.count_b, cmp))
-                fresh *= scale
+                fresh = self._calibrated_map(self.allocation, cmp, pair, scale, initial=(est.centres, est.values))
                 cal_map, new_map = AllocationMap(spp, fresh), True
         return Measurement(
             distance=est.distance, stderr=est.stderr,
@@ -362,6 +358,31 @@ class ConvergenceMonitor:
             batch=self._next_first_batch(est.spread, est.distance, spp, keep), pair=pair, map=cal_map,
             new_map=new_map, scale=scale, alpha=alpha,
         )
+
+    def _calibrated_map(self, allocation: Allocator, cmp, pair: Pair, scale: float, initial=None) -> np.ndarray:
+        """``allocation``'s map of ``cmp`` with the policy's correction per pixel, times ``scale``."""
+        m = allocation.distance_map(cmp, step=self._seed("allocation"), initial=initial)
+        if pair.factor is not None:
+            m *= pair.factor(policies.focus_sum(pair.count_a, cmp), policies.focus_sum(pair.count_b, cmp))
+        return m * scale
+
+    def distance_map(self, accum_sum, count, *, half=None, ids=None, scale: float | None = None) -> np.ndarray | None:
+        """The calibrated (H, W) distance map of an accumulation, as an update of it would make its allocation
+        map, or None where the policy has nothing to compare yet; changes nothing.
+
+        The map comes from the allocation's source (the quadtree's, also without an adaptive allocation);
+        ``scale`` is the multiplier of the update it goes with (:attr:`Decision.scale`; default the
+        monitor's ``scale``). The allocation's own map is made anew only every few passes
+        (:data:`REFRESH`): ``monitor render`` draws the stopped image's map with this one.
+        """
+        s, c = policies.accumulation("accumulation", accum_sum, count)
+        pair = self._pair(s, c, half, policies.mean_count(c))
+        if pair is None:
+            return None
+        cmp = Comparison(pair.a, pair.b, ids=self.ids if ids is None else shape_labels(ids), **self._metric)
+        adaptive = self.allocation is not None and self.allocation.mode == "adaptive"
+        return self._calibrated_map(self.allocation if adaptive else Allocator(seed=self.seed), cmp, pair,
+                                    self.scale if scale is None else scale)
 
     @property
     def _follows_rate(self) -> bool:
