@@ -680,3 +680,19 @@ def test_readme_api_example_runs(jit_backend, monkeypatch):
     ns = {}
     exec(compile(block, "README_API_EXAMPLE", "exec"), ns)
     assert ns["g"].params["viewing"] == "display" and abs(ns["full"].mean - ns["quad"].mean) < 0.1 * ns["full"].mean
+
+
+def test_distance_map_maps_an_accumulation_without_changing_the_monitor():
+    truth, ids = scene()
+    alike, probed = (make("previous", truth, ids, allocation=Allocator(seed=0)) for _ in range(2))
+    proc, twin = NoiseRenderer(truth, seed=3), NoiseRenderer(truth, seed=3)
+    assert probed.distance_map(np.zeros((*ids.shape, 3)), np.zeros(ids.shape)) is None  # nothing to compare yet
+    for _ in range(6):
+        proc.render_pass(8), twin.render_pass(8)
+        d = probed.update(proc.sum, proc.count, half=proc.half())
+        m = probed.distance_map(proc.sum, proc.count, half=proc.half(), scale=d.scale)
+        e = alike.update(twin.sum, twin.count, half=twin.half())
+        assert (d.distance, d.stderr, d.reason) == (e.distance, e.stderr, e.reason)  # the probe changed nothing
+        assert np.array_equal(d.next_budget, e.next_budget)
+    assert m.shape == ids.shape and np.isfinite(m).all()
+    assert np.mean(m) == pytest.approx(d.distance, rel=0.3)  # the map of the image the estimate is of
