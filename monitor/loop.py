@@ -364,17 +364,14 @@ def _run(start: RenderStart, out: Path, progress, resumed: bool, replacing: bool
     settings, renderer, monitor, records = start.settings, start.renderer, start.monitor, start.records
     ckpt = out / CHECKPOINT
     if records and records[-1]["stop"] and not start.changes:  # finished: its outputs again
-        return _finish(settings, renderer, records, out, *_stopped_map(monitor, renderer, records))
+        return _finish(settings, renderer, records, out, *_image_map(monitor, renderer, records))
     written = resumed  # whether ckpt is this render's, for an interrupt's resume hint
-    last_map = None  # the allocation's, for the pictures of the image so far
     last_write = -math.inf if replacing else time.monotonic()
     last_pictures, picture_cost = -math.inf, 0.0
     try:
         with _interrupt_between_passes() as interrupted:
             for record, decision in passes(renderer, monitor, settings, next_budget=start.next_budget,
                                            elapsed=records[-1]["elapsed"] if records else 0.0):
-                if decision.map is not None:
-                    last_map = decision.map
                 records.append(record)
                 if progress is not None:
                     progress(record)
@@ -385,16 +382,17 @@ def _run(start: RenderStart, out: Path, progress, resumed: bool, replacing: bool
                     written, last_write = True, time.monotonic()
                     # the image so far, for a viewer that reloads it
                     if not interrupted.is_set() and last_write - last_pictures >= PICTURE_SPACING * picture_cost:
-                        _pictures(settings, renderer, out, renderer.image(), renderer.count, last_map)
+                        _pictures(settings, renderer, out, renderer.image(), renderer.count,
+                                  _image_map(monitor, renderer, records)[0])
                         last_pictures, picture_cost = last_write, time.monotonic() - last_write
                 if interrupted.is_set():
-                    _finish(settings, renderer, records, out, *_stopped_map(monitor, renderer, records))
+                    _finish(settings, renderer, records, out, *_image_map(monitor, renderer, records))
                     raise Interrupted(ckpt)
         # The stop's checkpoint is written while the outputs are: its zip writes and fsync leave the GIL.
         with ThreadPoolExecutor(1) as pool:
             saved = pool.submit(write_checkpoint, ckpt, start, None)
             try:
-                result = _finish(settings, renderer, records, out, *_stopped_map(monitor, renderer, records))
+                result = _finish(settings, renderer, records, out, *_image_map(monitor, renderer, records))
             finally:
                 saved.result()  # waited for even on a Ctrl-C: the file is whole either way
                 written = True
@@ -405,8 +403,8 @@ def _run(start: RenderStart, out: Path, progress, resumed: bool, replacing: bool
         raise Interrupted(ckpt if written else None) from None
 
 
-def _stopped_map(monitor, renderer, records) -> tuple[np.ndarray | None, float | None]:
-    """The distance map of the image as it stopped (:meth:`ConvergenceMonitor.distance_map`, its last update's
+def _image_map(monitor, renderer, records) -> tuple[np.ndarray | None, float | None]:
+    """The distance map of the image so far (:meth:`ConvergenceMonitor.distance_map`, the last update's
     multiplier) and its spp: the allocation's last map may be several passes older than the image."""
     half = (renderer.sum_even, renderer.count_even, renderer.sum_odd, renderer.count_odd)
     scale = records[-1].get("scale") if records else None
