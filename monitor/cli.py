@@ -365,10 +365,13 @@ def _csv_row(summary: dict) -> dict:
     }
 
 
-def _human(summary: dict) -> str:
-    def f(x, digits=4):
-        return "nan" if x is None else f"{x:.{digits}g}"
+def _figure(x, digits=4) -> str:
+    """A result as the human output prints it ("nan" where there is none)."""
+    return "nan" if x is None else f"{x:.{digits}g}"
 
+
+def _human(summary: dict) -> str:
+    f = _figure
     sec = summary["seconds"]
     pct = summary["percentiles"]
     lines = [
@@ -394,9 +397,7 @@ def _human(summary: dict) -> str:
 
 def _row(summary: dict, *, width: int, header: bool) -> str:
     """One test's line of the several-tests table (its header first when ``header``)."""
-    def f(x):
-        return "nan" if x is None else f"{x:.4g}"
-
+    f = _figure
     columns = [("distance", f(summary["mean"])), ("stderr", f(summary["stderr"]))]
     if summary["full_mean"] is not None:
         columns.append(("full map", f(summary["full_mean"])))
