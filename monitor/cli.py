@@ -174,12 +174,11 @@ def _from_files(name, ref, test, flag):
     return a if a is not None else b
 
 
-def _resolve(args, ref, test):
-    """Keyword arguments for Comparison (besides the images) and the ids' source."""
-    from monitor.io import read_ids
-
-    if args.ids is not None:
-        ids, source = read_ids(args.ids, ref.shape), str(args.ids)
+def _resolve(args, ref, test, given_ids=None):
+    """Keyword arguments for Comparison (besides the images) and the ids' source; ``given_ids``: those
+    read from ``--ids FILE``, once for every test."""
+    if given_ids is not None:
+        ids, source = given_ids, str(args.ids)
     elif ref.ids_channel is not None:
         ids, source = ref.shape_ids, f"{ref.path}:{ref.ids_channel}"
     elif test.ids_channel is not None:
@@ -425,17 +424,19 @@ def run_compare(args) -> int:
     if args.csv is not None:
         _check_csv(args.csv)
 
-    from monitor.io import read_image
+    from monitor.io import read_ids, read_image
 
     # inputs are checked before the core (and Dr.Jit) is imported: bad files fail fast
     ref = read_image(args.reference, layer=args.layer)
-    resolved = []
+    resolved, given_ids = [], None
     for path in args.test:  # every test read and checked before any result: an error stays the only line
         test = read_image(path, layer=args.layer)
         if test.rgb.shape != ref.rgb.shape:
             raise CommandError(f"{ref.path} and {test.path} must have the same shape, got {ref.rgb.shape} and "
                                f"{test.rgb.shape}")
-        resolved.append(_resolve(args, ref, test))
+        if args.ids is not None and given_ids is None:  # read once, after the first test as before
+            given_ids = read_ids(args.ids, ref.shape)
+        resolved.append(_resolve(args, ref, test, given_ids))
     several, width = len(args.test) > 1, max(len(str(path)) for path in args.test)
     for i, (path, (kwargs, ids_source)) in enumerate(zip(args.test, resolved)):
         if several:  # read again in turn: one test image at a time in memory, however many are given
