@@ -6,23 +6,49 @@ import numpy as np
 import pytest
 
 from monitor.stopping import ConvergenceMonitor
-from monitor.stopping.rate import RATE_MIN, RATE_POINTS, decay_exponent, falling, follows_rate, rate_factor
+from monitor.stopping.rate import (RATE_MIN, RATE_POINTS, Fit, decay_fit, falling, follows_rate, multiplier, rate_factor,
+                                   rate_stderr)
 
 from test_stopping import VIEW, NoiseRenderer, scene
 
 
-def test_decay_exponent_fits_a_power_law_over_the_last_quarter():
+def test_decay_fit_fits_a_power_law_over_the_last_quarter():
     points = [(s, 3.0 * s ** -0.3) for s in range(4, 68, 4)]
-    assert decay_exponent(points, 64) == pytest.approx(0.3, abs=1e-9)
+    fit = decay_fit(points, 64)
+    assert fit.alpha == pytest.approx(0.3, abs=1e-9) and fit.stderr == pytest.approx(0.0, abs=1e-9)
     # only spp in [16, 64] count: a different law below 16 changes nothing
     bent = [(s, d * (5.0 if s < 16 else 1.0)) for s, d in points]
-    assert decay_exponent(bent, 64) == pytest.approx(0.3, abs=1e-9)
+    assert decay_fit(bent, 64).alpha == pytest.approx(0.3, abs=1e-9)
 
 
-def test_decay_exponent_needs_enough_positive_points():
-    assert decay_exponent([(8, 2.0), (12, 1.8)], 12) is None
-    assert decay_exponent([(8, 2.0), (12, float("nan")), (16, 0.0), (20, None)], 20) is None
+def test_decay_fit_gives_the_slopes_least_squares_standard_error():
+    rng = np.random.default_rng(0)
+    spp = np.arange(16, 68, 4.0)
+    points = list(zip(spp, 3.0 * spp**-0.3 * np.exp(rng.normal(0, 0.05, spp.size))))
+    x, y = np.log(spp), np.log([d for _, d in points])
+    slope, intercept = np.polyfit(x, y, 1)
+    residual = y - (slope * x + intercept)
+    expected = math.sqrt(residual @ residual / (x.size - 2) / ((x - x.mean()) @ (x - x.mean())))
+    assert decay_fit(points, 64) == pytest.approx(Fit(-slope, expected))
+    assert decay_fit(points[:3], 24).stderr > decay_fit(points, 64).stderr  # fewer updates, less sure
+
+
+def test_decay_fit_needs_enough_positive_points():
+    assert decay_fit([(8, 2.0), (12, 1.8)], 12) is None
+    assert decay_fit([(8, 2.0), (12, float("nan")), (16, 0.0), (20, None)], 20) is None
     assert RATE_POINTS == 3
+
+
+def test_the_rates_standard_error_is_that_of_the_multiplier_at_a_slower_fall():
+    z = 1.6448536269514722
+    assert rate_stderr(3.0, 1.05, None, z) == 0.0  # not fitted: no term
+    assert rate_stderr(3.0, 1.05, Fit(0.5, 0.02), z) == 0.0  # noise: the default multiplier either way
+    fit = Fit(0.2, 0.05)
+    slower = multiplier(1.05, 0.2 - z * 0.05)
+    assert rate_stderr(3.0, 1.05, fit, z) == pytest.approx(3.0 * (slower / multiplier(1.05, 0.2) - 1) / z)
+    assert rate_stderr(3.0, 1.05, Fit(0.2, 0.1), z) > rate_stderr(3.0, 1.05, fit, z) > 0
+    assert rate_stderr(3.0, 1.05, Fit(0.3, math.inf), z) == pytest.approx(
+        3.0 * (multiplier(1.05, RATE_MIN) / multiplier(1.05, 0.3) - 1) / z)
 
 
 def test_rate_factor_is_one_for_noise_and_grows_as_the_fall_slows():

@@ -221,7 +221,9 @@ def test_sequential_sampling_evaluates_what_the_decision_needs_and_decides_alike
     # All of n: the uniform draws, or at least the largest stratified grid of at most n cells.
     top = 2000 if sampling == "uniform" else stratified_centres((H, W), 2000, np.random.default_rng(0), at_most=True).size
     for seed in (3, 4):
-        kw = dict(seed=4, max_spp=4000, sampling=sampling)
+        # rate=False: the clarity the stages test is the Monte Carlo mean's (the exponent's share of the
+        # margin is not the centres' to shrink)
+        kw = dict(seed=4, max_spp=4000, sampling=sampling, rate=False)
         seq = run(make("previous", truth, ids, **kw), NoiseRenderer(truth, seed=seed))
         full = run(make("previous", truth, ids, sequential=False, **kw), NoiseRenderer(truth, seed=seed))
         if sampling == "uniform":  # the same draws: a prefix decides as all n would

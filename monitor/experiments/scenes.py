@@ -86,8 +86,9 @@ DERIVED = {"fixed": "monitor-uniform"}
 #: Noise thresholds of the ``cycles-sweep`` runs, above Cycles' default: where the scene's needed one lies.
 CYCLES_SWEEP = (0.16, 0.08, 0.04, 0.02)
 #: Part of every spec: raised when a run's results change meaning (10: passes grow while the
-#: estimate is far above the threshold; 11: a stop is confirmed after a half pass).
-STUDY_VERSION = 11
+#: estimate is far above the threshold; 11: a stop is confirmed after a half pass; 12: the fitted
+#: exponent's standard error is in the stop rule's margin).
+STUDY_VERSION = 12
 #: Lowest rung of the Cycles ladder: below it the run gives up on the threshold.
 LADDER_FLOOR = 1e-4
 

@@ -13,12 +13,12 @@ import numpy as np
 from .. import llab
 from ..allocation import Allocator, pixel_error, relative_noise
 from ..distance import Comparison, PreparedImage, prepare_image, shape_labels, stratified_centres
-from ..options import CONFIDENCE, DEFAULT_SCALE, GLOBAL_N, MONITOR_SAMPLING, PATIENCE, POLICIES, SAMPLINGS, THRESHOLD
+from ..options import CONFIDENCE, GLOBAL_N, MONITOR_SAMPLING, PATIENCE, POLICIES, SAMPLINGS, THRESHOLD
 from ..validation import check_choice, check_number
 from ..viewing import Viewing
 from . import policies, sequential
 from .policies import Snapshot
-from .rate import RATE_MIN, RATE_SPAN, decay_exponent, falling, follows_rate, rate_factor
+from .rate import RATE_MIN, RATE_SPAN, decay_fit, falling, follows_rate, multiplier, rate_stderr
 from .rule import StopRule, default_scale
 from .sequential import SEQUENTIAL_BATCH, Spread
 
@@ -43,6 +43,9 @@ class Decision:
     ``map`` the calibrated distance map it came from (``None`` when none was made), ``map_spp``
     the mean spp it was made at. ``scale`` is the calibration multiplier the update used and
     ``rate_exponent`` the exponent of the estimate's fall it came from (``None``: not fitted).
+    ``stderr`` is the standard error of ``distance`` the stop rule uses: the Monte Carlo
+    mean's, and where the rate is followed the fitted exponent's share, in quadrature
+    (:func:`~monitor.stopping.rate.rate_stderr`).
     """
 
     stop: bool
@@ -182,7 +185,9 @@ class ConvergenceMonitor:
         estimates fell with (:mod:`monitor.stopping.rate`): about the default
         calibration for noise that falls like ``1 / sqrt(spp)``, more where rare
         bright paths make the distance fall slower and the half-lag change misses
-        their error. With the default scale it is ``max(DEFAULT_SCALE, f)``.
+        their error. With the default scale it is ``max(DEFAULT_SCALE, f)``. The
+        exponent's own standard error widens the stop rule's margin
+        (:func:`~monitor.stopping.rate.rate_stderr`).
     fov_x, fov_y, ppd, ids, colour_space, viewing, white_luminance, luminance, pool, surround, chroma
         Viewing and metric options of :class:`~monitor.distance.Comparison`
         (by default the display viewing: white 1, channels clipped at 1).
@@ -341,10 +346,12 @@ class ConvergenceMonitor:
         if pair is None:
             return Measurement()
         cmp = Comparison(pair.a, pair.b, ids=ids, **self._metric)
-        alpha = decay_exponent(self._decay, spp) if self._follows_rate else None
-        # the rate raises the calibration where it asks for more than the default one (noise's)
-        scale = self.scale * max(1.0, rate_factor(alpha) / DEFAULT_SCALE)
+        fit = decay_fit(self._decay, spp) if self._follows_rate else None
+        alpha = None if fit is None else fit.alpha
+        scale = multiplier(self.scale, alpha)
         est = self._global(cmp, pair.factor, scale)
+        # the exponent's own uncertainty widens the margin (Monte Carlo's and the rate's, in quadrature)
+        stderr = math.hypot(est.stderr, rate_stderr(est.distance, scale, fit, self.rule.z))
         done = np.isfinite(est.values)
         cal_map, new_map = None, False
         if self.allocation is not None and self.allocation.mode == "adaptive":
@@ -353,7 +360,7 @@ class ConvergenceMonitor:
                 fresh = self._calibrated_map(self.allocation, cmp, pair, scale, initial=(est.centres, est.values))
                 cal_map, new_map = AllocationMap(spp, fresh), True
         return Measurement(
-            distance=est.distance, stderr=est.stderr,
+            distance=est.distance, stderr=stderr,
             raw=float(est.values[done].mean()) if done.any() else float("nan"), centres=int(est.values.size),
             batch=self._next_first_batch(est.spread, est.distance, spp, keep), pair=pair, map=cal_map,
             new_map=new_map, scale=scale, alpha=alpha,

@@ -13,14 +13,20 @@ or faster (docs/stopping.md, "Slow convergence").
 
 The exponent is the least-squares slope of the log of the monitor's own past
 estimates (their calibration taken out) against the log of their spp, over the
-updates since a quarter of the current spp.
+updates since a quarter of the current spp. Its own standard error goes into the
+stop rule's margin: where the fall is slow the factor is steep in the exponent, and
+a slope read a little too fast, from a few noisy updates, let the bright caustic
+stop early (:func:`rate_stderr`; docs/stopping.md).
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
+
+from ..options import DEFAULT_SCALE
 
 #: The updates the exponent is fitted over: those since ``spp / RATE_SPAN``.
 RATE_SPAN = 4.0
@@ -31,8 +37,16 @@ RATE_POINTS = 3
 RATE_MIN = 0.1
 
 
-def decay_exponent(points, spp: float, *, span: float = RATE_SPAN) -> float | None:
-    """``alpha`` of a distance falling like ``spp^-alpha``, fitted over ``points`` = ``(spp, distance)`` pairs.
+class Fit(NamedTuple):
+    """A fitted exponent and its least-squares standard error (infinite from too few points to tell)."""
+
+    alpha: float
+    stderr: float
+
+
+def decay_fit(points, spp: float, *, span: float = RATE_SPAN) -> Fit | None:
+    """``alpha`` of a distance falling like ``spp^-alpha``, fitted over ``points`` = ``(spp, distance)`` pairs,
+    with the least-squares standard error of the slope.
 
     Only the points with spp in ``[spp / span, spp]`` and a positive finite
     distance count; None with fewer than :data:`RATE_POINTS` of them or no spread in spp.
@@ -43,7 +57,11 @@ def decay_exponent(points, spp: float, *, span: float = RATE_SPAN) -> float | No
     x, y = np.log([s for s, _ in kept]), np.log([d for _, d in kept])
     if np.ptp(x) <= 0:
         return None
-    return float(-np.polyfit(x, y, 1)[0])
+    slope, intercept = np.polyfit(x, y, 1)
+    residual = y - (slope * x + intercept)
+    spread = float((x - x.mean()) @ (x - x.mean()))
+    stderr = math.sqrt(float(residual @ residual) / (len(x) - 2) / spread) if len(x) > 2 else math.inf
+    return Fit(float(-slope), stderr)
 
 
 def rate_factor(alpha: float | None, *, minimum: float = RATE_MIN) -> float:
@@ -52,6 +70,27 @@ def rate_factor(alpha: float | None, *, minimum: float = RATE_MIN) -> float:
         return 1.0
     a = min(max(alpha, minimum), 0.5)
     return 1.0 / math.sqrt(2.0 ** (2.0 * a) - 1.0)
+
+
+def multiplier(scale: float, alpha: float | None) -> float:
+    """An update's calibration: ``scale``, raised where the rate asks for more than the default one (noise's):
+    ``scale * max(1, rate_factor(alpha) / DEFAULT_SCALE)``."""
+    return scale * max(1.0, rate_factor(alpha) / DEFAULT_SCALE)
+
+
+def rate_stderr(distance: float, scale: float, fit: Fit | None, z: float) -> float:
+    """The standard error a calibrated ``distance`` owes to its fitted exponent: how much larger the
+    :func:`multiplier` is at ``alpha`` ``z`` standard errors slower, over ``z`` (one-sided, toward a later stop).
+
+    The stop rule adds it to the Monte Carlo standard error in quadrature, so its margin holds the
+    exponent's uncertainty at the rule's own confidence. Zero where even the slower exponent asks
+    for no more than the default calibration; large where the fall is slow and the updates scatter.
+    """
+    if fit is None or not math.isfinite(distance) or not z > 0:
+        return 0.0
+    used = multiplier(scale, fit.alpha)
+    slower = multiplier(scale, fit.alpha - z * fit.stderr) if math.isfinite(fit.stderr) else multiplier(scale, RATE_MIN)
+    return distance * (slower / used - 1.0) / z
 
 
 def follows_rate(rate: bool, policy: str, lag) -> bool:

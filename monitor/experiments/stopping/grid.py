@@ -23,8 +23,9 @@ REFERENCE_SEED = 2**31 - 1
 TRUE_N = options.GLOBAL_N
 #: Part of every spec: raised when a run's results change meaning (2: centres drawn stratified by
 #: default; 3: the viewing, display by default, is part of the spec; 9: passes grow while the estimate is
-#: far above the threshold; 10: a stop is confirmed after a half pass).
-STUDY_VERSION = 10
+#: far above the threshold; 10: a stop is confirmed after a half pass; 11: the fitted exponent's
+#: standard error is in the stop rule's margin).
+STUDY_VERSION = 11
 
 
 def _positive_ints(name, values):
