@@ -57,7 +57,8 @@ def _duration(seconds: float) -> str:
 def pass_line(threshold: float, stream=None, *, max_spp: float | None = None) -> Callable[[dict], None]:
     """``progress(record)``: one line per pass with the spp so far, the distance, the spp it would
     stop at (at most ``max_spp``) and in about how long, at the pace of the passes so far, or
-    "under the threshold" once that spp lies behind it (a stop waits on its patience)."""
+    "under the threshold" once that spp lies behind it (a stop waits on its patience, or, where the
+    update went on, on the distance clearing the threshold by its margin of standard errors)."""
     # (spp, elapsed) of the first two passes reported: the pace is taken from the second on, past
     # the first update's kernel compilation
     first: list[tuple[float, float]] = []
@@ -69,7 +70,7 @@ def pass_line(threshold: float, stream=None, *, max_spp: float | None = None) ->
         eta, spp, elapsed = r.get("eta_spp"), r["spp"], r.get("elapsed")
         text = ""
         if eta is not None and math.isfinite(eta) and eta <= spp:  # a stop "near" a passed spp reads as missed
-            text = "  under the threshold"
+            text = "  under the threshold" + (", within its error" if r["reason"] == "continue" else "")
         elif eta is not None and math.isfinite(eta):
             eta = eta if max_spp is None else min(eta, max_spp)
             text = f"  stop near {eta:.0f} spp"

@@ -691,12 +691,16 @@ def test_pass_lines_say_where_and_in_about_how_long_it_stops():
     report({**base, "pass_index": 2, "spp": 4.0, "distance": 9.5, "eta_spp": 34.0, "elapsed": 11.5})
     report({**base, "pass_index": 3, "spp": 12.0, "distance": 9.0, "eta_spp": 5000.0, "elapsed": 19.5})
     report({**base, "pass_index": 4, "spp": 40.0, "distance": 2.4, "eta_spp": 38.0, "elapsed": 47.5})
+    report({**base, "pass_index": 5, "spp": 44.0, "distance": 2.3, "eta_spp": 38.0, "elapsed": 51.5,
+            "reason": "patience"})
     lines = out.getvalue().splitlines()
     assert "stop near" not in lines[0] and lines[0].endswith("warmup")
     assert lines[1].endswith("stop near 32 spp  continue")  # no pace yet
     assert "stop near 34 spp (in ~30 s)" in lines[2]  # one second per spp since the second pass
     assert "stop near 1024 spp (in ~17 min)" in lines[3]  # no later than max_spp
-    assert lines[4].endswith("under the threshold  continue")  # its stop near 38 spp lies behind it
+    # its stop near 38 spp lies behind it, but 2.4 is not under 2.5 by the margin of its standard errors
+    assert lines[4].endswith("under the threshold, within its error  continue")
+    assert lines[5].endswith("under the threshold  patience")  # below: a stop waits on its patience
 
 
 def test_an_out_that_is_a_file_is_refused_naming_it(files, tmp_path, capsys):
