@@ -20,8 +20,9 @@ Either is meant for traces recorded without it, whose standard errors are the Mo
 alone (the monitor's before 2026-12-24, night).
 
 ``--spread`` prints instead, per scene and allocation, over the updates whose true distance lies
-within [0.9, 1.2] times the threshold: the standard deviations of the log of the measured
-distance (the estimate over its multiplier) over the true one and of the log of the multiplier,
+within [0.9, 1.2] times the threshold: the median of the measured distance (the estimate over
+its multiplier) over the true one, the standard deviations of the log of that ratio and of the
+log of the multiplier,
 then the medians of the Monte Carlo standard error and of the exponent's (:func:`rate_stderr`),
 both over the estimate.
 """
@@ -105,7 +106,8 @@ def spread(rows) -> None:
                     rate_stderr(t["distance"], DEFAULT_SCALE, fit, z) / t["distance"]))
     for (scene, method), v in sorted(by.items()):
         a = np.array(v)
-        print(f"{scene} {method}: {len(a)} updates, sd log(measured / true) {a[:, 0].std():.3f}, "
+        print(f"{scene} {method}: {len(a)} updates, measured / true median {np.exp(np.median(a[:, 0])):.2f}, "
+              f"sd log(measured / true) {a[:, 0].std():.3f}, "
               f"sd log multiplier {a[:, 1].std():.3f}; stderr / estimate {np.median(a[:, 2]):.3f}, "
               f"the exponent's {np.median(a[:, 3]):.3f}")
 
