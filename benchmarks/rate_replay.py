@@ -44,12 +44,10 @@ from monitor.stopping.rate import decay_fit, falling, rate_factor, rate_stderr
 from monitor.stopping.rule import StopRule
 
 
-def factor(points, spp, span, minimum) -> tuple[float, float | None, object]:
-    """The multiplier (the monitor's, at the default scale), the fitted exponent (None with too few
-    points) and the fit itself."""
+def factor(points, spp, span, minimum) -> tuple[float, object]:
+    """The multiplier (the monitor's, at the default scale) and the fit (None with too few points)."""
     fit = decay_fit(points, spp, span=span)
-    alpha = None if fit is None else fit.alpha
-    return max(DEFAULT_SCALE, rate_factor(alpha, minimum=minimum)), alpha, fit
+    return max(DEFAULT_SCALE, rate_factor(None if fit is None else fit.alpha, minimum=minimum)), fit
 
 
 def snapshot_spp(trace):
@@ -72,11 +70,12 @@ def replay(row, span, minimum, patience=None, late=None, exponent_error=False):
             continue
         used = t.get("scale") or row["scale"]
         raw, raw_se = t["distance"] / used, t["stderr"] / used
-        f, alpha, fit = factor(points, t["spp"], span, minimum)  # over the past updates, as the monitor
+        f, fit = factor(points, t["spp"], span, minimum)  # over the past updates, as the monitor
         points.append((t["spp"], raw))
         se = raw_se * f
         if exponent_error:
-            se = float(np.hypot(se, rate_stderr(raw * f, DEFAULT_SCALE, fit, rule.z)))
+            se = float(np.hypot(se, rate_stderr(raw * f, fit, rule.z)))
+        alpha = None if fit is None else fit.alpha
         verdict = rule.decide(raw * f, se, spp=t["spp"], streak=streak, falling=falling(True, alpha, raw))
         streak = verdict.streak
         if verdict.stop and verdict.reason == "converged":
@@ -103,7 +102,7 @@ def spread(rows) -> None:
             if 0.9 <= t["true_distance"] / r["threshold"] <= 1.2:
                 by[(r["scene"], r["method"])].append((
                     np.log(measured / t["true_distance"]), np.log(t["scale"]), t["stderr"] / t["distance"],
-                    rate_stderr(t["distance"], DEFAULT_SCALE, fit, z) / t["distance"]))
+                    rate_stderr(t["distance"], fit, z) / t["distance"]))
     for (scene, method), v in sorted(by.items()):
         a = np.array(v)
         print(f"{scene} {method}: {len(a)} updates, measured / true median {np.exp(np.median(a[:, 0])):.2f}, "

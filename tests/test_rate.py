@@ -41,13 +41,13 @@ def test_decay_fit_needs_enough_positive_points():
 
 def test_the_rates_standard_error_is_that_of_the_multiplier_at_a_slower_fall():
     z = 1.6448536269514722
-    assert rate_stderr(3.0, 1.05, None, z) == 0.0  # not fitted: no term
-    assert rate_stderr(3.0, 1.05, Fit(0.5, 0.02), z) == 0.0  # noise: the default multiplier either way
+    assert rate_stderr(3.0, None, z) == 0.0  # not fitted: no term
+    assert rate_stderr(3.0, Fit(0.5, 0.02), z) == 0.0  # noise: the default multiplier either way
     fit = Fit(0.2, 0.05)
     slower = multiplier(1.05, 0.2 - z * 0.05)
-    assert rate_stderr(3.0, 1.05, fit, z) == pytest.approx(3.0 * (slower / multiplier(1.05, 0.2) - 1) / z)
-    assert rate_stderr(3.0, 1.05, Fit(0.2, 0.1), z) > rate_stderr(3.0, 1.05, fit, z) > 0
-    assert rate_stderr(3.0, 1.05, Fit(0.3, math.inf), z) == pytest.approx(
+    assert rate_stderr(3.0, fit, z) == pytest.approx(3.0 * (slower / multiplier(1.05, 0.2) - 1) / z)
+    assert rate_stderr(3.0, Fit(0.2, 0.1), z) > rate_stderr(3.0, fit, z) > 0
+    assert rate_stderr(3.0, Fit(0.3, math.inf), z) == pytest.approx(
         3.0 * (multiplier(1.05, RATE_MIN) / multiplier(1.05, 0.3) - 1) / z)
 
 

@@ -351,7 +351,7 @@ class ConvergenceMonitor:
         scale = multiplier(self.scale, alpha)
         est = self._global(cmp, pair.factor, scale)
         # the exponent's own uncertainty widens the margin (Monte Carlo's and the rate's, in quadrature)
-        stderr = math.hypot(est.stderr, rate_stderr(est.distance, scale, fit, self.rule.z))
+        stderr = math.hypot(est.stderr, rate_stderr(est.distance, fit, self.rule.z))
         done = np.isfinite(est.values)
         cal_map, new_map = None, False
         if self.allocation is not None and self.allocation.mode == "adaptive":

@@ -78,19 +78,19 @@ def multiplier(scale: float, alpha: float | None) -> float:
     return scale * max(1.0, rate_factor(alpha) / DEFAULT_SCALE)
 
 
-def rate_stderr(distance: float, scale: float, fit: Fit | None, z: float) -> float:
+def rate_stderr(distance: float, fit: Fit | None, z: float) -> float:
     """The standard error a calibrated ``distance`` owes to its fitted exponent: how much larger the
     :func:`multiplier` is at ``alpha`` ``z`` standard errors slower, over ``z`` (one-sided, toward a later stop).
 
     The stop rule adds it to the Monte Carlo standard error in quadrature, so its margin holds the
     exponent's uncertainty at the rule's own confidence. Zero where even the slower exponent asks
     for no more than the default calibration; large where the fall is slow and the updates scatter.
+    The multiplier's ``scale`` cancels in the ratio.
     """
     if fit is None or not math.isfinite(distance) or not z > 0:
         return 0.0
-    used = multiplier(scale, fit.alpha)
-    slower = multiplier(scale, fit.alpha - z * fit.stderr) if math.isfinite(fit.stderr) else multiplier(scale, RATE_MIN)
-    return distance * (slower / used - 1.0) / z
+    slower = fit.alpha - z * fit.stderr if math.isfinite(fit.stderr) else RATE_MIN
+    return distance * (multiplier(1.0, slower) / multiplier(1.0, fit.alpha) - 1.0) / z
 
 
 def follows_rate(rate: bool, policy: str, lag) -> bool:
