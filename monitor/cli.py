@@ -590,7 +590,8 @@ def _render_options(p, *, size=None) -> None:
     p.add_argument("--ppd", type=positive_float, metavar="N",
                    help="pixels per degree of visual angle the render is judged at, instead of the "
                         "camera's field of view (needed for an orthographic camera)")
-    p.add_argument("--max-depth", type=positive_int, help="path depth (default: the scene's)")
+    p.add_argument("--max-depth", type=positive_int,
+                   help="path depth of the scene's integrator, nested ones for a wrapper such as aov (default: the scene's)")
     p.add_argument("--face-ids", action="store_true", help="one shape id per box face")
     p.add_argument("--json", action="store_true", help="print the final record as one JSON object")
     p.add_argument("--quiet", action="store_true", help="no per-pass progress line")

@@ -27,6 +27,7 @@ from monitor.render import (  # noqa: E402
     shape_ids,
     white_luminance,
 )
+from monitor.render.scene import class_name  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 RES = 32
@@ -220,6 +221,35 @@ def test_max_depth_one_sees_only_the_light():
         [light[1 + dy : 63 + dy, 1 + dx : 63 + dx] for dy in (-1, 0, 1) for dx in (-1, 0, 1)], axis=0
     )
     assert np.all(fraction[~near] == 0) and (fraction[light] > 0).mean() > 0.5
+
+
+def test_max_depth_sets_the_scenes_own_integrators_depth(scene):
+    """--max-depth keeps the scene's integrator (volpath stays volpath, in its fog); a wrapper's nested
+    integrator takes it; one with no depth, or a scene already loaded, is refused by name."""
+    ensure_variant()
+    d = _cornell_dict()
+    d["integrator"] = {"type": "volpath", "max_depth": 8, "rr_depth": 7}
+    d["fog"] = {"type": "homogeneous", "albedo": 0.5, "sigma_t": 2.0}
+    d["sensor"]["medium"] = {"type": "ref", "id": "fog"}
+    r = ProgressiveRenderer(d, seed=5, max_depth=3)
+    assert class_name(r.integrator) == "VolumetricPathIntegrator"
+    assert "max_depth = 3" in str(r.integrator) and "rr_depth = 7" in str(r.integrator)
+    r.render_pass(8)
+    ref = np.asarray(mi.render(mi.load_dict({**d, "integrator": {**d["integrator"], "max_depth": 3}}),
+                               spp=8, seed=pass_seed(5, 0)))
+    np.testing.assert_allclose(r.image(), ref, rtol=1e-5, atol=1e-5)  # the fog is rendered, to depth 3
+
+    d["integrator"] = {"type": "aov", "aovs": "dd.y:depth", "main": {"type": "path"}}
+    nested = ProgressiveRenderer(d, max_depth=2).integrator
+    assert "max_depth = 2" in str(nested) and class_name(nested) == "AOVIntegrator"
+    d["integrator"] = {"type": "direct"}
+    with pytest.raises(SceneError, match="integrator 'direct' has no path depth to set; drop --max-depth"):
+        ProgressiveRenderer(d, max_depth=2)
+    with pytest.raises(SceneError, match="max_depth is set on a scene's integrator as it loads"):
+        ProgressiveRenderer(scene, max_depth=2)
+    # a scene with no integrator renders with a path tracer of that depth
+    del d["integrator"]
+    assert "max_depth = 2" in str(ProgressiveRenderer(d, max_depth=2).integrator)
 
 
 # ------------------------------------------------------------------------ budgets and halves

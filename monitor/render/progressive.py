@@ -95,10 +95,10 @@ def _make_integrator(scene, integrator, max_depth):
     """The scene's integrator, or one built from ``integrator`` (a dict) and ``max_depth``."""
     import mitsuba as mi
 
-    if integrator is None and max_depth is None:
+    if integrator is None:  # the scene's own, its max_depth set as it loaded (load_scene); else a path tracer
         chosen = scene.integrator()
         if chosen is None:
-            chosen = mi.load_dict({"type": "path"})
+            chosen = mi.load_dict({"type": "path", **({} if max_depth is None else {"max_depth": max_depth})})
     else:
         spec = dict(integrator) if integrator is not None else {"type": "path"}
         if max_depth is not None:
@@ -118,7 +118,7 @@ def _make_integrator(scene, integrator, max_depth):
     if not isinstance(chosen, mi.SamplingIntegrator) or isinstance(chosen, ad_integrator):
         raise SceneError(
             f"integrator {class_name(chosen)} cannot be driven pass by pass (it is not a primal "
-            "sampling integrator); use 'path' or 'volpath' in the scene, or pass --max-depth N for a path tracer"
+            "sampling integrator); use 'path' or 'volpath' in the scene (<integrator type=\"path\"/>)"
         )
     # aov returns its nested integrators' radiance (their channels "<name>.R", ...); alone, none: a black image
     if class_name(chosen) == "AOVIntegrator" and not any(n.endswith(".R") for n in chosen.aov_names()):
@@ -141,7 +141,8 @@ class ProgressiveRenderer:
     face_ids : bool
         One shape id per face of each box (see :mod:`monitor.render.ids`).
     max_depth : int, optional
-        Path depth; builds a ``path`` integrator (or sets it in ``integrator``).
+        Path depth of the scene's integrator (:func:`monitor.render.load_scene`), or of
+        ``integrator``; a scene without an integrator gets a ``path`` tracer of that depth.
     integrator : dict, optional
         A ``mi.load_dict`` integrator description replacing the scene's.
     box_filter : bool
@@ -199,7 +200,8 @@ class ProgressiveRenderer:
 
         ensure_variant()
         self.seed = _check_seed(seed)
-        self.scene = load_scene(scene, resolution=resolution, box_filter=box_filter, parameters=parameters)
+        self.scene = load_scene(scene, resolution=resolution, box_filter=box_filter, parameters=parameters,
+                                max_depth=max_depth if integrator is None else None)
         self.ppd = None if ppd is None else float(ppd)
         sensors = self.scene.sensors()
         if not (isinstance(sensor, (int, np.integer)) and 0 <= sensor < len(sensors)):

@@ -248,6 +248,29 @@ def _set_film_size(state, size: tuple[int, int], what: str) -> None:
         node.props["width"], node.props["height"] = size
 
 
+def _nested(state, node, kind):
+    """The nodes of type ``kind`` that ``node``'s properties refer to."""
+    import mitsuba as mi
+
+    refs = [node.props[k] for k in node.props.keys() if node.props.type(k) == mi.Properties.Type.ResolvedReference]
+    return [child for child in (state.nodes[r.index()] for r in refs) if child.type == kind]
+
+
+def _set_max_depth(state, max_depth: int) -> None:
+    """Set ``max_depth`` on the integrators that trace the scene's paths: its own, or those nested in a
+    wrapper (``aov``, ``moment``), which has no depth of its own."""
+    import mitsuba as mi
+
+    todo = _nested(state, state.root, mi.ObjectType.Integrator)
+    while todo:
+        node = todo.pop()
+        inner = _nested(state, node, mi.ObjectType.Integrator)
+        if inner:
+            todo.extend(inner)
+        else:
+            node.props["max_depth"] = int(max_depth)
+
+
 def _check_loaded(scene, what: str) -> None:
     if not scene.sensors():
         raise SceneError(f"{what} has no sensor; add one (e.g. a perspective camera with an hdrfilm)")
@@ -255,7 +278,8 @@ def _check_loaded(scene, what: str) -> None:
         raise SceneError(f"{what} has no emitter; add a light (e.g. an area emitter on a shape)")
 
 
-def load_scene(scene=None, *, resolution=None, box_filter: bool = False, parameters: dict | None = None):
+def load_scene(scene=None, *, resolution=None, box_filter: bool = False, parameters: dict | None = None,
+               max_depth: int | None = None):
     """Load a scene for progressive rendering, one shape per object.
 
     Parameters
@@ -273,6 +297,9 @@ def load_scene(scene=None, *, resolution=None, box_filter: bool = False, paramet
     parameters : dict, optional
         Values of a scene file's ``$name`` parameters (``mitsuba -D name=value``); they
         override the file's defaults.
+    max_depth : int, optional
+        Path depth of the scene's own integrator (of those nested in it, for a wrapper such
+        as ``aov``); a scene without one keeps none (the caller picks its integrator).
 
     Returns
     -------
@@ -283,8 +310,9 @@ def load_scene(scene=None, *, resolution=None, box_filter: bool = False, paramet
     ------
     SceneError
         A file that does not exist or does not load, a dict Mitsuba rejects, no sensor,
-        no emitter, a bad resolution, or a film filter other than a box (without
-        ``box_filter``).
+        no emitter, a bad resolution, a film filter other than a box (without
+        ``box_filter``), or a ``max_depth`` for an integrator that has none (or for an
+        already loaded scene).
     """
     import mitsuba as mi
 
@@ -295,6 +323,9 @@ def load_scene(scene=None, *, resolution=None, box_filter: bool = False, paramet
         if parameters:
             raise SceneError("scene parameters fill a scene file's $names; a loaded scene has none: pass its path")
         _check_loaded(scene, "scene")
+        if max_depth is not None:
+            raise SceneError("max_depth is set on a scene's integrator as it loads; pass the scene's path or "
+                             "dict, or an integrator dict")
         film = scene.sensors()[0].film()
         if size is not None and tuple(film.size()) != size:
             raise SceneError(
@@ -312,9 +343,15 @@ def load_scene(scene=None, *, resolution=None, box_filter: bool = False, paramet
     try:
         with _assets_beside(path):
             mi.parser.transform_all(config, state)
+            if max_depth is not None:
+                _set_max_depth(state, max_depth)
             loaded = mi.parser.instantiate(config, state)
     except RuntimeError as e:
         message = _mitsuba_message(e)
+        unused = re.search(r'unreferenced propert.* of type "(\w+)".*"max_depth"', message)
+        if max_depth is not None and unused:
+            raise SceneError(f"{what}'s integrator '{unused[1]}' has no path depth to set; drop --max-depth "
+                             "(it sets the depth of the scene's own path tracer)") from None
         # the loop renders in an RGB variant (backend.VARIANTS): a spectral plugin cannot load there
         hint = "; monitor renders in RGB: use an hdrfilm and RGB values" if "spectral" in message else ""
         raise SceneError(f"{what} did not load: {message}{hint}") from None
