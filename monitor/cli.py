@@ -632,17 +632,23 @@ def run_render(args) -> int:
     from dataclasses import asdict
 
     from monitor.display import preload
-    from monitor.loop import RenderExists, RenderSettings, render_until_converged
+    from monitor.loop import RESUMABLE, RenderExists, RenderSettings, ResumeRefused, render_until_converged
 
     progress = None if args.quiet else pass_line(args.threshold, max_spp=args.max_spp)
     preload()  # the pictures' matplotlib import runs beside the passes, not after the stop
     if args.resume:
-        changes = _resume_changes(args)
-        if changes:
+        given = _resume_settings(args)
+        if resumable := [k for k in given if k in RESUMABLE]:
             print(f"monitor: resuming {args.resume} with "
-                  + ", ".join(f"{_flag(k)} {getattr(args, k)}" for k in changes), file=sys.stderr)
-        result = render_until_converged(out_dir=args.resume, resume=True, progress=progress,
-                                        **{k: getattr(args, k) for k in changes})
+                  + ", ".join(f"{_flag(k)} {getattr(args, k)}" for k in resumable), file=sys.stderr)
+        try:
+            result = render_until_converged(out_dir=args.resume, resume=True, progress=progress,
+                                            **{_SETTING.get(k, k): v for k, v in given.items()})
+        except ResumeRefused as e:
+            flags = [("SCENE" if k == "scene" else _flag(k)) for k in given if _SETTING.get(k, k) in e.names]
+            raise ValueError(f"--resume continues the render in {args.resume} with its own settings: "
+                             f"{', '.join(flags)} cannot change mid-render (only {', '.join(map(_flag, RESUMABLE))} "
+                             "can; the render's own values may be repeated)") from None
     else:
         settings = RenderSettings(
             scene=args.scene, parameters=tuple(getattr(args, "define", ())), sensor=getattr(args, "sensor", 0),
@@ -697,25 +703,34 @@ def _flag(dest: str) -> str:
     return "--" + dest.replace("_", "-")
 
 
-def _resume_changes(args) -> list[str]:
-    """The :data:`~monitor.loop.RESUMABLE` settings given with ``--resume``; any other option given is an error.
+#: The render options whose :class:`~monitor.loop.RenderSettings` field has another name.
+_SETTING = {"define": "parameters", "samples": "n"}
+
+
+def _resume_settings(args) -> dict:
+    """The render settings given with ``--resume`` (option name -> value, in ``--help`` order); an option
+    that is no setting of the render (``--out``, ``--force``) is an error.
 
     Given means on the command line (``args.argv``), default values included: the
     options are parsed again with every default (each name ``args`` has) None, which
-    no option given a value on the command line has.
+    no option given a value on the command line has. The loop compares them with the
+    render's own (:class:`~monitor.loop.ResumeRefused`).
     """
-    from monitor.loop import RESUMABLE
+    from dataclasses import fields
+
+    from monitor.loop import RenderSettings
 
     parser = build_parser(args.command)
     for p in (parser, parser.subcommands[args.command]):
         p.set_defaults(**dict.fromkeys(vars(args)))
     again = vars(parser.parse_args(args.argv))
     given = [k for k, v in again.items() if v is not None and k not in _RESUME_OUTPUT]
-    refused = [("SCENE" if k == "scene" else _flag(k)) for k in given if k not in RESUMABLE]
-    if refused:
-        raise ValueError(f"--resume continues the render in {args.resume} with its own settings: {', '.join(refused)} "
-                         f"cannot change mid-render (only {', '.join(map(_flag, RESUMABLE))} can)")
-    return given
+    settings = {f.name for f in fields(RenderSettings)}
+    other = [_flag(k) for k in given if _SETTING.get(k, k) not in settings]
+    if other:
+        raise ValueError(f"--resume continues the render in {args.resume}, in its own folder: "
+                         f"{', '.join(other)} cannot be given with it")
+    return {k: tuple(args.define) if k == "define" else getattr(args, k) for k in given}
 
 
 # --------------------------------------------------------------------------- dispatch

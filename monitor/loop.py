@@ -171,6 +171,15 @@ class OutputBusy(ValueError):
     """Another render holds the output folder's lock."""
 
 
+class ResumeRefused(ValueError):
+    """Settings given to a resume that differ from the render's own and cannot change mid-render (``names``)."""
+
+    def __init__(self, names, out: Path):
+        self.names = list(names)
+        super().__init__(f"the render in {out} keeps its settings: {', '.join(self.names)} cannot change "
+                         f"mid-render (only {', '.join(RESUMABLE)} can)")
+
+
 class RenderExists(ValueError):
     """The output folder already holds a render (its checkpoint), and neither resume nor overwrite was asked."""
 
@@ -277,8 +286,9 @@ def render_until_converged(
 
     ``settings`` or keyword arguments of :class:`RenderSettings`. With ``resume``
     the settings come from ``out_dir``'s checkpoint; keyword arguments may change
-    only those of :data:`RESUMABLE` (where the render stops), others are an error,
-    and so is a scene or reference file whose content changed since the render began.
+    only those of :data:`RESUMABLE` (where the render stops), others may repeat the
+    render's values but not change them (:class:`ResumeRefused`), and a scene or
+    reference file whose content changed since the render began is an error.
     A render already in ``out_dir`` is an error unless ``overwrite`` (its files
     are then replaced, each atomically), and so is one still running there
     (:class:`OutputBusy`). ``progress(record)`` is called after every pass. A Ctrl-C
@@ -288,19 +298,14 @@ def render_until_converged(
     out = Path(out_dir)
     ckpt = out / CHECKPOINT
     if resume:
-        refused = sorted(set(kwargs) - set(RESUMABLE)) + (["settings"] if settings is not None else [])
-        if refused:
-            raise ValueError(f"a resumed render keeps its settings: {', '.join(refused)} cannot change mid-render "
-                             f"(only {', '.join(RESUMABLE)} can)")
+        if settings is not None:
+            raise ValueError("a resumed render keeps its checkpoint's settings: give the ones to change "
+                             f"({', '.join(RESUMABLE)}) as keyword arguments, not settings")
         if not ckpt.is_file():  # before the lock makes the folder
             raise CheckpointError(f"checkpoint {ckpt} does not exist; check the render folder")
     else:
         settings = settings if settings is not None else RenderSettings(**kwargs)
-        if kwargs:
-            settings = replace(settings, **kwargs)
-        # absolute: a resume from another working folder finds the same files
-        settings = replace(settings, **{k: str(Path(v).absolute()) for k in ("scene", "reference")
-                                        if (v := getattr(settings, k)) is not None})
+        settings = _absolute(replace(settings, **kwargs) if kwargs else settings)
     with _locked(out):
         if resume:
             start = _resumed(ckpt, kwargs)
@@ -334,13 +339,25 @@ def source_digests(settings: RenderSettings) -> dict:
             "reference": None if settings.reference is None else scene_digest(settings.reference)}
 
 
-def _resumed(ckpt: Path, changes: dict) -> RenderStart:
-    """The render checkpointed in ``ckpt``, with ``changes`` (of :data:`RESUMABLE`) applied."""
+def _absolute(settings: RenderSettings) -> RenderSettings:
+    """``settings`` with its file paths absolute: a resume from another working folder finds the same files."""
+    return replace(settings, **{k: str(Path(v).absolute()) for k in ("scene", "reference")
+                                if (v := getattr(settings, k)) is not None})
+
+
+def _resumed(ckpt: Path, given: dict) -> RenderStart:
+    """The render checkpointed in ``ckpt``, with the settings ``given`` that differ from its own applied
+    (those of :data:`RESUMABLE`; any other that differs is refused)."""
     from .render import load_checkpoint
     from .stopping import ConvergenceMonitor
 
     state, extra = load_checkpoint(ckpt)
-    settings = RenderSettings(**{**extra["settings"], **changes})
+    stored = RenderSettings(**extra["settings"])
+    settings = _absolute(replace(stored, **given))  # spelled as a new render's: "scene.xml" is its absolute path
+    changes = {k: getattr(settings, k) for k in given if getattr(settings, k) != getattr(stored, k)}
+    refused = [k for k in changes if k not in RESUMABLE]
+    if refused:
+        raise ResumeRefused(refused, ckpt.parent)
     for kind, path in (("scene", settings.scene), ("reference", settings.reference)):
         if extra["sources"][kind] is None:
             continue

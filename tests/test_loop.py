@@ -14,7 +14,7 @@ import pytest
 from monitor.allocation import pass_mean
 from monitor.cli import main
 from monitor.io import read_exr
-from monitor.loop import Interrupted, RenderSettings, render_until_converged
+from monitor.loop import Interrupted, RenderSettings, ResumeRefused, render_until_converged
 from monitor.render import load_checkpoint
 
 pytestmark = pytest.mark.usefixtures("jit_backend")
@@ -312,6 +312,28 @@ def test_an_old_checkpoint_is_refused_naming_the_way_out(tmp_path, capsys):
     assert main(["render", "--resume", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "another version of monitor" in err and "render again" in err
+
+
+def test_resume_takes_the_renders_own_values_again(tmp_path, capsys, monkeypatch):
+    """The command that made a render, run again with --resume, continues it: repeated values are no change."""
+    monkeypatch.chdir(tmp_path)
+    Path("box.xml").write_text((ROOT / "monitor" / "data" / "cornell-box.xml").read_text())
+    flags = ["--resolution", "32", "--pass-spp", "4", "--threshold", "0.01", "--seed", "1", "--quiet"]
+    assert main(["render", "box.xml", "--out", "r", "--max-spp", "8", *flags]) == 0
+    assert main(["render", "box.xml", "--resume", "r", "--max-spp", "12", "--policy", "previous", *flags]) == 0
+    assert json.loads(Path("r/log.json").read_text())["records"][-1]["spp"] == pytest.approx(12.0)
+    capsys.readouterr()
+    assert main(["render", "other.xml", "--resume", "r", "--resolution", "32x32", "--seed", "2"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.endswith("SCENE, --seed cannot change mid-render (only --max-spp, --threshold, --time-budget, "
+                        "--checkpoint-every can; the render's own values may be repeated)")
+    assert main(["render", "--resume", "r", "--out", "s"]) == 2
+    assert capsys.readouterr().err.strip().endswith("in its own folder: --out cannot be given with it")
+    with pytest.raises(ResumeRefused, match=r"the render in r keeps its settings: seed cannot change") as e:
+        render_until_converged(out_dir="r", resume=True, seed=2, resolution=32)
+    assert e.value.names == ["seed"]
+    with pytest.raises(ValueError, match="give the ones to change .* as keyword arguments, not settings"):
+        render_until_converged(RenderSettings(), out_dir="r", resume=True)
 
 
 def test_resume_applies_where_to_stop_and_refuses_the_rest(tmp_path, capsys):
