@@ -564,7 +564,7 @@ def _render_options(p, *, size=None) -> None:
                         "passes are 1, 2, 4 ... spp, larger while the distance is twice the threshold, half "
                         "as large after a pass below it (default: %(default)s)")
     p.add_argument("--min-spp", type=non_negative_float, default=d.min_spp, help="never stop below this mean spp")
-    p.add_argument("--max-spp", type=positive_int, default=d.max_spp,
+    p.add_argument("--max-spp", type=positive_int, default=int(d.max_spp),
                    help="stop at this mean spp, a whole number as every pass's mean is (default: %(default)s)")
     p.add_argument("--time-budget", type=positive_float, metavar="SECONDS", help="stop after this wall-clock time")
     p.add_argument("--allocation", choices=options.ALLOCATIONS, default=d.allocation,
@@ -650,6 +650,9 @@ def run_render(args) -> int:
                              f"{', '.join(flags)} cannot change mid-render (only {', '.join(map(_flag, RESUMABLE))} "
                              "can; the render's own values may be repeated)") from None
     else:
+        if args.max_spp < args.min_spp:  # the stop rule's own message would name its parameters, not the flags
+            raise CommandError(f"--max-spp {args.max_spp} is below --min-spp {args.min_spp:g}; "
+                               "raise --max-spp or lower --min-spp")
         settings = RenderSettings(
             scene=args.scene, parameters=tuple(getattr(args, "define", ())), sensor=getattr(args, "sensor", 0),
             resolution=args.resolution,

@@ -381,7 +381,9 @@ def _run(start: RenderStart, out: Path, progress, resumed: bool, replacing: bool
     settings, renderer, monitor, records = start.settings, start.renderer, start.monitor, start.records
     ckpt = out / CHECKPOINT
     if records and records[-1]["stop"] and not start.changes:  # finished: its outputs again
-        return _finish(settings, renderer, records, out, *_image_map(monitor, renderer, records))
+        result = _finish(settings, renderer, records, out, *_image_map(monitor, renderer, records))
+        result.outputs.append(str(ckpt))
+        return result
     written = resumed  # whether ckpt is this render's, for an interrupt's resume hint
     last_write = -math.inf if replacing else time.monotonic()
     last_pictures, picture_cost = -math.inf, 0.0
@@ -413,6 +415,7 @@ def _run(start: RenderStart, out: Path, progress, resumed: bool, replacing: bool
             finally:
                 saved.result()  # waited for even on a Ctrl-C: the file is whole either way
                 written = True
+        result.outputs.append(str(ckpt))
         return result
     except Interrupted:
         raise

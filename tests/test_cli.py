@@ -472,6 +472,8 @@ def test_scene_parameters_fill_the_files_names_as_mitsuba_d_does(tmp_path, capsy
     path.write_text(Path(_scene(tmp_path)).read_text().replace('"4"/></emitter>', '"$light"/></emitter>'))
     _error(capsys, ["render", str(path), "--out", str(tmp_path / "none"), *FAST],
            r"undefined parameter: \$light; give it a value with -D light=VALUE$")
+    _error(capsys, ["render", str(path), "-D", "light=1", "-D", "lihgt=2", "--out", str(tmp_path / "y"), *FAST],
+           r"the scene uses no \$lihgt: drop -D lihgt, or check the spelling$")
     _error(capsys, ["render", str(path), "-D", "light", "--out", str(tmp_path / "x")],
            r"a scene parameter is NAME=VALUE \(e.g. spp=64\), got 'light' \(see 'monitor render --help'\)")
     dim = _render(capsys, ["render", str(path), "-D", "light=1", "--out", str(tmp_path / "dim"), *FAST])
@@ -548,6 +550,8 @@ def test_render_flag_errors_name_the_fix(tmp_path, capsys):
     _error(capsys, ["render", "--resolution", "16384x16384", "--pass-spp", "64", "--out", str(tmp_path / "w")],
            r"16384x16384 pixels at 64 spp .* over Mitsuba's 2\*\*32 wavefront limit")
     _error(capsys, ["render", "--resolution", "32by32"], r"resolution must be W or WxH.*'32by32'.*monitor render --help")
+    _error(capsys, ["render", "--min-spp", "32", "--max-spp", "16", "--out", str(tmp_path / "mm")],
+           r"--max-spp 16 is below --min-spp 32; raise --max-spp or lower --min-spp \(see 'monitor render --help'\)$")
     # the old names of renamed flags say the new ones, on the subcommand's help
     _error(capsys, ["render", "--adaptive"],
            r"unrecognized arguments: --adaptive \(--adaptive is now --allocation adaptive\) \(see 'monitor render --help'\)")

@@ -79,6 +79,8 @@ def test_render_writes_outputs(short_render):
     assert log["settings"]["seed"] == 1
     for name in ("render.png", "distance.png", "convergence.png", "spp.png", "summary.png"):
         assert (tmp_path / name).stat().st_size > 0
+    # every file the render wrote, and only those, is in its outputs (--json prints them)
+    assert sorted(Path(p).name for p in res.outputs) == sorted(p.name for p in tmp_path.iterdir() if p.name != ".lock")
 
 
 def test_metric_options_reach_the_monitor(short_render, tmp_path):

@@ -198,7 +198,10 @@ def _parse(scene, config, parameters: dict):
     except RuntimeError as e:
         message = _mitsuba_message(e)
         undefined = re.search(r"undefined parameter: \$(\w+)", message)
-        hint = f"; give it a value with -D {undefined[1]}=VALUE" if undefined else ""
+        unused = re.findall(r"\$(\w+)=", message) if "unused parameter" in message else []
+        hint = (f"; give it a value with -D {undefined[1]}=VALUE" if undefined else
+                f"; the scene uses no {', '.join('$' + n for n in unused)}: drop "
+                f"{', '.join('-D ' + n for n in unused)}, or check the spelling" if unused else "")
         raise SceneError(f"{what} did not load: {message}{hint}") from None
 
 
