@@ -166,6 +166,16 @@ def test_loop_matches_mi_render_sample_for_sample():
     np.testing.assert_allclose(r.image(), ref, rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.parametrize("pixel_format", ["luminance", "luminance_alpha"])
+def test_a_luminance_film_renders_the_grey_picture_mi_render_develops(pixel_format):
+    ensure_variant()
+    r = ProgressiveRenderer(_cornell_dict(pixel_format=pixel_format), seed=5)
+    assert r.grey and not ProgressiveRenderer(_cornell_dict(pixel_format="rgba")).grey
+    r.render_pass(8)
+    y = np.asarray(mi.render(r.scene, spp=8, seed=pass_seed(5, 0)))[..., :1]  # Y (and alpha)
+    np.testing.assert_allclose(r.image(), np.repeat(y, 3, axis=-1), rtol=1e-5, atol=1e-5)
+
+
 def test_a_camera_inside_a_medium_sees_it_as_mi_render_does():
     """The sensor's medium goes to the integrator (fog between the camera and the box)."""
     ensure_variant()

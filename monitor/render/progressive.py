@@ -172,6 +172,10 @@ class ProgressiveRenderer:
         per degree.
     white_luminance : float or None
         :func:`monitor.render.white_luminance`, None when no emitter has a radiance.
+    grey : bool
+        The film records luminance (``pixel_format`` ``luminance`` or ``luminance_alpha``):
+        every sample is its luminance in R, G and B, the grey picture ``mi.render`` develops,
+        and so it is judged (alpha is not part of the picture).
     ppd : float or None
         The ``ppd`` given.
     seed, pass_index : int
@@ -218,6 +222,7 @@ class ProgressiveRenderer:
         # A crop window renders that part of the film, as mi.render does: the image is the crop
         # (the sensor maps [0, 1]^2 onto the window).
         self.width, self.height = (int(v) for v in film.crop_size())
+        self.grey = film.base_channels_count() in (1, 2)  # Y or YA
         film_width, film_height = (int(v) for v in film.size())
         self.integrator = _make_integrator(self.scene, integrator, max_depth)
         self.ids, self.shape_names = shape_ids(self.scene, face_ids=face_ids, sensor=self.sensor)
@@ -410,6 +415,8 @@ class ProgressiveRenderer:
         # the sensor's medium, as SamplingIntegrator::render passes it (a camera inside fog)
         radiance, _, _ = self.integrator.sample(self.scene, sampler, ray, sensor.get_medium(), True)
         radiance = radiance * weight
+        if self.grey:
+            radiance = mi.Color3f(mi.luminance(radiance))
 
         pixels = self.width * self.height
         int64 = dr.int64_array_t(mi.Float)
