@@ -306,16 +306,22 @@ def render_until_converged(
     else:
         settings = settings if settings is not None else RenderSettings(**kwargs)
         settings = _absolute(replace(settings, **kwargs) if kwargs else settings)
+        _refuse_existing(out, overwrite)  # before the scene loads, which can take long
+        parts = build(settings)[:2]  # before the lock makes the folder: a scene that fails leaves nothing behind
     with _locked(out):
         if resume:
             start = _resumed(ckpt, kwargs)
         else:
-            if ckpt.exists() and not overwrite:
-                raise RenderExists(f"{out} already holds a render; pass --resume {out} to continue it, --force to "
-                                   "replace it, or choose another --out")
-            start = RenderStart(settings, *build(settings)[:2], sources=source_digests(settings))
+            _refuse_existing(out, overwrite)  # again: another render may have ended there meanwhile
+            start = RenderStart(settings, *parts, sources=source_digests(settings))
         # a replaced render's checkpoint goes at the first pass: a resume must not find it after a kill
         return _run(start, out, progress, resumed=resume, replacing=not resume and ckpt.exists())
+
+
+def _refuse_existing(out: Path, overwrite: bool) -> None:
+    if (out / CHECKPOINT).exists() and not overwrite:
+        raise RenderExists(f"{out} already holds a render; pass --resume {out} to continue it, --force to "
+                           "replace it, or choose another --out")
 
 
 @dataclass

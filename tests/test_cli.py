@@ -472,6 +472,7 @@ def test_scene_parameters_fill_the_files_names_as_mitsuba_d_does(tmp_path, capsy
     path.write_text(Path(_scene(tmp_path)).read_text().replace('"4"/></emitter>', '"$light"/></emitter>'))
     _error(capsys, ["render", str(path), "--out", str(tmp_path / "none"), *FAST],
            r"undefined parameter: \$light; give it a value with -D light=VALUE$")
+    assert not (tmp_path / "none").exists()  # a scene that does not load leaves no folder behind
     _error(capsys, ["render", str(path), "-D", "light=1", "-D", "lihgt=2", "--out", str(tmp_path / "y"), *FAST],
            r"the scene uses no \$lihgt: drop -D lihgt, or check the spelling$")
     _error(capsys, ["render", str(path), "-D", "light", "--out", str(tmp_path / "x")],
