@@ -339,6 +339,11 @@ def test_from_state_refuses_another_reference_or_a_foreign_state(world):
         ConvergenceMonitor.from_state(st, reference=truth, ids=None)
     with pytest.raises(ValueError, match=f"not a monitor state of version {STATE_VERSION}"):
         ConvergenceMonitor.from_state({"version": 99})
+    # the ids as the user gave them (labels of any integer type, -1 for no hit; read_exr's int64) resume
+    labels = ids.astype(np.int64) - 1
+    for given in (labels, labels.tolist(), labels.astype(np.float32)):
+        st = make("reference", truth, given).state()
+        assert ConvergenceMonitor.from_state(st, reference=truth, ids=given).state()["params"] == st["params"]
 
 
 def kept(monitor):

@@ -559,13 +559,13 @@ class ConvergenceMonitor:
             raise ValueError(f"not a monitor state of version {STATE_VERSION} (got {got!r}): made by another "
                              "version of monitor, it cannot be resumed; render again")
         p = dict(state["params"])
-        for name, given in (("reference", reference), ("ids", ids)):
-            want = p.pop(f"{name}_sha256")
-            if _digest(None if given is None else np.asarray(given)) != want:
-                raise ValueError(f"{name} differs from the one the state was saved with; pass the same {name}")
+        saved = {name: p.pop(f"{name}_sha256") for name in ("reference", "ids")}
         alloc = p.pop("allocation")
         p["viewing"] = Viewing.from_params(p["viewing"])
         m = cls(**p, reference=reference, ids=ids, allocation=None if alloc is None else Allocator(**alloc))
+        for name, want in saved.items():  # digests of what the constructor kept (ids as labels), as state() has them
+            if m._digests[f"{name}_sha256"] != want:
+                raise ValueError(f"{name} differs from the one the state was saved with; pass the same {name}")
         m.pass_index, m.streak, m.last_spp = int(state["pass_index"]), int(state["streak"]), float(state["last_spp"])
         m._elapsed0 = float(state["elapsed"])
         m._batch = int(state.get("batch", SEQUENTIAL_BATCH))
