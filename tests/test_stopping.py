@@ -703,3 +703,15 @@ def test_distance_map_maps_an_accumulation_without_changing_the_monitor():
         assert np.array_equal(d.next_budget, e.next_budget)
     assert m.shape == ids.shape and np.isfinite(m).all()
     assert np.mean(m) == pytest.approx(d.distance, rel=0.3)  # the map of the image the estimate is of
+
+
+@pytest.mark.parametrize("policy", ["previous", "reference"])
+def test_an_accumulation_with_no_valid_pixel_is_an_error_not_a_warmup_forever(policy):
+    nan = np.full((32, 48, 3), np.nan)
+    m = ConvergenceMonitor(policy=policy, fov_x=40.0, **({"reference": nan} if policy == "reference" else {}))
+    if policy == "previous":
+        assert m.update(nan, 8).reason == "warmup"  # nothing to compare with yet
+    with pytest.raises(ValueError, match=rf"every pixel of the images compared at 16 spp is NaN, infinite, "
+                                         rf"negative or without a sample \({policy}: "):
+        m.update(nan, 16)
+    assert m.pass_index == (1 if policy == "previous" else 0)  # the failed update changed nothing

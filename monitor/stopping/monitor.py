@@ -130,6 +130,11 @@ class Measurement:
     alpha: float | None = None  # the fitted exponent it came from
 
 
+#: What each policy compares, for messages.
+_COMPARED = {"previous": "the accumulation and an earlier state of it", "split": "its even and odd passes",
+             "reference": "the reference and the accumulation"}
+
+
 def _digest(a) -> str | None:
     if a is None:
         return None
@@ -346,6 +351,10 @@ class ConvergenceMonitor:
         if pair is None:
             return Measurement()
         cmp = Comparison(pair.a, pair.b, ids=ids, **self._metric)
+        if cmp.invalid == cmp.shape[0] * cmp.shape[1]:  # else the estimate stays NaN and nothing ever stops
+            raise ValueError(f"every pixel of the images compared at {spp:g} spp is NaN, infinite, negative or "
+                             f"without a sample ({self.policy}: {_COMPARED[self.policy]}); check the render's sum "
+                             "and count")
         fit = decay_fit(self._decay, spp) if self._follows_rate else None
         alpha = None if fit is None else fit.alpha
         scale = multiplier(self.scale, alpha)
