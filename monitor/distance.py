@@ -221,6 +221,30 @@ def _prepared(name: str, image, colour_space, viewing) -> PreparedImage:
     return image
 
 
+def check_metric(*, fov_x=None, ppd=None, colour_space=None, luminance=llab.L_PAPER, pool="mean",
+                 surround="smooth", chroma="luo1996") -> None:
+    """Refuse :class:`Comparison`'s options (other than the images and the viewing) in one line each;
+    a monitor checks its own with it when it is made, before any pass."""
+    if colour_space is not None:
+        colour.check_space(colour_space)
+    check_choice(pool, POOLS, "pool")
+    check_choice(surround, SURROUNDS, "surround")
+    check_choice(chroma, CHROMAS, "chroma")
+    if not (_real(luminance) and luminance > 0):
+        raise ValueError(f"luminance must be a positive absolute luminance in cd/m^2, got {luminance!r}")
+    if (fov_x is None) == (ppd is None):
+        raise ValueError("give exactly one of fov_x (camera aperture, degrees) or ppd (pixels per degree)")
+    if fov_x is not None and not (_real(fov_x) and 0 < fov_x < 180):
+        raise ValueError(f"fov_x must lie in (0, 180) degrees, got {fov_x!r}")
+    if ppd is not None and not (_real(ppd) and ppd > 0):
+        raise ValueError(f"ppd must be a finite positive number of pixels per degree, got {ppd!r}")
+
+
+def _real(value) -> bool:
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool) \
+        and math.isfinite(value)
+
+
 class Comparison:
     """A reference/test pair, prepared once for any number of distance queries.
 
@@ -260,17 +284,8 @@ class Comparison:
         white_luminance: float | None = None, luminance: float = llab.L_PAPER,
         pool: str = "mean", surround: str = "smooth", chroma: str = "luo1996",
     ):
-        if colour_space is not None:
-            colour.check_space(colour_space)
-        check_choice(pool, POOLS, "pool")
-        check_choice(surround, SURROUNDS, "surround")
-        check_choice(chroma, CHROMAS, "chroma")
-        if not (np.isfinite(luminance) and luminance > 0):
-            raise ValueError(f"luminance must be a positive absolute luminance in cd/m^2, got {luminance}")
-        if (fov_x is None) == (ppd is None):
-            raise ValueError("give exactly one of fov_x (camera aperture, degrees) or ppd (pixels per degree)")
-        if fov_x is not None and not (np.isfinite(fov_x) and 0 < fov_x < 180):
-            raise ValueError(f"fov_x must lie in (0, 180) degrees, got {fov_x}")
+        check_metric(fov_x=fov_x, ppd=ppd, colour_space=colour_space, luminance=luminance, pool=pool,
+                     surround=surround, chroma=chroma)
         seen = Viewing.of(viewing, white_luminance)
         ref = _prepared("reference", reference, colour_space, seen)
         tst = _prepared("test", test, ref.colour_space, ref.viewing)

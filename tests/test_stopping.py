@@ -715,3 +715,16 @@ def test_an_accumulation_with_no_valid_pixel_is_an_error_not_a_warmup_forever(po
                                          rf"negative or without a sample \({policy}: "):
         m.update(nan, 16)
     assert m.pass_index == (1 if policy == "previous" else 0)  # the failed update changed nothing
+
+
+@pytest.mark.parametrize("options,match", [
+    (dict(fov_x=200.0), r"fov_x must lie in \(0, 180\) degrees, got 200.0"),
+    (dict(fov_x="40"), r"fov_x must lie in \(0, 180\) degrees, got '40'"),
+    (dict(ppd=-5.0), "ppd must be a finite positive number of pixels per degree, got -5.0"),
+    (dict(fov_x=40.0, colour_space="rgb"), "colour_space must be one of"),
+    (dict(fov_x=40.0, pool="max"), "pool must be one of mean, median, got 'max'"),
+    (dict(fov_x=40.0, luminance=0), "luminance must be a positive absolute luminance"),
+])
+def test_the_metrics_options_are_refused_when_the_monitor_is_made(options, match):
+    with pytest.raises(ValueError, match=match):  # not at the first comparison, passes later
+        ConvergenceMonitor(**options)

@@ -12,7 +12,7 @@ import numpy as np
 
 from .. import llab
 from ..allocation import Allocator, pixel_error, relative_noise
-from ..distance import Comparison, PreparedImage, prepare_image, shape_labels, stratified_centres
+from ..distance import Comparison, PreparedImage, check_metric, prepare_image, shape_labels, stratified_centres
 from ..options import CONFIDENCE, GLOBAL_N, MONITOR_SAMPLING, PATIENCE, POLICIES, SAMPLINGS, THRESHOLD
 from ..validation import check_choice, check_number
 from ..viewing import Viewing
@@ -240,8 +240,9 @@ class ConvergenceMonitor:
         if allocation is not None and not isinstance(allocation, Allocator):
             raise TypeError(f"allocation must be a monitor.allocation.Allocator or None, got {type(allocation).__name__}")
         self.viewing = Viewing.of(viewing, white_luminance) or Viewing.display()
-        if (fov_x is None) == (ppd is None):
-            raise ValueError("give exactly one of fov_x (camera aperture, degrees) or ppd (pixels per degree)")
+        # the metric's options fail here, not at the first comparison, passes later
+        check_metric(fov_x=fov_x, ppd=ppd, colour_space=colour_space, luminance=luminance, pool=pool,
+                     surround=surround, chroma=chroma)
         self.policy, self.allocation = policy, allocation
         self.sequential = bool(sequential)
         self.rate = bool(rate)
