@@ -90,8 +90,10 @@ def _viewing_options(p, *, default: str | None) -> None:
     p.add_argument("--viewing", choices=options.VIEWINGS, default=default,
                    help="display: the picture as a screen shows it (exposure, clipped at 1, white 1); emitter: "
                         "the scene's brightest emitter is white (the paper); white: --white-luminance Y is the white "
-                        + ("(default: %(default)s)" if default else "(default: the reference's monitor.viewing, "
-                                                                   "else display)"))
+                        + ("(default: %(default)s)" if default else "(default: the viewing the reference's header "
+                                                                   "records, monitor.viewing or an emitter white "
+                                                                   "monitor.white_luminance, else the test's, else "
+                                                                   "display)"))
     p.add_argument("--exposure", type=float, metavar="EV",
                    help="display viewing: stops of exposure before the clip (default: 0)")
     p.add_argument("--white-luminance", type=positive_float, metavar="Y",
@@ -237,7 +239,7 @@ def _asked_viewing(args, ref, recorded):
     def emitter_white():
         if recorded is None or recorded.model != "emitter":
             raise CommandError(f"--viewing emitter needs the scene's emitter white, which {ref.path} does not "
-                               "record; pass --white-luminance Y")
+                               "record; give that white instead of --viewing emitter: --white-luminance Y")
         return recorded.white_luminance
 
     model = args.viewing or ("white" if args.white_luminance is not None else "display")
@@ -370,6 +372,8 @@ def _figure(x, digits=4) -> str:
 
 
 def _human(summary: dict) -> str:
+    from monitor.viewing import Viewing
+
     f = _figure
     sec = summary["seconds"]
     pct = summary["percentiles"]
@@ -389,6 +393,7 @@ def _human(summary: dict) -> str:
             f"leaves ({sec['adaptive']:.2f} s)"
         )
     lines.append(f"invalid pixels  {summary['invalid']}")
+    lines.append(f"viewing         {Viewing.from_params(summary['params'])}")
     for path in summary["outputs"]:
         lines.append(f"wrote {path}")
     return "\n".join(lines)

@@ -62,7 +62,9 @@ class DistanceMap(Result):
 
 @dataclass(frozen=True)
 class GlobalDistance(Result):
-    """Section V-D: mean of dist over ``n`` pixels drawn uniformly with replacement."""
+    """Section V-D: mean of dist over ``n`` pixels (:meth:`Comparison.global_distance`): one in each cell of a
+    jittered grid of at least the number asked (the default), or drawn uniformly with replacement (the paper's);
+    ``n`` is the number evaluated."""
 
     mean: float = float("nan")
     stderr: float = float("nan")
@@ -331,8 +333,10 @@ class Comparison:
 
     def draw_centres(self, n: int, *, seed: int = 0, sampling: str = MONITOR_SAMPLING) -> np.ndarray:
         """The flat indices of the pixels :meth:`global_distance` evaluates (same arguments)."""
-        if int(n) < 1:
-            raise ValueError(f"n must be a positive number of sampled pixels, got {n}")
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+            raise ValueError(f"n must be a positive whole number of sampled pixels, got {n!r}")
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
         check_choice(sampling, SAMPLINGS, "sampling")
         rng = np.random.default_rng(seed)
         H, W = self.shape

@@ -13,6 +13,7 @@ from PIL import Image
 from monitor import cli
 from monitor.cli import main
 from monitor.io import read_dist, read_exr, write_exr
+from monitor.viewing import Viewing
 
 H = W = 32
 FOV = 40.0
@@ -232,6 +233,10 @@ def test_human_summary_and_progress_bar(files, capsys):
     out, err = capsys.readouterr()
     assert out.startswith("global distance ") and "full-map mean" in out
     assert err.endswith(f"100% ({H * W}/{H * W})\n")
+    assert main(["compare", *files, "--json"]) == 0
+    viewing = json.loads(capsys.readouterr().out)["params"]
+    assert main(["compare", *files]) == 0
+    assert f"viewing         {Viewing.from_params(viewing)}\n" in capsys.readouterr().out  # the one it judged with
 
 
 def test_compare_says_when_the_reference_is_shown_too_dark(capsys):
@@ -334,7 +339,8 @@ def test_missing_viewing_and_white(tmp_path, capsys):
     out = json.loads(capsys.readouterr().out)
     assert out["params"]["viewing"] == "display" and out["params"]["white_luminance"] == 1.0
     _error(capsys, args + ["--fov-x", "40", "--viewing", "emitter"],
-           r"--viewing emitter needs the scene's emitter white, which .*r\.exr does not record; pass --white-luminance")
+           r"--viewing emitter needs the scene's emitter white, which .*r\.exr does not record; give that white "
+           r"instead of --viewing emitter: --white-luminance Y")
     assert main(args + ["--fov-x", "40", "--white-luminance", "2", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["params"]["viewing"] == "white" and out["params"]["white_luminance"] == 2.0

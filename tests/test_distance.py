@@ -245,6 +245,10 @@ def test_bad_queries():
     cmp = Comparison(np.zeros((8, 8, 3)), np.zeros((8, 8, 3)), fov_x=30.0, white_luminance=1.0)
     with pytest.raises(ValueError, match="n must be a positive"):
         cmp.global_distance(n=0)
+    with pytest.raises(ValueError, match=r"n must be a positive whole number of sampled pixels, got 2\.5"):
+        cmp.global_distance(n=2.5)  # not 2 in silence
+    with pytest.raises(ValueError, match="seed must be a non-negative integer, got -1"):
+        cmp.global_distance(seed=-1)
     with pytest.raises(ValueError, match=r"centres must be flat pixel indices in \[0, 64\)"):
         cmp.dist([64])
     with pytest.raises(ValueError, match="alpha must be a percentage"):
