@@ -251,8 +251,8 @@ class Allocator:
                  spread: int = 2, seed: int = 0, quadtree: dict | None = None):
         check_choice(mode, MODES, "mode")
         check_choice(source, SOURCES, "source")
-        if not (isinstance(floor, (int, float)) and 0.0 <= floor <= 1.0):
-            raise ValueError(f"floor must be a fraction of the mean budget in [0, 1], got {floor}")
+        if isinstance(floor, bool) or not (isinstance(floor, (int, float, np.integer, np.floating)) and 0.0 <= floor <= 1.0):
+            raise ValueError(f"floor must be a fraction of the mean budget in [0, 1], got {floor!r}")
         if isinstance(spread, bool) or not isinstance(spread, (int, np.integer)) or spread < 0:
             raise ValueError(f"spread must be a non-negative whole number of pixels, got {spread}")
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
@@ -309,7 +309,7 @@ class Allocator:
         """
         if not (isinstance(spp_per_pixel, (int, float, np.integer, np.floating))
                 and math.isfinite(spp_per_pixel) and spp_per_pixel > 0):
-            raise ValueError(f"spp_per_pixel must be a positive finite mean budget, got {spp_per_pixel}")
+            raise ValueError(f"spp_per_pixel must be a positive finite mean budget, got {spp_per_pixel!r}")
         m, have = self._map(comparison_or_map, step)
         if have is None and shape is None:
             raise ValueError("give a distance map, a Comparison or a shape to allocate over")

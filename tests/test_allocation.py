@@ -203,11 +203,13 @@ def test_constructor_errors_are_one_line(kwargs, match):
     with pytest.raises(ValueError, match=match) as e:
         Allocator(**kwargs)
     assert "\n" not in str(e.value)
+    assert Allocator(floor=np.float32(0.5)).floor == 0.5  # numpy's numbers are numbers
 
 
 @pytest.mark.parametrize("args,match", [
     ((step_map(), 0), "spp_per_pixel must be a positive finite mean budget, got 0"),
     ((step_map(), float("inf")), "spp_per_pixel must be a positive finite mean budget, got inf"),
+    ((step_map(), "8"), "spp_per_pixel must be a positive finite mean budget, got '8'"),
     ((step_map(), 4, (H + 1, W)), r"distance map has shape \(32, 48\) but the budget asks for \(33, 48\)"),
     ((step_map(), 4, (H,)), r"shape must be \(H, W\) with positive sides, got \(32,\)"),
     ((np.ones(5), 4), r"distance map must be \(H, W\), got shape \(5,\)"),

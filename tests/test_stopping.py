@@ -560,6 +560,15 @@ def test_update_errors_are_one_line(world):
         m.update(proc.sum[..., 0], proc.count)
     with pytest.raises(ValueError, match=r"accumulation count must be a number or an \(48, 48\) array, got shape \(4, 4\)"):
         m.update(proc.sum, np.ones((4, 4)))
+    with pytest.raises(ValueError, match=r"count must be a number or an \(48, 48\) array, got shape \(48, 48\) of bool"):
+        m.update(proc.sum, proc.count > 0)
+    with pytest.raises(ValueError, match=r"sum must be an \(H, W, 3\) numeric array, got shape \(48, 48, 3\) of complex"):
+        m.update(proc.sum.astype(complex), proc.count)
+    alloc = make("previous", truth, ids, allocation=Allocator())
+    for bad, says in ((0, "must be > 0, got 0"), (float("inf"), "must be a finite number, got inf"),
+                      ("4", "must be a finite number, got '4'")):
+        with pytest.raises(ValueError, match=rf"next_spp \(the next pass's mean budget\) {says}"):
+            alloc.update(proc.sum, proc.count, next_spp=bad)
     for bad in (-proc.count, np.where(proc.count > 0, np.nan, 0.0), proc.count * np.inf):  # integer and float counts
         with pytest.raises(ValueError, match="count must hold finite non-negative sample counts"):
             m.update(proc.sum, bad)

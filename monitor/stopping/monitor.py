@@ -337,6 +337,8 @@ class ConvergenceMonitor:
         if self.allocation is not None:
             if callable(next_spp):
                 next_spp = next_spp(spp, measured.distance / self.threshold)
+            if next_spp is not None:
+                next_spp = check_number("next_spp (the next pass's mean budget)", next_spp, low=0, low_inclusive=False)
             budget_spp = next_spp if next_spp is not None else (self.pass_spp or spp - self.last_spp)
             if not budget_spp > 0:
                 raise ValueError(

@@ -35,15 +35,15 @@ def accumulation(name, accum_sum, count, *, floor=None):
     below it anywhere (one comparison then shows it non-negative too).
     """
     s = np.asarray(accum_sum)
-    if s.ndim != 3 or s.shape[2] != 3 or not np.issubdtype(s.dtype, np.number):
-        raise ValueError(f"{name} sum must be an (H, W, 3) numeric array, got shape {s.shape}")
+    if s.ndim != 3 or s.shape[2] != 3 or s.dtype.kind not in "iuf":  # real numbers: not bool, complex or text
+        raise ValueError(f"{name} sum must be an (H, W, 3) numeric array, got shape {s.shape} of {s.dtype}")
     c = np.asarray(count)
     if c.ndim == 3 and c.shape[2] == 1:
         c = c[..., 0]
     if c.ndim == 0:
         c = np.full(s.shape[:2], c)
-    if c.shape != s.shape[:2] or not np.issubdtype(c.dtype, np.number):
-        raise ValueError(f"{name} count must be a number or an {s.shape[:2]} array, got shape {c.shape}")
+    if c.shape != s.shape[:2] or c.dtype.kind not in "iuf":
+        raise ValueError(f"{name} count must be a number or an {s.shape[:2]} array, got shape {c.shape} of {c.dtype}")
     if floor is not None and floor.shape != c.shape:
         raise ValueError(f"accumulation shape changed from {floor.shape} to {c.shape} between updates")
     grew = floor is None or not np.any(c < floor)
