@@ -289,7 +289,10 @@ def _write_outputs(out, full, adaptive, attributes, dispersion=None, images=()) 
 
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.staging-", dir=out.parent))
+    try:
+        staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.staging-", dir=out.parent))
+    except OSError as e:  # named by the folder asked for, not the staging folder's made-up name
+        raise type(e)(e.errno, e.strerror, str(out)) from None
     try:
         dmap = np.asarray(full.map, dtype=np.float32)
         write_exr(staging / "distance.exr", {"distance": dmap}, attributes=attributes)
@@ -795,8 +798,10 @@ def _one_line(error: BaseException) -> str:
     if isinstance(error, MemoryError):
         return f"out of memory ({' '.join(str(error).split()) or 'MemoryError'}); use a smaller image or resolution"
     text = str(error) or type(error).__name__
-    if isinstance(error, OSError) and error.filename and str(error.filename) not in text:
-        text = f"{error.filename}: {text}"
+    if isinstance(error, OSError) and error.strerror:  # "cannot ...: reason", not "[Errno 17] File exists: 'x'"
+        text = error.strerror if error.filename is None else f"{error.filename}: {error.strerror}"
+        if isinstance(error, (FileExistsError, NotADirectoryError)) and error.filename is not None:
+            text = f"{error.filename}: a file stands where a folder is needed; choose another path"
     return " ".join(text.split())
 
 

@@ -408,6 +408,9 @@ def test_usage_errors_are_one_line(files, tmp_path, capsys):
     _error(capsys, ["compare", *files, "--csv", str(table), "--out", str(tmp_path / "o")],
            r"other\.csv has columns a,b, not monitor's")
     assert table.read_text() == "a,b\n1,2\n" and not (tmp_path / "o").exists()
+    # the OS's refusals as a user reads them: the path given and why, no errno
+    _error(capsys, ["compare", *files, "--csv", str(table / "rows.csv")],
+           rf"{table}: a file stands where a folder is needed; choose another path$")
 
 
 def test_compare_dispersion_writes_maps(tmp_path):
