@@ -463,6 +463,7 @@ def run_compare(args) -> int:
         kwargs = resolved[0][0]
         _exposure_note(kwargs["viewing"], ref.rgb, "reference", "the distance reads small",
                        colour_space=kwargs["colour_space"])
+        _white_note(kwargs["viewing"], ref.rgb, "reference", colour_space=kwargs["colour_space"])
     return 0
 
 
@@ -550,6 +551,15 @@ def _exposure_note(viewing, rgb, what: str, so: str, *, colour_space: str = "srg
         print(f"note: at {viewing.exposure:g} EV the {what} is mostly "
               f"{'dark' if hint > viewing.exposure else 'clipped white'}, which hides its noise, so {so}; "
               f"judge it as you will view it, e.g. --exposure {hint:g}")
+
+
+def _white_note(viewing, rgb, what: str, *, colour_space: str = "srgb-linear") -> None:
+    """A note when an unclipped viewing's white lies far below ``rgb``'s brightest pixels (:meth:`Viewing.white_hint`)."""
+    white = viewing.white_hint(rgb, colour_space=colour_space)
+    if white is not None:
+        print(f"note: the {what}'s brightest 1 % of pixels are {white / viewing.white_luminance:.3g} times the "
+              f"{viewing}, and LLAB reads differences above its white far too large; give a white of at least "
+              f"--white-luminance {white:.3g}, or judge it as displayed (--viewing display)")
 
 
 # --------------------------------------------------------------------------- render, demo

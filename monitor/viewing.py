@@ -136,6 +136,26 @@ class Viewing:
             return self.exposure - math.ceil(math.log2(2 * median))
         return None
 
+    def white_hint(self, rgb, *, colour_space: str = "srgb-linear") -> float | None:
+        """A white luminance (input units) for ``rgb`` whose brightest 1 % lie far above this viewing's
+        white, or None: only the unclipped viewings (emitter, white), where nothing caps them.
+
+        LLAB is a model of colours up to the white (Y = 100): above it, a 1 % difference reads
+        0.8 Delta E_L at the white, 2.0 at twice it, 6.8 at four times and 74 at ten times, so a
+        white set too low makes every distance large. The hint is the brightest 1 %'s luminance,
+        given when it passes twice the white.
+        """
+        import numpy as np
+
+        from .colour import luminance
+
+        if self.model == "display":
+            return None
+        y = luminance(rgb, colour_space=colour_space)
+        y = y[np.isfinite(y)]
+        bright = float(np.percentile(y, 99)) if y.size else 0.0
+        return bright if bright > 2 * self.white_luminance else None
+
     @property
     def params(self) -> dict:
         """JSON-serialisable: enough to rebuild it with :meth:`from_params`."""

@@ -344,6 +344,10 @@ def test_missing_viewing_and_white(tmp_path, capsys):
     assert main(args + ["--fov-x", "40", "--white-luminance", "2", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["params"]["viewing"] == "white" and out["params"]["white_luminance"] == 2.0
+    assert main(args + ["--fov-x", "40", "--white-luminance", str(ref.max() / 100)]) == 0  # a white far too low
+    note = capsys.readouterr().out.splitlines()[-1]
+    assert note.startswith("note: the reference's brightest 1 % of pixels are ") and \
+        "times the explicit white" in note and "give a white of at least --white-luminance " in note
 
 
 def test_compare_reads_the_viewing_back(tmp_path, capsys):

@@ -50,6 +50,14 @@ def test_the_exposure_hint_brings_a_dark_or_clipped_picture_on_screen():
     assert Viewing.emitter(2.0).exposure_hint(picture * 1e-6) is None  # nothing shown or clipped
 
 
+def test_the_white_hint_names_a_white_at_the_brightest_pixels_when_they_pass_twice_the_white():
+    picture = np.random.default_rng(0).uniform(0.05, 0.9, (32, 48, 3))
+    assert Viewing.white(1.0).white_hint(picture) is None and Viewing.emitter(0.5).white_hint(picture) is None
+    assert Viewing.display().white_hint(picture * 100) is None  # a display clips it: nothing lies above its white
+    hint = Viewing.white(1.0).white_hint(picture * 10)
+    assert hint == pytest.approx(_luminance(picture * 10, 0)[0])
+
+
 def test_bad_viewings_name_the_way_out():
     with pytest.raises(ValueError, match="viewing must be one of display, emitter, white"):
         Viewing("screen")
