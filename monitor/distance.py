@@ -127,6 +127,15 @@ def _check_image(name: str, img) -> np.ndarray:
     return a
 
 
+def _radiance(name: str, a: np.ndarray) -> np.ndarray:
+    """``a``, refused when it holds a picture's 8- or 16-bit code values (they would be read as radiance,
+    and a display would show them all clipped white)."""
+    if a.dtype in (np.uint8, np.uint16):
+        raise ValueError(f"{name} is {a.dtype}: a picture's code values, not linear radiance; decode it with "
+                         "monitor.io.read_image (sRGB), or give linear floats")
+    return a
+
+
 def shape_labels(ids, shape=None) -> np.ndarray | None:
     """(H, W) shape ids as the kernels' uint32 labels (Section IV-C: only equality matters).
 
@@ -201,6 +210,8 @@ def prepare_image(image, count=None, *, colour_space: str = "srgb-linear", viewi
     explicit white instead (the input luminance mapped to Y = 100, nothing clipped).
     """
     img = _check_image("image", image)
+    if count is None:  # a sum with its counts may be integer (fixed point)
+        _radiance("image", img)
     colour.check_space(colour_space)
     seen = Viewing.of(viewing, white_luminance) or Viewing.display()
     if count is not None:
@@ -214,7 +225,8 @@ def prepare_image(image, count=None, *, colour_space: str = "srgb-linear", viewi
 def _prepared(name: str, image, colour_space, viewing) -> PreparedImage:
     """``image`` as a :class:`PreparedImage` in ``colour_space`` seen with ``viewing`` (None: as prepared, or the display)."""
     if not isinstance(image, PreparedImage):
-        return prepare_image(_check_image(name, image), colour_space=colour_space or "srgb-linear", viewing=viewing)
+        return prepare_image(_radiance(name, _check_image(name, image)), colour_space=colour_space or "srgb-linear",
+                             viewing=viewing)
     for option, want in (("colour_space", colour_space), ("viewing", viewing)):
         got = getattr(image, option)
         if want is not None and want != got:

@@ -231,6 +231,9 @@ def test_progress_callback_reaches_total():
         (dict(colour_space="rec2020"), "colour_space must be one of"),
         (dict(pool="max"), "pool must be one of"),
         (dict(luminance=-1.0), "luminance must be a positive"),
+        (dict(reference=np.zeros((8, 8, 3), np.uint8)), "reference is uint8: a picture's code values, not linear "
+                                                         r"radiance; decode it with monitor.io.read_image \(sRGB\)"),
+        (dict(test=np.zeros((8, 8, 3), np.uint16)), "test is uint16: a picture's code values"),
     ],
 )
 def test_bad_input(kwargs, match):
