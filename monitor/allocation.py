@@ -51,7 +51,7 @@ import numpy as np
 from .backend import jit
 from .kernels.device import to_device
 from .options import FAR_GROWTH, FAR_RATIO, PASS_GROWTH
-from .validation import check_choice
+from .validation import check_choice, is_number
 
 MODES = ("adaptive", "uniform")
 SOURCES = ("quadtree", "full")
@@ -251,7 +251,7 @@ class Allocator:
                  spread: int = 2, seed: int = 0, quadtree: dict | None = None):
         check_choice(mode, MODES, "mode")
         check_choice(source, SOURCES, "source")
-        if isinstance(floor, bool) or not (isinstance(floor, (int, float, np.integer, np.floating)) and 0.0 <= floor <= 1.0):
+        if not (is_number(floor) and 0.0 <= floor <= 1.0):
             raise ValueError(f"floor must be a fraction of the mean budget in [0, 1], got {floor!r}")
         if isinstance(spread, bool) or not isinstance(spread, (int, np.integer)) or spread < 0:
             raise ValueError(f"spread must be a non-negative whole number of pixels, got {spread}")
@@ -307,8 +307,7 @@ class Allocator:
         AdaptiveMap) or an (H, W) array; uniform mode only reads its shape, and
         accepts ``None`` when ``shape`` is given.
         """
-        if not (isinstance(spp_per_pixel, (int, float, np.integer, np.floating))
-                and math.isfinite(spp_per_pixel) and spp_per_pixel > 0):
+        if not (is_number(spp_per_pixel) and spp_per_pixel > 0):
             raise ValueError(f"spp_per_pixel must be a positive finite mean budget, got {spp_per_pixel!r}")
         m, have = self._map(comparison_or_map, step)
         if have is None and shape is None:

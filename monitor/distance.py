@@ -35,7 +35,7 @@ from .field import VisualField
 from .options import CHROMAS, MONITOR_SAMPLING, POOLS, SAMPLINGS, SURROUNDS
 from .quadtree import adaptive_map as _quadtree_map
 from .results import Result
-from .validation import check_choice
+from .validation import check_choice, is_number
 from .viewing import Viewing
 
 PERCENTILES = (50, 90, 95, 99)
@@ -244,19 +244,14 @@ def check_metric(*, fov_x=None, ppd=None, colour_space=None, luminance=llab.L_PA
     check_choice(pool, POOLS, "pool")
     check_choice(surround, SURROUNDS, "surround")
     check_choice(chroma, CHROMAS, "chroma")
-    if not (_real(luminance) and luminance > 0):
+    if not (is_number(luminance) and luminance > 0):
         raise ValueError(f"luminance must be a positive absolute luminance in cd/m^2, got {luminance!r}")
     if (fov_x is None) == (ppd is None):
         raise ValueError("give exactly one of fov_x (camera aperture, degrees) or ppd (pixels per degree)")
-    if fov_x is not None and not (_real(fov_x) and 0 < fov_x < 180):
+    if fov_x is not None and not (is_number(fov_x) and 0 < fov_x < 180):
         raise ValueError(f"fov_x must lie in (0, 180) degrees, got {fov_x!r}")
-    if ppd is not None and not (_real(ppd) and ppd > 0):
+    if ppd is not None and not (is_number(ppd) and ppd > 0):
         raise ValueError(f"ppd must be a finite positive number of pixels per degree, got {ppd!r}")
-
-
-def _real(value) -> bool:
-    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool) \
-        and math.isfinite(value)
 
 
 class Comparison:
@@ -345,9 +340,9 @@ class Comparison:
 
     def draw_centres(self, n: int, *, seed: int = 0, sampling: str = MONITOR_SAMPLING) -> np.ndarray:
         """The flat indices of the pixels :meth:`global_distance` evaluates (same arguments)."""
-        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        if not (is_number(n, integer=True) and n >= 1):
             raise ValueError(f"n must be a positive whole number of sampled pixels, got {n!r}")
-        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        if not (is_number(seed, integer=True) and seed >= 0):
             raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
         check_choice(sampling, SAMPLINGS, "sampling")
         rng = np.random.default_rng(seed)

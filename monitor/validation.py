@@ -14,13 +14,18 @@ def check_choice(value, choices, name: str):
     return value
 
 
+def is_number(value, *, integer: bool = False) -> bool:
+    """Whether ``value`` is a finite real number (an integer with ``integer``), numpy's included, bools not."""
+    ok_type = (int, np.integer) if integer else (int, float, np.integer, np.floating)
+    return not isinstance(value, bool) and isinstance(value, ok_type) and math.isfinite(value)
+
+
 def check_number(name: str, value, *, low=None, allow_none: bool = False, integer: bool = False,
                  low_inclusive: bool = True):
     """``value`` as a float (an int with ``integer``), or a one-line ValueError naming it and its bound."""
     if value is None and allow_none:
         return None
-    ok_type = (int, np.integer) if integer else (int, float, np.integer, np.floating)
-    if isinstance(value, bool) or not isinstance(value, ok_type) or not math.isfinite(value):
+    if not is_number(value, integer=integer):
         kind = "an integer" if integer else "a finite number"
         raise ValueError(f"{name} must be {kind}, got {value!r}")
     if low is not None and (value < low or (value == low and not low_inclusive)):

@@ -100,7 +100,7 @@ def _make_integrator(scene, integrator, max_depth):
         if chosen is None:
             chosen = mi.load_dict({"type": "path", **({} if max_depth is None else {"max_depth": max_depth})})
     else:
-        spec = dict(integrator) if integrator is not None else {"type": "path"}
+        spec = dict(integrator)
         if max_depth is not None:
             if "max_depth" in spec and spec["max_depth"] != max_depth:
                 raise ValueError(
