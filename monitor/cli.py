@@ -24,6 +24,7 @@ import io
 import json
 import math
 import os
+import re
 import shutil
 import sys
 import tempfile
@@ -277,10 +278,17 @@ def _percentiles(full, glob):
     return {f"p{q}": number(np.percentile(values, q)) for q in options.PERCENTILES}, "samples"
 
 
+#: The files ``compare --out`` may write (the maps as ``monitor.display.write_dispersion`` names them).
+_COMPARE_OUTPUT = re.compile(r"(distance|adaptive)(\.exr|\.png|\.dist|-colour\.png|-leaves\.json)"
+                             r"|dispersion(\.exr|_\w+\.png)|summary\.png")
+
+
 def _write_outputs(out, full, adaptive, attributes, dispersion=None, images=()) -> list[str]:
     """Write every output into a staging folder, then move them into ``out`` together.
 
     ``images``: ``(label, linear sRGB)`` pairs shown beside the maps in ``summary.png``.
+    An earlier comparison's outputs that this one does not replace are named in a note,
+    and left where they are (they may be the user's to keep).
     """
     import numpy as np
 
@@ -321,6 +329,10 @@ def _write_outputs(out, full, adaptive, attributes, dispersion=None, images=()) 
         for f in sorted(staging.iterdir()):
             os.replace(f, out / f.name)
             written.append(str(out / f.name))
+        stale = sorted(f.name for f in out.iterdir() if _COMPARE_OUTPUT.fullmatch(f.name) and str(f) not in written)
+        if stale:
+            print(f"monitor: note: {out} still holds {', '.join(stale)} of an earlier comparison, which this one "
+                  "does not replace", file=sys.stderr)
         return written
     finally:
         shutil.rmtree(staging, ignore_errors=True)

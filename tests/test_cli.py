@@ -132,6 +132,12 @@ def test_out_writes_every_file_consistently(files, tmp_path, capsys):
     leaves = json.loads((out_dir / "adaptive-leaves.json").read_text())["leaves"]
     assert len(leaves) == summary["adaptive_leaves"]
     assert sum(h * w for _, _, h, w, _ in leaves) == H * W
+    # a second comparison into the folder, without --quadtree: the first one's quadtree files stay, named
+    assert main(["compare", *files, "--out", str(out_dir)]) == 0
+    assert capsys.readouterr().err.strip() == (f"monitor: note: {out_dir} still holds adaptive-leaves.json, "
+                                               "adaptive.exr, adaptive.png of an earlier comparison, which this "
+                                               "one does not replace")
+    assert {p.name for p in out_dir.iterdir()} == names
 
 
 def test_layer_picks_the_colour_of_multilayer_exrs(files, tmp_path, capsys):
