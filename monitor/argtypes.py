@@ -30,14 +30,26 @@ non_negative_float, non_negative_int = _number_type(float, zero=True), _number_t
 
 
 def folder(text):
-    """An output folder: a path whose nearest existing part is a folder (a file there cannot hold the outputs)."""
+    """An output folder: a path whose nearest existing part is a folder this user may write in (a file
+    there cannot hold the outputs, and a read-only folder would fail only after the work)."""
+    import os
     from pathlib import Path
 
+    if not text:
+        raise argparse.ArgumentTypeError("give a folder for the outputs (an empty path is the working folder: "
+                                         "write '.' for it)")
     path = Path(text)
-    existing = next((p for p in (path, *path.parents) if p.exists()), None)
+    try:
+        existing = next((p for p in (path, *path.absolute().parents) if p.exists()), None)
+    except PermissionError:  # a folder on the way this user may not look into
+        raise argparse.ArgumentTypeError(f"{text} lies in a folder this user may not enter; give a folder you "
+                                         "may write in") from None
     if existing is not None and not existing.is_dir():
         what = f"{text} is a file" if existing == path else f"{text} lies in {existing}, which is a file"
         raise argparse.ArgumentTypeError(f"{what}, not a folder; give a folder for the outputs")
+    if existing is not None and not os.access(existing, os.W_OK | os.X_OK):
+        what = f"{text} is" if existing == path else f"{text} lies in {existing}, which is"
+        raise argparse.ArgumentTypeError(f"{what} not writable; give a folder you may write in")
     return text
 
 

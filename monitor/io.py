@@ -339,7 +339,10 @@ def write_exr(path, channels: dict, *, attributes: dict | None = None) -> Path:
     path = Path(path)
     with atomic_path(path) as tmp:
         with OpenEXR.File(header, arrays) as f:
-            f.write(str(tmp))
+            try:
+                f.write(str(tmp))
+            except RuntimeError as e:  # OpenEXR's own error names the temporary file
+                raise OSError(f"cannot write {path}: {' '.join(str(e).replace(str(tmp), str(path)).split())}") from None
     return path
 
 

@@ -627,6 +627,32 @@ def test_a_used_out_folder_names_the_subcommands_own_fix(tmp_path, capsys):
     assert err
 
 
+def test_an_output_folder_must_be_named_and_writable_before_any_work(capsys):
+    import os
+    import shutil
+    import subprocess
+    import sys
+    import tempfile
+
+    _error(capsys, ["experiment", "stopping", "--out", ""], r"argument --out: give a folder for the outputs \(an "
+           r"empty path is the working folder: write '\.' for it\)")
+    if os.geteuid() == 0 and shutil.which("setpriv") is None:
+        pytest.skip("running as root (who may write anywhere) without setpriv to ask as another user")
+    base = Path(tempfile.mkdtemp(dir="/tmp"))  # not pytest's: another user may enter it
+    try:
+        base.chmod(0o755)
+        locked = base / "locked"
+        locked.mkdir(mode=0o555)
+        check = [sys.executable, "-c", f"from monitor.argtypes import folder; folder({str(locked / 'out')!r})"]
+        as_other = ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups", "--"] if os.geteuid() == 0 else []
+        done = subprocess.run([*as_other, *check], capture_output=True, text=True, cwd="/",
+                              env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])})
+    finally:
+        shutil.rmtree(base)
+    assert done.returncode == 1 and done.stderr.strip().endswith(
+        f"{locked / 'out'} lies in {locked}, which is not writable; give a folder you may write in")
+
+
 def test_one_default_draw_and_distinct_names_everywhere():
     parser = cli.build_parser()
     for argv in (["compare", "a.exr", "b.exr"], ["render"], ["demo"]):

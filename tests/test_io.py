@@ -120,6 +120,12 @@ def test_write_creates_parent_folders(tmp_path):
 # --------------------------------------------------------------------------- bad files
 
 
+def test_a_file_openexr_cannot_write_is_an_os_error_naming_it():
+    """OpenEXR's RuntimeError named the temporary file; the command line shows an OSError in one line."""
+    with pytest.raises(OSError, match=r'^cannot write /proc/x\.exr: Cannot open image file "/proc/x\.exr"'):
+        write_exr("/proc/x.exr", {"RGB": np.zeros((4, 4, 3), np.float32)})
+
+
 @pytest.mark.parametrize("fraction", [0.5, 0.9, 0.999, 0.05])
 def test_truncated_exr_raises_image_error_quietly(tmp_path, capfd, fraction):
     whole = write_exr(tmp_path / "whole.exr", {"RGB": _rgb(64, 64), "shape_id": np.ones((64, 64), np.uint32)})

@@ -28,7 +28,7 @@ def add_scenes(subparsers) -> None:
     )
     p.add_argument("--out", type=folder, required=True, metavar="DIR",
                    help="folder for runs.jsonl, the kept images and reports")
-    p.add_argument("--references", metavar="DIR",
+    p.add_argument("--references", type=folder, metavar="DIR",
                    help="folder of cached references, shared by studies (default: ~/.cache/monitor/references, "
                         "or under $XDG_CACHE_HOME)")
     p.add_argument("--scenes", nargs="+", default=list(SUITE), metavar="NAME",
