@@ -37,6 +37,8 @@ def test_spearman_of_monotone_transforms():
     assert spearman(x, np.exp(x)) == pytest.approx(1.0)
     assert spearman(x, -(x**3)) == pytest.approx(-1.0)
     assert np.isnan(spearman(x, np.ones_like(x)))
+    # one swap of neighbours among 5: 1 - 6 * 2 / (5 * 24) = 0.9 exactly, which meets a 0.9 target
+    assert spearman([1, 2, 3, 4, 5], [2, 1, 3, 4, 5]) == 0.9
 
 
 @pytest.mark.parametrize("x, y, match", [

@@ -254,6 +254,11 @@ def test_the_fixed_method_needs_the_uniform_runs_it_is_read_off():
         Grid(fixed_spp=1024)
 
 
+def test_a_value_given_twice_is_one_run():
+    g = Grid(scenes=("sky", "sky"), methods=("monitor-uniform", "monitor-uniform"), seeds=(0, 0, 1))
+    assert (g.scenes, g.methods, g.seeds) == (("sky",), ("monitor-uniform",), (0, 1))  # seeds counted once each
+
+
 def test_the_study_resumes_without_rendering_again(study):
     from monitor.experiments.scenes import run
 

@@ -76,6 +76,11 @@ def test_arrays_a_run_returns_are_kept_beside_its_row_not_in_it(tmp_path):
         kept = read_arrays(tmp_path, r["run_id"])
         assert kept["image"].shape == (2, 3) and (kept["image"] == spec["x"]).all()
     assert read_arrays(tmp_path, "0" * 16) is None
+    cut = tmp_path / "arrays" / f"{rows[0]['run_id']}.npz"
+    cut.write_bytes(cut.read_bytes()[:100])
+    with pytest.raises(ValueError, match=rf"{cut} is truncated or corrupt \(.*\); delete it \(the report then goes "
+                                         r"without that run's stopped image\)"):
+        read_arrays(tmp_path, rows[0]["run_id"])
     with pytest.raises(SweepError, match="under 'arrays', not a dict of arrays"):
         sweep(bad_arrays, [{"x": 9}], tmp_path, workers=1)
 

@@ -155,7 +155,9 @@ def spearman(x, y) -> float:
         raise ValueError("values must be finite to be ranked")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", stats.ConstantInputWarning)  # constant input: NaN, as documented
-        return float(stats.spearmanr(a, b).statistic)
+        rho = float(stats.spearmanr(a, b).statistic)
+    # a ratio of small whole numbers, as exact as its float noise allows: 0.9 must not read 0.8999999999999998
+    return round(rho, 12)
 
 
 @dataclass(frozen=True)

@@ -119,8 +119,8 @@ class Grid:
             if m in self.methods and source not in self.methods:
                 raise ValueError(f"the {m} method is read off the {source} runs (the same images); "
                                  f"add {source} to --methods")
-        object.__setattr__(self, "methods", tuple(dict.fromkeys(self.methods)))
-        object.__setattr__(self, "scenes", tuple(dict.fromkeys(self.scenes)))
+        for name in ("methods", "scenes", "seeds"):  # a value given twice is one run, not two counted alike
+            object.__setattr__(self, name, tuple(dict.fromkeys(getattr(self, name))))
         for s in self.scenes:
             scene_path(s)  # a missing scene fails here, before any rendering
         if self.reference_spp <= self.max_spp:

@@ -38,6 +38,7 @@ import contextlib
 import hashlib
 import json
 import os
+import zipfile
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 from typing import Callable
@@ -145,8 +146,12 @@ def read_arrays(out_dir, key: str) -> dict | None:
     path = Path(out_dir) / ARRAYS / f"{key}.npz"
     if not path.exists():
         return None
-    with np.load(path) as f:
-        return {name: f[name] for name in f.files}
+    try:
+        with np.load(path) as f:
+            return {name: f[name] for name in f.files}
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as e:
+        raise ValueError(f"{path} is truncated or corrupt ({' '.join(str(e).split())}); delete it (the report then "
+                         "goes without that run's stopped image) or run the study into a new --out") from None
 
 
 # --------------------------------------------------------------------------- executors
