@@ -187,6 +187,18 @@ def test_a_cached_reference_of_other_settings_is_refused(study):
                                  given=study.out_dir / "reference.exr")
 
 
+def test_a_given_reference_is_taken_at_its_own_spp_and_finished_runs_are_reused(study, tmp_path):
+    import shutil
+
+    out = tmp_path / "again"
+    shutil.copytree(study.out_dir, out)
+    lines = (out / "runs.jsonl").read_text()
+    grid = Grid(**{k: v for k, v in GRID.items() if k != "reference_spp"})  # the default 4096 would be wrong
+    again = stopping.run(out, grid, reference=out / "reference.exr", workers=1)
+    assert (out / "runs.jsonl").read_text() == lines  # nothing rendered anew
+    assert {r["reference_spp"] for r in again.rows} == {256} and "(256 spp" in again.markdown
+
+
 @pytest.mark.parametrize("change, message", [
     ({"policies": ("previous", "oracle")}, "policies must be one or more of previous, split, reference"),
     ({"reference_spp": 32}, r"reference_spp \(32\) must exceed max_spp \(32\)"),

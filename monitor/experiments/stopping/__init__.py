@@ -118,6 +118,8 @@ def run(out_dir, grid: Grid | None = None, *, reference=None, workers: int | Non
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     ref, ref_path = reference_image(out, grid, given=reference, progress=progress)
+    if reference is not None and ref.spp is not None and ref.spp != grid.reference_spp:
+        grid = dataclasses.replace(grid, reference_spp=int(ref.spp))  # the given file's, as its header records it
     rgb = ref.rgb
     noise = reference_noise(ref, RenderSettings(resolution=grid.resolution, viewing=grid.viewing))
     specs = grid.specs(digest(rgb), noise)
