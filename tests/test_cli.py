@@ -410,6 +410,7 @@ def test_bad_ids_file(files, tmp_path, capsys):
 
 def test_usage_errors_are_one_line(files, tmp_path, capsys):
     _error(capsys, ["compare", *files, "--samples", "0"], r"argument --samples: must be positive, got 0")
+    _error(capsys, ["compare", *files, "--luminance", "inf"], r"argument --luminance: must be a finite number, got inf")
     _error(capsys, ["compare", *files, "--fov-x", "40", "--ppd", "10"], r"not allowed with argument")
     _error(capsys, ["compare", *files, "--alpha", "80"], r"--alpha: only used with --quadtree; add it or drop them \(see 'monitor compare --help'\)")
     _error(capsys, ["compare", *files, "--pool", "max"], r"invalid choice: 'max'")

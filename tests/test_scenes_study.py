@@ -35,9 +35,14 @@ def test_every_suite_scene_has_a_box_filter_a_stated_depth_and_a_readme_line(nam
     assert f"`{name}`" in (SCENES_DIR / "README.md").read_text()
 
 
-def test_an_unknown_scene_is_a_one_line_error_naming_the_choices():
-    with pytest.raises(ValueError, match="choose from caustics"):
+def test_an_unknown_scene_is_a_one_line_error_naming_the_choices(tmp_path):
+    with pytest.raises(ValueError, match="choose from caustics, caustics-bright, cornell-box, dark-corners, "
+                                         r"glass-lamp, glossy, indirect, sky, textures \(the suite: caustics"):
         Grid(scenes=("nope",))
+    notes = tmp_path / "notes.txt"
+    notes.write_text("not a scene")
+    with pytest.raises(ValueError, match=rf"{notes} is not a scene file: give a Mitsuba scene ending in \.xml"):
+        Grid(scenes=(str(notes),))
 
 
 # --------------------------------------------------------------------------- baselines

@@ -171,7 +171,11 @@ def scene_path(name: str) -> Path:
     """``scenes/<name>.xml``, or ``name`` itself when it is a scene file."""
     path = Path(name) if str(name).endswith(".xml") else SCENES_DIR / f"{name}.xml"
     if not path.is_file():
-        raise ValueError(f"no scene {name!r}: expected {path}; choose from {', '.join(SUITE)} or give a scene file")
+        if Path(name).is_file():
+            raise ValueError(f"{name} is not a scene file: give a Mitsuba scene ending in .xml, or a name in scenes/")
+        names = sorted(f.stem for f in SCENES_DIR.glob("*.xml"))
+        raise ValueError(f"no scene {name!r}: expected {path}; choose from {', '.join(names)} (the suite: "
+                         f"{', '.join(SUITE)}) or give a scene file")
     return path
 
 
