@@ -7,8 +7,10 @@ metric directly) what the study reports.
 """
 
 import csv
+import dataclasses
 import json
 import math
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -175,6 +177,15 @@ def test_report_and_figures_are_written(study):
     assert "false-stop rate" in text and "## Calibration" in text
     for name in ("traces.png", "stop_vs_oracle.png", "adaptive_vs_uniform.png", "calibration.png"):
         assert (study.out_dir / name).stat().st_size > 1000
+    # the report names the figures drawn, and only those
+    named = re.findall(r"\((\w+)\*\.png\)", text.split("## Figures")[1])
+    assert named == ["traces", "stop_vs_oracle", "adaptive_vs_uniform", "calibration"]
+    from monitor.experiments.stopping.report import markdown
+
+    uniform = [r for r in study.rows if r["allocation"] == "uniform"]
+    drawn = [f for f in study.files if "adaptive_vs_uniform" not in f]
+    alone = markdown(dataclasses.replace(study, rows=uniform, files=drawn), None)
+    assert "adaptive_vs_uniform" not in alone.split("## Figures")[1]
     ref = read_exr(study.out_dir / "reference.exr")
     assert ref.spp == 256 and ref.attributes["monitor.reference_seed"] == str(stopping.REFERENCE_SEED)
 

@@ -697,7 +697,8 @@ def markdown(study) -> str:
                           f"{fmt(r['global_factor'])} ({fmt(r['global_scale'])})",
                           "n/a" if r["global_false_stop_rate"] is None else f"{r['global_false_stop_rate']:.0%}",
                           r["global_stop_over_oracle_median"], r["global_beyond_trace"]) for r in s["replay"]]), "",
-        "Figures: true distance against spp per scene, every method, stops marked (distance-<scene>.png).", "",
+        "Figures: true distance against spp per scene, every method, stops marked (distance-<scene>.png); "
+        "the first seed's stopped images beside their true distance and spp maps (stops-<scene>.png).", "",
         f"Wall time {study.seconds:.0f} s.", "",
     ]
     return "\n".join(lines)

@@ -127,6 +127,6 @@ def run(out_dir, grid: Grid | None = None, *, reference=None, workers: int | Non
     study = Study(out_dir=out, grid=grid, reference=str(ref_path), rows=rows, summary=summarise(rows),
                   seconds=time.perf_counter() - t0)
     files = [str(ref_path), str(out / ROWS), *write_figures(out, rows)]
-    text = markdown(study, grid.command(out, reference=reference))
+    text = markdown(dataclasses.replace(study, files=files), grid.command(out, reference=reference))
     files += write_reports(out, dataclasses.replace(study, files=files), text)
     return dataclasses.replace(study, files=files, markdown=text)

@@ -267,15 +267,21 @@ def markdown(study: Study, command: str | None) -> str:
         "",
         "## Figures",
         "",
-        "- traces: estimate per run and mean true distance against spp, threshold drawn (traces*.png)",
-        "- spp at stop against oracle spp (stop_vs_oracle*.png)",
-        "- adaptive against uniform: mean true distance against spp (adaptive_vs_uniform*.png)",
-        "- calibration: raw, calibrated, lag 1 and true distance, and their ratios (calibration*.png)",
+        *(line for stem, line in FIGURES if any(Path(f).name.startswith(stem) for f in study.files)),
         "",
         f"Wall time {study.seconds:.0f} s.",
         "",
     ]
     return "\n".join(lines)
+
+
+#: The report's line for each figure :func:`write_figures` may draw (by file name stem); only those drawn are listed.
+FIGURES = (
+    ("traces", "- traces: estimate per run and mean true distance against spp, threshold drawn (traces*.png)"),
+    ("stop_vs_oracle", "- spp at stop against oracle spp (stop_vs_oracle*.png)"),
+    ("adaptive_vs_uniform", "- adaptive against uniform: mean true distance against spp (adaptive_vs_uniform*.png)"),
+    ("calibration", "- calibration: raw, calibrated, lag 1 and true distance, and their ratios (calibration*.png)"),
+)
 
 
 def write_reports(out: Path, study: Study, markdown: str) -> list[str]:
