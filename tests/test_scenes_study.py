@@ -357,3 +357,15 @@ def test_a_reference_without_halves_has_no_known_noise(tmp_path):
 
     path = write_exr(tmp_path / "given.exr", {"RGB": np.full((8, 8, 3), 0.5, np.float32)})
     assert reference_noise(read_exr(path), RenderSettings(resolution=8)) is None
+
+
+def test_the_closing_lines_name_an_earlier_runs_pictures_left_in_the_folder(tmp_path):
+    from monitor.experiments.tables import written
+
+    for name in ("distance-sky.png", "stops-sky.png", "distance-glossy.png"):
+        (tmp_path / name).write_bytes(b"")
+    assert written([tmp_path / "distance-sky.png", tmp_path / "stops-sky.png"], tmp_path) == [
+        f"wrote 2 files into {tmp_path} (see report.md)",
+        f"note: {tmp_path} also holds distance-glossy.png, from an earlier run that this report does not describe"]
+    assert written([tmp_path / n for n in ("distance-sky.png", "stops-sky.png", "distance-glossy.png")],
+                   tmp_path) == [f"wrote 3 files into {tmp_path} (see report.md)"]

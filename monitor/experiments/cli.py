@@ -13,6 +13,8 @@ import sys
 from monitor import options
 from monitor.argtypes import folder, lag, non_negative_float, non_negative_int, positive_float, positive_int
 
+from .tables import written
+
 __all__ = ["EXPERIMENTS", "add_experiment", "add_amb_diff_mc", "run_amb_diff_mc", "add_stopping",
            "run_stopping", "stopping_grid"]
 
@@ -79,7 +81,7 @@ def run_amb_diff_mc(args) -> int:
     if report.judge is not None:
         for mode, rho in report.judge.spearman.items():
             lines.append(f"Spearman LLAB vs {mode}-FLIP: {rho:.3f}. {report.judge.disagreement(mode)}")
-    lines.append(f"wrote {len(report.files)} files into {report.out_dir} (see report.md)")
+    lines += written(report.files, report.out_dir)
     print("\n".join(lines))
     return 0
 
@@ -185,7 +187,8 @@ def run_stopping(args) -> int:
         ratio = a["ratio_of_medians"]
         lines.append(f"adaptive / uniform oracle spp, {a['policy']} maps: "
                      + ("n/a" if ratio is None else f"{ratio:.3f}") + " (target <= 0.5)")
-    lines.append(f"{len(study.rows)} runs; wrote {len(study.files)} files into {study.out_dir} (see report.md)")
+    lines.append(f"{len(study.rows)} runs")
+    lines += written(study.files, study.out_dir)
     print("\n".join(lines))
     return 0
 

@@ -6,6 +6,8 @@ import json
 
 from monitor.argtypes import folder, non_negative_int, positive_float, positive_int
 
+from .tables import written
+
 __all__ = ["add_scenes", "run_scenes", "scenes_grid"]
 
 
@@ -85,6 +87,7 @@ def run_scenes(args) -> int:
         print(json.dumps(study.to_dict(), allow_nan=False))
         return 0
     lines = scene_lines(study.summary)
-    lines.append(f"{len(study.rows)} runs; wrote {len(study.files)} files into {study.out_dir} (see report.md)")
+    lines.append(f"{len(study.rows)} runs")
+    lines += written(study.files, study.out_dir)
     print("\n".join(lines))
     return 0
