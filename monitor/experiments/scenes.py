@@ -724,9 +724,12 @@ def plot_stops(rows, out_dir, path, threshold) -> str | None:
         if kept is None:
             continue
         spp = float(kept["count"].mean())
-        stopped = f"{row['stop_reason']} at {spp:.4g} spp" if row["stop_pass"] is not None else f"no stop, {spp:.4g} spp"
+        stopped = (f"{spp:.4g} spp" if method == "fixed" else f"{row['stop_reason']} at {spp:.4g} spp"
+                   if row["stop_pass"] is not None else f"no stop, {spp:.4g} spp")
         panels += [(f"{method}: {stopped}", tonemap(kept["image"], exposure=float(kept["exposure"])), "image"),
-                   (f"true distance, mean {float(np.nanmean(kept['distance'])):.2f}", kept["distance"], "distance"),
+                   # the map against the reference as it is: its own noise is in it (the tables take it out)
+                   (f"distance to the reference, mean {float(np.nanmean(kept['distance'])):.2f}", kept["distance"],
+                    "distance"),
                    ("samples per pixel", kept["count"], "count")]
     if not panels:
         return None
