@@ -447,7 +447,8 @@ def _load(path: Path) -> tuple[dict, dict]:
         # the C core's own line is the informative one; it starts with the path
         detail = messages[0].split(": ", 1)[-1] if messages else str(failure)
         raise ImageError(
-            f"{path} is truncated or corrupt (OpenEXR: {detail}); re-render or re-export it"
+            f"{path} is truncated or corrupt (OpenEXR: {detail}); write it again (or delete it, where a study "
+            "renders it)"
         )
     return _attributes(path, header), channels
 

@@ -340,6 +340,9 @@ def test_a_cached_reference_without_its_halves_is_rendered_again(tmp_path):
     (again, _), = reference_images(tmp_path, grid).values()
     assert "monitor.odd_spp" in again.attributes and "even.R" in read_exr(path).channels
     np.testing.assert_array_equal(again.rgb, ref.rgb)  # the same seed, the same image
+    path.write_bytes(path.read_bytes()[:200])  # a cache file cut short is rendered again too
+    (cut, _), = reference_images(tmp_path, grid).values()
+    np.testing.assert_array_equal(cut.rgb, ref.rgb)
 
 
 def test_render_spp_can_cap_its_passes():

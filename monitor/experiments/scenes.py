@@ -195,7 +195,7 @@ def reference_images(folder, grid: Grid, *, progress=None) -> dict:
     halves of :func:`~.stopping.runs.render_reference` (made before they were kept) is rendered again.
     """
     from monitor.backend import variant
-    from monitor.io import read_exr
+    from monitor.io import ImageError, read_exr
     from monitor.render.scene import scene_digest
 
     from .stopping.runs import render_reference
@@ -207,7 +207,10 @@ def reference_images(folder, grid: Grid, *, progress=None) -> dict:
         path = scene_path(name)
         cached = folder / (f"{path.stem}-{scene_digest(path)[:16]}-{variant()}-{grid.resolution}px-"
                            f"{grid.reference_spp}spp.exr")
-        ref = read_exr(cached) if cached.exists() else None
+        try:
+            ref = read_exr(cached) if cached.exists() else None
+        except ImageError:  # a cache file cut short (a kill while it was copied): it is rendered again
+            ref = None
         if ref is None or "monitor.odd_spp" not in ref.attributes:
             ref = render_reference(cached, path, grid.resolution, grid.reference_spp)
         out[name] = (ref, cached)
