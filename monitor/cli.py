@@ -24,7 +24,6 @@ import io
 import json
 import math
 import os
-import re
 import shutil
 import sys
 import tempfile
@@ -279,8 +278,8 @@ def _percentiles(full, glob):
 
 
 #: The files ``compare --out`` may write (the maps as ``monitor.display.write_dispersion`` names them).
-_COMPARE_OUTPUT = re.compile(r"(distance|adaptive)(\.exr|\.png|\.dist|-colour\.png|-leaves\.json)"
-                             r"|dispersion(\.exr|_\w+\.png)|summary\.png")
+_COMPARE_OUTPUT = (r"(distance|adaptive)(\.exr|\.png|\.dist|-colour\.png|-leaves\.json)"
+                   r"|dispersion(\.exr|_\w+\.png)|summary\.png")
 
 
 def _write_outputs(out, full, adaptive, attributes, dispersion=None, images=()) -> list[str]:
@@ -293,7 +292,7 @@ def _write_outputs(out, full, adaptive, attributes, dispersion=None, images=()) 
     import numpy as np
 
     from monitor.display import colour_mapped, false_grey, plot_summary, quadtree_overlay, tonemap, write_png
-    from monitor.io import write_dist, write_exr
+    from monitor.io import leftovers, write_dist, write_exr
 
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -329,7 +328,7 @@ def _write_outputs(out, full, adaptive, attributes, dispersion=None, images=()) 
         for f in sorted(staging.iterdir()):
             os.replace(f, out / f.name)
             written.append(str(out / f.name))
-        stale = sorted(f.name for f in out.iterdir() if _COMPARE_OUTPUT.fullmatch(f.name) and str(f) not in written)
+        stale = leftovers(out, written, _COMPARE_OUTPUT)
         if stale:
             print(f"monitor: note: {out} still holds {', '.join(stale)} of an earlier comparison, which this one "
                   "does not replace", file=sys.stderr)
@@ -566,7 +565,8 @@ def _exposure_note(viewing, rgb, what: str, so: str, *, colour_space: str = "srg
 
 
 def _white_note(viewing, rgb, what: str, *, colour_space: str = "srgb-linear") -> None:
-    """A note when an unclipped viewing's white lies far below ``rgb``'s brightest pixels (:meth:`Viewing.white_hint`)."""
+    """A note when an unclipped viewing's white lies far below ``rgb``'s brightest pixels
+    (:meth:`Viewing.white_hint`)."""
     white = viewing.white_hint(rgb, colour_space=colour_space)
     if white is not None:
         print(f"note: the {what}'s brightest 1 % of pixels are {white / viewing.white_luminance:.3g} times the "
@@ -621,7 +621,8 @@ def _render_options(p, *, size=None) -> None:
                    help="pixels per degree of visual angle the render is judged at, instead of the "
                         "camera's field of view (needed for an orthographic camera)")
     p.add_argument("--max-depth", type=positive_int,
-                   help="path depth of the scene's integrator, nested ones for a wrapper such as aov (default: the scene's)")
+                   help="path depth of the scene's integrator, nested ones for a wrapper such as aov (default: "
+                        "the scene's)")
     p.add_argument("--face-ids", action="store_true", help="one shape id per box face")
     p.add_argument("--json", action="store_true", help="print the final record as one JSON object")
     p.add_argument("--quiet", action="store_true", help="no per-pass progress line")

@@ -50,6 +50,7 @@ __all__ = [
     "ExrImage",
     "SHAPE_ID_CHANNELS",
     "atomic_path",
+    "leftovers",
     "write_npz",
     "read_exr",
     "read_image",
@@ -239,6 +240,16 @@ def write_text(path, text: str) -> Path:
     with atomic_path(path) as tmp:
         Path(tmp).write_text(text)
     return path
+
+
+def leftovers(folder, written, pattern: str) -> list[str]:
+    """The names of the files in ``folder`` that match ``pattern`` (a regular expression over the whole name)
+    and are not among ``written``: what an earlier run left there, for a note (nothing is removed)."""
+    import re
+
+    kept = {Path(f).resolve() for f in written}
+    match = re.compile(pattern).fullmatch
+    return sorted(f.name for f in Path(folder).iterdir() if f.is_file() and match(f.name) and f.resolve() not in kept)
 
 
 def _channel_array(name: str, values) -> np.ndarray:

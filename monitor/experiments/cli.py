@@ -138,8 +138,9 @@ def add_stopping(subparsers) -> None:
                    help="spp at which every run ends (default: %(default)s)")
     p.add_argument("--reference-spp", type=positive_int, default=d.reference_spp,
                    help="spp of the rendered reference (default: %(default)s)")
-    p.add_argument("--reference", metavar="FILE", help="reference EXR at --resolution instead of rendering one (its header's monitor.spp is "
-                        "the reference spp)")
+    p.add_argument("--reference", metavar="FILE",
+                   help="reference EXR at --resolution instead of rendering one (its header's monitor.spp is the "
+                        "reference spp)")
     p.add_argument("--tail", type=positive_float, default=d.tail, metavar="F",
                    help="runs go on to F times the later of the monitor's stop and the oracle spp, for the "
                         "replayed calibration (default: %(default)g; 1 ends at the later of the two)")

@@ -37,11 +37,10 @@ def csv_text(rows, columns) -> str:
 def written(files, out_dir) -> list[str]:
     """The closing lines of an experiment: what it wrote, and the pictures in ``out_dir`` that an earlier
     run with other settings left there (this report does not describe them; they are left in place)."""
-    from pathlib import Path
+    from monitor.io import leftovers
 
     lines = [f"wrote {len(files)} files into {out_dir} (see report.md)"]
-    kept = {Path(f).resolve() for f in files}
-    stale = sorted(p.name for p in Path(out_dir).glob("*.png") if p.resolve() not in kept)
+    stale = leftovers(out_dir, files, r".*\.png")
     if stale:
         lines.append(f"note: {out_dir} also holds {', '.join(stale)}, from an earlier run that this report does "
                      "not describe")
