@@ -353,7 +353,8 @@ def write_exr(path, channels: dict, *, attributes: dict | None = None) -> Path:
             try:
                 f.write(str(tmp))
             except RuntimeError as e:  # OpenEXR's own error names the temporary file
-                raise OSError(f"cannot write {path}: {' '.join(str(e).replace(str(tmp), str(path)).split())}") from None
+                reason = " ".join(str(e).replace(str(tmp), str(path)).split())
+                raise OSError(f"cannot write {path}: {reason}") from None
     return path
 
 

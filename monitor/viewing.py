@@ -121,12 +121,9 @@ class Viewing:
         """
         import numpy as np
 
-        from .colour import luminance
-
         if self.model != "display":
             return None
-        y = luminance(rgb, colour_space=colour_space) * 2.0**self.exposure
-        y = y[np.isfinite(y)]
+        y = _finite_luminance(rgb, colour_space, scale=2.0**self.exposure)
         if y.size == 0:
             return None
         bright, median = np.percentile(y, [99, 50])
@@ -140,19 +137,15 @@ class Viewing:
         """A white luminance (input units) for ``rgb`` whose brightest 1 % lie far above this viewing's
         white, or None: only the unclipped viewings (emitter, white), where nothing caps them.
 
-        LLAB is a model of colours up to the white (Y = 100): above it, a 1 % difference reads
-        0.8 Delta E_L at the white, 2.0 at twice it, 6.8 at four times and 74 at ten times, so a
-        white set too low makes every distance large. The hint is the brightest 1 %'s luminance,
-        given when it passes twice the white.
+        LLAB is a model of colours up to the white (Y = 100) and reads differences above it far
+        too large, so a white set too low makes every distance large. The hint is the brightest
+        1 %'s luminance, given when it passes twice the white.
         """
         import numpy as np
 
-        from .colour import luminance
-
         if self.model == "display":
             return None
-        y = luminance(rgb, colour_space=colour_space)
-        y = y[np.isfinite(y)]
+        y = _finite_luminance(rgb, colour_space)
         bright = float(np.percentile(y, 99)) if y.size else 0.0
         return bright if bright > 2 * self.white_luminance else None
 
@@ -165,3 +158,13 @@ class Viewing:
     def from_params(cls, params: dict) -> "Viewing":
         """The viewing :attr:`params` (or an EXR header's ``monitor.viewing`` fields) describe."""
         return cls(str(params["viewing"]), float(params.get("exposure", 0.0)), float(params["white_luminance"]))
+
+
+def _finite_luminance(rgb, colour_space: str, *, scale: float = 1.0):
+    """The finite values of ``scale`` times ``rgb``'s pixel luminances (input units), flat: what the hints rank."""
+    import numpy as np
+
+    from .colour import luminance
+
+    y = luminance(rgb, colour_space=colour_space) * scale
+    return y[np.isfinite(y)]
